@@ -1,0 +1,43 @@
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+ENV ?= hopper
+STEPS ?=
+ARGS ?=
+BENCH_OUT ?= runs/bench.json
+TRAIN_OVERRIDES := env=$(ENV) $(if $(STEPS),total_steps=$(STEPS),) $(ARGS)
+
+.PHONY: install test train smoke bench compare lint clean
+
+# Re-running is a no-op unless pyproject.toml changed.
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) (set PYTHON=...)"; exit 1; }
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+test: install
+	$(PY) -m pytest -q tests
+
+train: install
+	$(PY) -m soc_jax.train $(TRAIN_OVERRIDES)
+
+smoke: install
+	$(PY) -m soc_jax.train env=bandit total_steps=2000
+
+bench: install
+	BENCH_OUT=$(BENCH_OUT) $(PY) experiments/bench.py $(ARGS)
+
+compare: install
+	$(PY) experiments/compare.py $(ARGS)
+
+lint: install
+	$(PY) -m ruff check soc_jax envs tests experiments
+	$(PY) -m ruff format --check soc_jax envs tests experiments
+
+clean:
+	rm -rf $(VENV) .jax_cache .pytest_cache

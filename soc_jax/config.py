@@ -1,0 +1,256 @@
+"""The typed, frozen run configuration, per-env presets and the `key=value` command-line parser.
+
+`python -m soc_jax.train env=ant num_options=8` resolves as: defaults, then the preset of `env`, then
+the other keys in the order given. Every step count (`total_steps`, `eval_every`, `learning_starts`,
+`checkpoint_every`, `chunk_steps`, `assigner_window`) counts env transitions per seed, summed over that
+seed's parallel envs: the x-axis of every learning curve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import types
+import typing
+from collections.abc import Sequence
+from typing import Any
+
+CHOICES: dict[str, tuple[str, ...]] = {
+    "algo": ("soc",),
+    "env": ("hopper", "ant", "walker2d", "halfcheetah", "reacher", "bandit", "chain"),
+    "backend": ("mjx", "generalized", "positional", "spring"),
+    "option_assignment": ("dec", "executed"),
+    "critic_heads": ("assigned", "all"),
+    "vat_mode": ("gaussian", "adversarial"),
+}
+
+
+def _field(default: Any, doc: str) -> Any:
+    return dataclasses.field(default=default, metadata={"doc": doc})
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Everything static about a run. Hashable, so it can be bound into jitted functions."""
+
+    # What to train.
+    algo: str = _field("soc", "algorithm (option-critic and AdInfoHRL join here later)")
+    env: str = _field("hopper", "environment; picks its preset first")
+    backend: str = _field("mjx", "Brax physics backend")
+    episode_length: int = _field(1000, "time limit of an episode (truncation, not termination)")
+    seed: int = _field(0, "base seed; seed i of a sweep is fold_in(key(seed), i)")
+    num_seeds: int = _field(1, "independent seeds trained in one program (vmapped)")
+    num_envs: int = _field(16, "parallel envs per seed")
+    # Budget and schedule (env transitions per seed).
+    total_steps: int = _field(200_000, "env transitions per seed to train for")
+    chunk_steps: int = _field(2_000, "env transitions per jitted chunk (host syncs once per chunk)")
+    learning_starts: int = _field(10_000, "transitions of uniform random warm-up before learning")
+    updates_per_step: int = _field(1, "gradient updates after each env-batch step")
+    eval_every: int = _field(10_000, "transitions between evaluations")
+    eval_episodes: int = _field(10, "evaluation episodes per seed (mean actions, greedy options)")
+    # Networks.
+    num_options: int = _field(4, "number of options K")
+    hidden_size: int = _field(256, "width of the 2-layer MLPs of policy, critics and termination")
+    log_std_min: float = _field(-5.0, "lower clip of the policy log std")
+    log_std_max: float = _field(2.0, "upper clip of the policy log std")
+    normalize_observations: bool = _field(True, "feed running-mean/std normalised obs to the nets")
+    # Soft option critic.
+    gamma: float = _field(0.99, "discount")
+    tau: float = _field(0.005, "Polyak rate of the target critics")
+    batch_size: int = _field(256, "replay minibatch size")
+    buffer_size: int = _field(1_000_000, "replay capacity in transitions per seed")
+    policy_lr: float = _field(3e-4, "intra-option policy learning rate")
+    critic_lr: float = _field(3e-4, "critic learning rate")
+    alpha_lr: float = _field(3e-4, "temperature learning rate")
+    termination_lr: float = _field(3e-4, "termination head learning rate")
+    init_alpha: float = _field(1.0, "initial temperature of every option")
+    target_entropy_scale: float = _field(1.0, "target entropy is -scale * action_size")
+    option_temperature: float = _field(1.0, "temperature of the softmax policy over options")
+    option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
+    termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")
+    option_assignment: str = _field("dec", "which option each tuple trains: dec | executed")
+    critic_heads: str = _field("assigned", "critic heads trained per tuple: assigned | all")
+    # DEC option assigner.
+    latent_dim: int = _field(8, "assigner latent size d")
+    assigner_hidden: int = _field(128, "assigner encoder/decoder width")
+    assigner_lr: float = _field(1e-3, "assigner learning rate")
+    assigner_window: int = _field(6_000, "semi-on-policy window: newest transitions of the buffer")
+    assigner_updates: int = _field(50, "assigner minibatch updates per window")
+    assigner_batch: int = _field(100, "assigner minibatch size")
+    assigner_pretrain_steps: int = _field(500, "reconstruction-only updates before k-means")
+    kmeans_every: int = _field(100, "assigner updates between k-means re-fits of the centres")
+    kmeans_iters: int = _field(10, "Lloyd iterations per k-means fit")
+    dec_nu: float = _field(1.0, "Student-t degrees of freedom of the soft assignment")
+    lambda_kl: float = _field(1.0, "weight of KL(P||Q)")
+    lambda_rec: float = _field(1.0, "weight of the reconstruction loss")
+    lambda_vat: float = _field(1.0, "weight of the VAT smoothness loss")
+    vat_eps: float = _field(1.0, "std of the VAT noise in the normalised input space (paper: 1)")
+    vat_mode: str = _field("gaussian", "VAT direction: gaussian | adversarial")
+    lambda_act: float = _field(0.1, "weight of the actionable-distance loss")
+    lambda_sparsity: float = _field(0.0, "weight of the usage-balance regulariser")
+    lambda_variance: float = _field(0.0, "weight of the specialisation (variance) regulariser")
+    # Bookkeeping.
+    run_dir: str = _field("", "run directory (default runs/<env>/<timestamp>)")
+    resume: str = _field("", "run directory to resume from its newest checkpoint")
+    checkpoint_every: int = _field(50_000, "transitions between checkpoints (and one at the end)")
+    keep_checkpoints: int = _field(3, "newest checkpoints kept")
+    max_nonfinite: int = _field(100, "consecutive skipped non-finite updates before aborting")
+
+    @property
+    def iterations_per_chunk(self) -> int:
+        """Env-batch steps (scan iterations) per chunk."""
+        return self.chunk_steps // self.num_envs
+
+
+# Presets: a newcomer's first run should learn within ~30 min on 2 CPU cores.
+ENV_PRESETS: dict[str, dict[str, Any]] = {
+    "hopper": {},
+    "walker2d": {},
+    "halfcheetah": {},
+    "ant": {},
+    "reacher": {"episode_length": 1000},
+    "bandit": {
+        "num_envs": 4, "batch_size": 32, "buffer_size": 2_000, "chunk_steps": 200,
+        "total_steps": 2_000, "learning_starts": 200, "eval_every": 1_000, "eval_episodes": 4,
+        "hidden_size": 32, "episode_length": 1, "assigner_window": 200, "assigner_updates": 10,
+        "assigner_batch": 32, "assigner_pretrain_steps": 20, "kmeans_every": 10,
+        "checkpoint_every": 1_000, "num_options": 2,
+    },
+    "chain": {
+        "num_envs": 4, "batch_size": 32, "buffer_size": 5_000, "chunk_steps": 400,
+        "total_steps": 4_000, "learning_starts": 400, "eval_every": 1_000, "eval_episodes": 4,
+        "hidden_size": 32, "episode_length": 20, "assigner_window": 400, "assigner_updates": 10,
+        "assigner_batch": 32, "assigner_pretrain_steps": 20, "kmeans_every": 10,
+        "checkpoint_every": 2_000, "num_options": 2,
+    },
+}
+
+FIELDS: dict[str, dataclasses.Field] = {f.name: f for f in dataclasses.fields(Config)}
+
+
+class ConfigError(ValueError):
+    """A bad key or value on the command line or in a saved config."""
+
+
+def _base_type(field: dataclasses.Field) -> type:
+    hint = typing.get_type_hints(Config)[field.name]
+    if isinstance(hint, types.UnionType):
+        hint = next(t for t in typing.get_args(hint) if t is not type(None))
+    return hint
+
+
+def _coerce(key: str, text: str) -> Any:
+    kind = _base_type(FIELDS[key])
+    try:
+        if kind is bool:
+            lowered = text.lower()
+            if lowered not in ("1", "true", "yes", "0", "false", "no"):
+                raise ValueError
+            return lowered in ("1", "true", "yes")
+        if kind is int:
+            value = float(text)  # "1e6" is a valid int
+            if not value.is_integer():
+                raise ValueError
+            return int(value)
+        if kind is float:
+            return float(text)
+        return text
+    except ValueError:
+        raise ConfigError(f"{key}={text!r}: expected {kind.__name__}") from None
+
+
+def help_text() -> str:
+    """One line per key: name, type, default, description."""
+    lines = ["usage: python -m soc_jax.train [key=value ...]", "", "keys:"]
+    for name, field in FIELDS.items():
+        kind = _base_type(field).__name__
+        choices = f" {{{'|'.join(CHOICES[name])}}}" if name in CHOICES else ""
+        lines.append(f"  {name:<24} {kind:<5} default={field.default!r:<12} "
+                     f"{field.metadata['doc']}{choices}")
+    lines.append("")
+    lines.append(f"env presets: {', '.join(ENV_PRESETS)}")
+    return "\n".join(lines)
+
+
+def parse_overrides(argv: Sequence[str]) -> tuple[Config, dict[str, Any]]:
+    """`["env=ant", "num_options=8"]` -> (validated Config, the explicit overrides as typed values)."""
+    pairs: dict[str, str] = {}
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep:
+            raise ConfigError(f"argument {arg!r} is not key=value; see --help")
+        if key not in FIELDS:
+            close = difflib.get_close_matches(key, FIELDS, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"unknown key {key!r}{hint} (see --help for all keys)")
+        pairs[key] = value
+    overrides = {k: _coerce(k, v) for k, v in pairs.items()}
+    env = overrides.get("env", Config.env)
+    _check_choice("env", env)
+    cfg = dataclasses.replace(Config(), env=env, **ENV_PRESETS[env])
+    cfg = dataclasses.replace(cfg, **overrides)
+    validate(cfg)
+    return cfg, overrides
+
+
+def _check_choice(key: str, value: Any) -> None:
+    if value not in CHOICES[key]:
+        raise ConfigError(f"{key}={value!r}: expected one of {', '.join(CHOICES[key])}")
+
+
+def validate(cfg: Config) -> None:
+    """Raise ConfigError naming the first bad key and what it expects."""
+    for key in CHOICES:
+        _check_choice(key, getattr(cfg, key))
+    positive = ["episode_length", "num_seeds", "num_envs", "total_steps", "chunk_steps",
+                "updates_per_step", "eval_every", "eval_episodes", "num_options", "hidden_size",
+                "batch_size", "buffer_size", "latent_dim", "assigner_hidden", "assigner_window",
+                "assigner_updates", "assigner_batch", "kmeans_every", "kmeans_iters",
+                "checkpoint_every", "keep_checkpoints", "max_nonfinite"]
+    for key in positive:
+        if getattr(cfg, key) <= 0:
+            raise ConfigError(f"{key}={getattr(cfg, key)}: expected a positive integer")
+    non_negative = ["learning_starts", "assigner_pretrain_steps", "tau", "init_alpha",
+                    "option_epsilon", "lambda_kl", "lambda_rec", "lambda_vat", "vat_eps",
+                    "lambda_act", "lambda_sparsity", "lambda_variance", "policy_lr", "critic_lr",
+                    "alpha_lr", "termination_lr", "assigner_lr"]
+    for key in non_negative:
+        value = getattr(cfg, key)
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(f"{key}={value}: expected a finite number >= 0")
+    ranges = {"gamma": (0.0, 1.0), "tau": (0.0, 1.0), "option_epsilon": (0.0, 1.0)}
+    for key, (low, high) in ranges.items():
+        if not low <= getattr(cfg, key) <= high:
+            raise ConfigError(f"{key}={getattr(cfg, key)}: expected a value in [{low}, {high}]")
+    if cfg.init_alpha <= 0 or cfg.option_temperature <= 0 or cfg.dec_nu <= 0:
+        raise ConfigError("init_alpha, option_temperature and dec_nu must be > 0")
+    if cfg.log_std_min >= cfg.log_std_max:
+        raise ConfigError(f"log_std_min={cfg.log_std_min} must be < log_std_max={cfg.log_std_max}")
+    if cfg.chunk_steps % cfg.num_envs:
+        raise ConfigError(f"chunk_steps={cfg.chunk_steps}: expected a multiple of "
+                          f"num_envs={cfg.num_envs}")
+    for key in ("batch_size", "assigner_window", "learning_starts"):
+        if getattr(cfg, key) > cfg.buffer_size:
+            raise ConfigError(f"{key}={getattr(cfg, key)}: expected at most "
+                              f"buffer_size={cfg.buffer_size}")
+    if cfg.assigner_batch > cfg.assigner_window:
+        raise ConfigError(f"assigner_batch={cfg.assigner_batch}: expected at most "
+                          f"assigner_window={cfg.assigner_window}")
+    if cfg.learning_starts < cfg.batch_size:
+        raise ConfigError(f"learning_starts={cfg.learning_starts}: expected at least "
+                          f"batch_size={cfg.batch_size} so the first minibatch is full")
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    """Rebuild a saved config; unknown or missing keys are an incompatible run."""
+    unknown = sorted(set(data) - set(FIELDS))
+    if unknown:
+        raise ConfigError(f"saved config has unknown keys {unknown}: incompatible soc_jax version")
+    cfg = Config(**data)
+    validate(cfg)
+    return cfg

@@ -1,0 +1,170 @@
+"""One pure function per SOC objective. Each differentiates its first argument and returns
+`(loss, metrics)`; targets and other held-constant quantities arrive as arrays."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from soc_jax import clustering
+from soc_jax.networks import Assigner, sample_tanh_gaussian
+from soc_jax.types import Metrics
+
+_DIST_EPS = 1e-12  # keeps the gradient of |z_i - z_j| finite at z_i = z_j
+
+
+def _per_option_mean(values: jax.Array, option: jax.Array, num_options: int) -> jax.Array:
+    """sum_w mean over the tuples assigned to w of values; an option with no tuple adds 0. []."""
+    mask = jax.nn.one_hot(option, num_options)  # [B, K]
+    counts = jnp.sum(mask, axis=0)  # [K]
+    per_option = jnp.sum(mask * values[:, None], axis=0) / jnp.maximum(counts, 1.0)
+    return jnp.sum(per_option)
+
+
+def critic_loss(critic_params: Any, critic_apply: Callable, obs: jax.Array, action: jax.Array,
+                target: jax.Array, head_mask: jax.Array) -> tuple[jax.Array, Metrics]:
+    """Soft option evaluation (paper 4.5): sum_i 0.5 * sum_w mask (Q_i(s, a)[w] - y_w)^2 / B.
+
+    Args:
+        obs [B, O]; action [B, A]; target [B, K] the soft option targets y_w (held constant);
+        head_mask [B, K]: one-hot of the assigned option (`critic_heads=assigned`, the paper), or
+            all ones (`critic_heads=all`, intra-option learning of every head).
+    """
+    target = jax.lax.stop_gradient(target)
+    q = critic_apply(critic_params, obs, action)  # [2, B, K]
+    sq_err = head_mask[None] * (q - target[None]) ** 2
+    loss = 0.5 * jnp.sum(sq_err) / obs.shape[0]
+    q_assigned = jnp.sum(head_mask[None] * q, axis=-1) / jnp.maximum(jnp.sum(head_mask, -1), 1.0)
+    return loss, {"critic/loss": loss, "critic/q": jnp.mean(q_assigned),
+                  "critic/target": jnp.sum(head_mask * target) / jnp.sum(head_mask)}
+
+
+def policy_loss(policy_params: Any, policy_apply: Callable, critic_apply: Callable,
+                critic_params: Any, obs: jax.Array, option: jax.Array, alpha: jax.Array,
+                key: jax.Array) -> tuple[jax.Array, Metrics]:
+    """Reparameterised intra-option policy loss (paper 4.6, eqs 14-16).
+
+    L_pi = sum_w mean over tuples with w_t = w of (alpha_w log pi(a~ | s, w) - min_i Q_i(s, a~)[w]),
+    a~ = tanh(mu_w + std_w eps). An option with no tuple in the batch gets an exactly zero gradient.
+
+    Args:
+        obs [B, O]; option [B] int32 the option each tuple trains; alpha [K] (held constant).
+
+    Returns:
+        loss and metrics; metrics["policy/log_prob"] [B] feeds the temperature loss.
+    """
+    k = alpha.shape[0]
+    mu, log_std = policy_apply(policy_params, obs)  # [B, K, A]
+    idx = option[:, None, None]
+    mu_w = jnp.take_along_axis(mu, idx, axis=1)[:, 0]  # [B, A]
+    log_std_w = jnp.take_along_axis(log_std, idx, axis=1)[:, 0]
+    action, log_prob = sample_tanh_gaussian(key, mu_w, log_std_w)  # [B, A], [B]
+    q = critic_apply(critic_params, obs, action)  # [2, B, K]
+    q_w = jnp.take_along_axis(jnp.min(q, axis=0), option[:, None], axis=1)[:, 0]  # [B]
+    alpha_w = jax.lax.stop_gradient(alpha)[option]
+    loss = _per_option_mean(alpha_w * log_prob - q_w, option, k)
+    return loss, {"policy/loss": loss, "policy/entropy": -jnp.mean(log_prob),
+                  "policy/log_prob": jax.lax.stop_gradient(log_prob)}
+
+
+def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, option: jax.Array,
+               target_entropy: float) -> tuple[jax.Array, Metrics]:
+    """Temperature loss, one alpha per option (SAC v2 eq 18 per option):
+
+    L_alpha = sum_w mean over tuples with w_t = w of -log_alpha_w (log pi(a~ | s, w) + H_target).
+
+    Args:
+        log_alpha [K]; log_prob [B] of the sampled action of each tuple's option (held constant).
+    """
+    log_prob = jax.lax.stop_gradient(log_prob)
+    loss = _per_option_mean(-log_alpha[option] * (log_prob + target_entropy), option,
+                            log_alpha.shape[0])
+    return loss, {"alpha/loss": loss, "alpha/mean": jnp.mean(jnp.exp(log_alpha))}
+
+
+def termination_loss(termination_params: Any, termination_apply: Callable, next_obs: jax.Array,
+                     option: jax.Array, terminal: jax.Array, q_next: jax.Array, v_next: jax.Array,
+                     termination_reg: float) -> tuple[jax.Array, Metrics]:
+    """Option-critic termination loss (paper 4.7, eq 20, with the regulariser xi):
+
+    L_beta = mean((1 - terminal) beta_w(s') const(Q_Omega(s', w) - V_Omega(s') + xi)).
+
+    Gradient descent lowers beta where the option is still better than V_Omega(s') - xi and raises
+    it where it is worse. Args: next_obs [B, O]; option [B]; q_next [B, K]; v_next [B].
+    """
+    beta = termination_apply(termination_params, next_obs)  # [B, K]
+    beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]  # [B]
+    q_w = jnp.take_along_axis(q_next, option[:, None], axis=1)[:, 0]
+    advantage = jax.lax.stop_gradient(q_w - v_next + termination_reg)  # [B], a constant
+    loss = jnp.mean((1.0 - terminal) * beta_w * advantage)
+    return loss, {"termination/loss": loss, "termination/beta": jnp.mean(beta_w),
+                  "termination/advantage": jnp.mean(advantage)}
+
+
+class AssignerWeights(NamedTuple):
+    """Term weights of the assigner loss (plain floats, bound statically)."""
+
+    kl: float = 1.0
+    rec: float = 1.0
+    vat: float = 1.0
+    act: float = 0.1
+    sparsity: float = 0.0
+    variance: float = 0.0
+
+
+def kl_rows(p: jax.Array, q: jax.Array) -> jax.Array:
+    """KL(p_i || q_i) per row, [N, K] -> [N]; 0 log 0 = 0."""
+    safe_p = jnp.where(p > 0, p, 1.0)
+    return jnp.sum(jnp.where(p > 0, p * (jnp.log(safe_p) - jnp.log(q)), 0.0), axis=-1)
+
+
+def vat_loss(assigner_params: Any, assigner: Assigner, x: jax.Array, q: jax.Array,
+             noise: jax.Array, nu: float) -> jax.Array:
+    """KL(q(x) || q(x + r)) averaged over the batch; q(x) held constant (paper eq 5)."""
+    z_noisy, centres = assigner.apply(assigner_params, x + noise, method=Assigner.encode)
+    q_noisy = clustering.soft_assignment(z_noisy, centres, nu)
+    return jnp.mean(kl_rows(jax.lax.stop_gradient(q), q_noisy))
+
+
+def assigner_loss(assigner_params: Any, assigner: Assigner, x: jax.Array, p: jax.Array,
+                  noise: jax.Array, pair: jax.Array, d_act: jax.Array, weights: AssignerWeights,
+                  nu: float) -> tuple[jax.Array, Metrics]:
+    """DEC assigner loss (paper 4.1, eqs 1-7):
+
+    kl KL(P||Q) + rec |x - xhat|^2 + vat KL(q(x)||q(x + r)) + act (|z_i - z_j| - D_act(i, j))^2
+    + sparsity sum_w (mean_i q_iw - 1/K)^2 - variance sum_w var_i q_iw.
+
+    Args:
+        x [B, D] normalised [s, a]; p [B, K] DEC target (held constant); noise [B, D] the VAT
+        perturbation r; pair [B] int32, the partner j of each i; d_act [B] symmetric policy KL of
+        each pair (held constant).
+    """
+    p, d_act = jax.lax.stop_gradient(p), jax.lax.stop_gradient(d_act)
+    z, x_hat, centres = assigner.apply(assigner_params, x)
+    q = clustering.soft_assignment(z, centres, nu)  # [B, K]
+    kl = jnp.mean(kl_rows(p, q))
+    rec = jnp.mean(jnp.sum((x - x_hat) ** 2, axis=-1))
+    vat = vat_loss(assigner_params, assigner, x, q, noise, nu)
+    dist = jnp.sqrt(jnp.sum((z - z[pair]) ** 2, axis=-1) + _DIST_EPS)
+    act = jnp.mean((dist - d_act) ** 2)
+    usage = jnp.mean(q, axis=0)  # [K]
+    sparsity = jnp.sum((usage - 1.0 / q.shape[1]) ** 2)
+    variance = -jnp.sum(jnp.var(q, axis=0))
+    loss = (weights.kl * kl + weights.rec * rec + weights.vat * vat + weights.act * act
+            + weights.sparsity * sparsity + weights.variance * variance)
+    hard = jax.nn.one_hot(jnp.argmax(q, axis=-1), q.shape[1])
+    return loss, {"assigner/loss": loss, "assigner/kl": kl, "assigner/reconstruction": rec,
+                  "assigner/vat": vat, "assigner/actionable": act, "assigner/sparsity": sparsity,
+                  "assigner/variance": variance,
+                  "assigner/balance": jnp.min(jnp.mean(hard, 0)) * q.shape[1]}
+
+
+def reconstruction_loss(assigner_params: Any, assigner: Assigner, x: jax.Array
+                        ) -> tuple[jax.Array, Metrics]:
+    """Autoencoder pre-training loss |x - xhat|^2 (DEC's initialisation stage)."""
+    _, x_hat, _ = assigner.apply(assigner_params, x)
+    rec = jnp.mean(jnp.sum((x - x_hat) ** 2, axis=-1))
+    return rec, {"assigner/reconstruction": rec}

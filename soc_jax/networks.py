@@ -1,0 +1,184 @@
+"""Flax modules of SOC, the tanh-Gaussian distribution, and `make_agent` (the static half of a run)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+
+from soc_jax.config import Config
+from soc_jax.types import Params
+
+NUM_CRITICS = 2
+
+
+class MLP(nn.Module):
+    """Two ReLU hidden layers, then a linear output."""
+
+    hidden_size: int
+    output_size: int
+    num_layers: int = 2
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for _ in range(self.num_layers):
+            x = nn.relu(nn.Dense(self.hidden_size)(x))
+        return nn.Dense(self.output_size)(x)
+
+
+class OptionPolicy(nn.Module):
+    """pi(a | s, w) for all K options in one pass: s -> (mu, log_std), each [..., K, A]."""
+
+    num_options: int
+    action_size: int
+    hidden_size: int
+    log_std_min: float
+    log_std_max: float
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        out = MLP(self.hidden_size, 2 * self.num_options * self.action_size)(obs)
+        out = out.reshape(obs.shape[:-1] + (self.num_options, 2 * self.action_size))
+        mu, log_std = jnp.split(out, 2, axis=-1)
+        return mu, jnp.clip(log_std, self.log_std_min, self.log_std_max)
+
+
+class _CriticMember(nn.Module):
+    num_options: int
+    hidden_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        return MLP(self.hidden_size, self.num_options)(jnp.concatenate([obs, action], axis=-1))
+
+
+class CriticEnsemble(nn.Module):
+    """Q_i(s, a) -> R^K for i = 1..NUM_CRITICS; output [NUM_CRITICS, ..., K]."""
+
+    num_options: int
+    hidden_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        ensemble = nn.vmap(_CriticMember, variable_axes={"params": 0}, split_rngs={"params": True},
+                           in_axes=None, out_axes=0, axis_size=NUM_CRITICS)
+        return ensemble(self.num_options, self.hidden_size)(obs, action)
+
+
+class Termination(nn.Module):
+    """beta(s) = sigmoid(MLP(s)) in (0, 1)^K."""
+
+    num_options: int
+    hidden_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return jax.nn.sigmoid(MLP(self.hidden_size, self.num_options)(obs))
+
+
+class Assigner(nn.Module):
+    """Deep Embedded Clustering: encoder x -> z, decoder z -> xhat, trainable centres u [K, d]."""
+
+    input_size: int
+    latent_dim: int
+    hidden_size: int
+    num_options: int
+
+    def setup(self) -> None:
+        self.encoder = MLP(self.hidden_size, self.latent_dim)
+        self.decoder = MLP(self.hidden_size, self.input_size)
+        self.centres = self.param("centres", nn.initializers.normal(1.0),
+                                  (self.num_options, self.latent_dim))
+
+    def __call__(self, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Returns (z, xhat, centres)."""
+        z = self.encoder(x)
+        return z, self.decoder(z), self.centres
+
+    def encode(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Returns (z, centres) without running the decoder."""
+        return self.encoder(x), self.centres
+
+
+def tanh_gaussian_log_prob(pre_tanh: jax.Array, mu: jax.Array, log_std: jax.Array) -> jax.Array:
+    """log pi(tanh(u)) for u ~ N(mu, std), with the change-of-variables term; sums the last axis."""
+    gaussian = -0.5 * ((pre_tanh - mu) / jnp.exp(log_std)) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+    # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|.
+    log_det = 2.0 * (math.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
+    return jnp.sum(gaussian - log_det, axis=-1)
+
+
+def sample_tanh_gaussian(key: jax.Array, mu: jax.Array, log_std: jax.Array
+                         ) -> tuple[jax.Array, jax.Array]:
+    """Reparameterised sample a = tanh(mu + std * eps) and its log-prob (paper eq 14)."""
+    pre_tanh = mu + jnp.exp(log_std) * jax.random.normal(key, mu.shape)
+    return jnp.tanh(pre_tanh), tanh_gaussian_log_prob(pre_tanh, mu, log_std)
+
+
+def gaussian_sym_kl(mu1: jax.Array, log_std1: jax.Array, mu2: jax.Array, log_std2: jax.Array
+                    ) -> jax.Array:
+    """KL(N1||N2) + KL(N2||N1) of diagonal Gaussians, summed over the last axis (closed form)."""
+    var1, var2 = jnp.exp(2 * log_std1), jnp.exp(2 * log_std2)
+    diff2 = (mu1 - mu2) ** 2
+    # The log-ratio terms cancel in the symmetric sum.
+    return jnp.sum(0.5 * ((var1 + diff2) / var2 + (var2 + diff2) / var1) - 1.0, axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    """Static half of a run: modules, optimizers and sizes. Bound with functools.partial."""
+
+    policy: OptionPolicy
+    critic: CriticEnsemble
+    termination: Termination
+    assigner: Assigner
+    tx: optax.GradientTransformation
+    assigner_tx: optax.GradientTransformation
+    observation_size: int
+    action_size: int
+    num_options: int
+
+
+def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
+    k, h = cfg.num_options, cfg.hidden_size
+    tx = optax.multi_transform(
+        {"policy": optax.adam(cfg.policy_lr), "critic": optax.adam(cfg.critic_lr),
+         "termination": optax.adam(cfg.termination_lr), "log_alpha": optax.adam(cfg.alpha_lr)},
+        _group_labels,
+    )
+    return Agent(
+        policy=OptionPolicy(k, action_size, h, cfg.log_std_min, cfg.log_std_max),
+        critic=CriticEnsemble(k, h),
+        termination=Termination(k, h),
+        assigner=Assigner(observation_size + action_size, cfg.latent_dim, cfg.assigner_hidden, k),
+        tx=tx,
+        assigner_tx=optax.adam(cfg.assigner_lr),
+        observation_size=observation_size,
+        action_size=action_size,
+        num_options=k,
+    )
+
+
+def _group_labels(params: Params) -> Params:
+    """Each leaf labelled with its group's name, for optax.multi_transform's per-group rates."""
+    return Params(**{name: jax.tree.map(lambda _, n=name: n, getattr(params, name))
+                     for name in ("policy", "critic", "termination", "log_alpha")})
+
+
+def init_params(agent: Agent, key: jax.Array, init_alpha: float) -> tuple[Params, dict]:
+    """Fresh main params and assigner params."""
+    k_pi, k_q, k_beta, k_dec = jax.random.split(key, 4)
+    obs = jnp.zeros((1, agent.observation_size))
+    act = jnp.zeros((1, agent.action_size))
+    params = Params(
+        policy=agent.policy.init(k_pi, obs),
+        critic=agent.critic.init(k_q, obs, act),
+        termination=agent.termination.init(k_beta, obs),
+        log_alpha=jnp.full((agent.num_options,), math.log(init_alpha), jnp.float32),
+    )
+    assigner = agent.assigner.init(k_dec, jnp.zeros((1, agent.observation_size + agent.action_size)))
+    return params, assigner

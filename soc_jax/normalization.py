@@ -1,0 +1,38 @@
+"""Running mean/std of x = [s, a] (obs normaliser of the nets, input normaliser of the assigner)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from soc_jax.types import RunningStats
+
+_STD_EPS = 1e-2  # floor on the std: constant observation entries must not blow up
+
+
+def init_stats(size: int) -> RunningStats:
+    return RunningStats(count=jnp.zeros(()), mean=jnp.zeros(size), m2=jnp.zeros(size))
+
+
+def update_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
+    """Merge a batch x [N, D] (Chan et al.'s parallel variance update)."""
+    n = x.shape[0]
+    batch_mean = jnp.mean(x, axis=0)
+    batch_m2 = jnp.sum((x - batch_mean) ** 2, axis=0)
+    count = stats.count + n
+    delta = batch_mean - stats.mean
+    mean = stats.mean + delta * n / count
+    m2 = stats.m2 + batch_m2 + delta**2 * stats.count * n / count
+    return RunningStats(count=count, mean=mean, m2=m2)
+
+
+def std(stats: RunningStats) -> jax.Array:
+    return jnp.maximum(jnp.sqrt(stats.m2 / jnp.maximum(stats.count, 1.0)), _STD_EPS)
+
+
+def normalize(stats: RunningStats, x: jax.Array) -> jax.Array:
+    """(x - mean) / std over the leading entries of the stats that x covers; identity before data."""
+    d = x.shape[-1]
+    mean, scale = stats.mean[:d], std(stats)[:d]
+    seen = stats.count > 0
+    return jnp.where(seen, (x - mean) / scale, x)

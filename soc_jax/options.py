@@ -1,0 +1,44 @@
+"""Option choice when acting, termination sampling, and which option each stored tuple trains."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from soc_jax import clustering
+from soc_jax.networks import Assigner
+
+
+def choose_options(key: jax.Array, q_omega: jax.Array, temperature: float,
+                   epsilon: float) -> jax.Array:
+    """w ~ (1 - eps) softmax(Q_Omega(s, .) / temperature) + eps uniform. q_omega [N, K] -> [N]."""
+    k = q_omega.shape[-1]
+    probs = (1.0 - epsilon) * jax.nn.softmax(q_omega / temperature, axis=-1) + epsilon / k
+    return jax.random.categorical(key, jnp.log(probs), axis=-1).astype(jnp.int32)
+
+
+def greedy_options(q_omega: jax.Array) -> jax.Array:
+    """argmax_w Q_Omega(s, w), the evaluation-time option choice. [N, K] -> [N]."""
+    return jnp.argmax(q_omega, axis=-1).astype(jnp.int32)
+
+
+def sample_termination(key: jax.Array, beta: jax.Array, option: jax.Array) -> jax.Array:
+    """Terminate the active option with probability beta_w(s'). beta [N, K], option [N] -> [N] bool."""
+    beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
+    return jax.random.uniform(key, beta_w.shape) < beta_w
+
+
+def dec_options(assigner_params: Any, assigner: Assigner, x: jax.Array, nu: float) -> jax.Array:
+    """argmax_w q(w | s, a): the cluster of each normalised [s, a]. x [B, D] -> [B] int32."""
+    z, centres = assigner.apply(assigner_params, x, method=Assigner.encode)
+    return jnp.argmax(clustering.soft_assignment(z, centres, nu), axis=-1).astype(jnp.int32)
+
+
+def training_options(executed: jax.Array, dec: jax.Array, use_dec: jax.Array) -> jax.Array:
+    """The option each tuple trains: the DEC cluster once the assigner is ready, else the executed one.
+
+    `option_assignment=executed` passes use_dec=False always.
+    """
+    return jnp.where(use_dec, dec, executed)

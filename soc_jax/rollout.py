@@ -1,0 +1,141 @@
+"""Acting with options: one step of every env in a seed's batch, and deterministic evaluation."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from soc_jax import normalization, options, targets
+from soc_jax.config import Config
+from soc_jax.networks import Agent
+from soc_jax.types import Metrics, Params, RunningStats, SOCState, Transition
+
+
+def _inputs(stats: RunningStats, obs: jax.Array, cfg: Config) -> jax.Array:
+    return normalization.normalize(stats, obs) if cfg.normalize_observations else obs
+
+
+def policy_act(params: Params, stats: RunningStats, obs: jax.Array, prev_option: jax.Array,
+               need_option: jax.Array, key: jax.Array, agent: Agent, cfg: Config
+               ) -> tuple[jax.Array, jax.Array]:
+    """Steps 1-2 of acting: re-draw w ~ pi_Omega(. | s) where needed (online critics), a ~ pi(. | s, w).
+
+    Returns (option [N] int32, action [N, A]).
+    """
+    k_values, k_option, k_action = jax.random.split(key, 3)
+    x = _inputs(stats, obs, cfg)
+    q_omega, _, _ = targets.option_values(agent.policy.apply, agent.critic.apply, params.policy,
+                                          params.critic, params.log_alpha, x, k_values,
+                                          cfg.option_temperature)
+    fresh = options.choose_options(k_option, q_omega, cfg.option_temperature, cfg.option_epsilon)
+    option = jnp.where(need_option, fresh, prev_option)
+    mu, log_std = agent.policy.apply(params.policy, x)  # [N, K, A]
+    idx = option[:, None, None]
+    mu_w = jnp.take_along_axis(mu, idx, axis=1)[:, 0]
+    log_std_w = jnp.take_along_axis(log_std, idx, axis=1)[:, 0]
+    action = jnp.tanh(mu_w + jnp.exp(log_std_w) * jax.random.normal(k_action, mu_w.shape))
+    return option, action
+
+
+def random_act(prev_option: jax.Array, need_option: jax.Array, key: jax.Array, agent: Agent
+               ) -> tuple[jax.Array, jax.Array]:
+    """Warm-up: uniform options (re-drawn where needed) and uniform actions in [-1, 1]."""
+    k_option, k_action = jax.random.split(key)
+    n = prev_option.shape[0]
+    fresh = jax.random.randint(k_option, (n,), 0, agent.num_options, jnp.int32)
+    action = jax.random.uniform(k_action, (n, agent.action_size), minval=-1.0, maxval=1.0)
+    return jnp.where(need_option, fresh, prev_option), action
+
+
+def env_step(state: SOCState, key: jax.Array, learning: jax.Array, agent: Agent, env: Any,
+             cfg: Config) -> tuple[SOCState, Transition, Metrics]:
+    """Act, step the envs, sample terminations (DESIGN.md section 1, acting steps 1-4).
+
+    `learning` is shared by all seeds (a real branch under vmap): False during the random warm-up.
+    """
+    k_act, k_env, k_term = jax.random.split(key, 3)
+    env_state = state.env
+    need_option = state.option_steps == 0
+    option, action = jax.lax.cond(
+        learning,
+        lambda: policy_act(state.params, state.stats, env_state.obs, state.option, need_option,
+                           k_act, agent, cfg),
+        lambda: random_act(state.option, need_option, k_act, agent))
+    next_env = env.step(env_state, action, k_env)
+    transition = Transition(obs=env_state.obs, option=option, action=action,
+                            reward=next_env.reward, terminal=next_env.terminated,
+                            truncated=next_env.truncated, next_obs=next_env.next_obs)
+
+    beta = agent.termination.apply(state.params.termination,
+                                   _inputs(state.stats, next_env.next_obs, cfg))
+    terminated_option = options.sample_termination(k_term, beta, option)
+    episode_end = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
+    option_end = terminated_option | episode_end
+    option_steps = jnp.where(option_end, 0, state.option_steps + 1)
+    episode_return = state.episode_return + next_env.reward
+
+    stats = normalization.update_stats(state.stats, jnp.concatenate([env_state.obs, action], -1))
+    ends = episode_end.astype(jnp.float32)
+    counters = state.counters.replace(
+        env_steps=state.counters.env_steps + env_state.obs.shape[0],
+        nonfinite_env_resets=state.counters.nonfinite_env_resets
+        + jnp.sum(next_env.nonfinite).astype(jnp.int32))
+    new_state = state.replace(env=next_env, option=option, option_steps=option_steps,
+                              episode_return=jnp.where(episode_end, 0.0, episode_return),
+                              stats=stats, counters=counters)
+    # Sums, so the chunk can form exact ratios (mean duration = steps in ended options / ends).
+    metrics = {
+        "sum/option_ends": jnp.sum(option_end.astype(jnp.float32)),
+        "sum/option_end_steps": jnp.sum(jnp.where(option_end, state.option_steps + 1, 0)),
+        "sum/episode_ends": jnp.sum(ends),
+        "sum/episode_return": jnp.sum(ends * episode_return),
+        "sum/reward": jnp.sum(next_env.reward),
+        "sum/steps": jnp.asarray(env_state.obs.shape[0], jnp.float32),
+        **{f"sum/usage_{w}": jnp.sum(option == w).astype(jnp.float32)
+           for w in range(agent.num_options)},
+    }
+    return new_state, transition, metrics
+
+
+def evaluate(params: Params, stats: RunningStats, key: jax.Array, agent: Agent, env: Any,
+             cfg: Config) -> Metrics:
+    """`env.num_envs` deterministic episodes in parallel: mean actions, greedy option choice.
+
+    Each env runs its first episode only (steps after it ends are masked). Returns per-episode
+    return, option usage counts, option ends and termination probabilities, ready to average.
+    """
+    k_reset, k_steps = jax.random.split(key)
+    env_state = env.reset(k_reset)
+    n, k = env.num_envs, agent.num_options
+
+    def step(carry, k_env):
+        env_state, option, need_option, alive, ret, usage, ends, beta_sum = carry
+        x = _inputs(stats, env_state.obs, cfg)
+        q_omega, _, _ = targets.option_values(agent.policy.apply, agent.critic.apply, params.policy,
+                                              params.critic, params.log_alpha, x, k_env,
+                                              cfg.option_temperature)
+        option = jnp.where(need_option, options.greedy_options(q_omega), option)
+        mu, _ = agent.policy.apply(params.policy, x)
+        action = jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
+        next_env = env.step(env_state, action, k_env)
+        beta = agent.termination.apply(params.termination,
+                                       _inputs(stats, next_env.next_obs, cfg))
+        beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
+        # Deterministic evaluation: an option ends where beta_w(s') > 0.5.
+        option_end = beta_w > 0.5
+        done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
+        a = alive.astype(jnp.float32)
+        carry = (next_env, option, option_end | done, alive & ~done, ret + a * next_env.reward,
+                 usage + a[:, None] * jax.nn.one_hot(option, k),
+                 ends + a * (option_end & ~done), beta_sum + a * beta_w)
+        return carry, None
+
+    init = (env_state, jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.ones(n, bool),
+            jnp.zeros(n), jnp.zeros((n, k)), jnp.zeros(n), jnp.zeros(n))
+    carry, _ = jax.lax.scan(step, init, jax.random.split(k_steps, env.episode_length))
+    _, _, _, _, ret, usage, ends, beta_sum = carry
+    length = jnp.sum(usage, axis=-1)
+    return {"episode_return": ret, "episode_length": length, "option_usage": usage,
+            "option_switches": ends, "beta_mean": beta_sum / jnp.maximum(length, 1.0)}

@@ -1,0 +1,88 @@
+"""Containers only. Every leaf is an array, so all of it can be jitted, vmapped and checkpointed."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import optax
+
+Metrics = dict[str, jax.Array]
+
+
+class Transition(NamedTuple):
+    """One stored step, leading [B] (or [capacity] inside the buffer)."""
+
+    obs: jax.Array  # [B, O] s_t
+    option: jax.Array  # [B] int32, the option that acted at s_t
+    action: jax.Array  # [B, A] a_t
+    reward: jax.Array  # [B] r_t
+    terminal: jax.Array  # [B] 1.0 only at a true termination (never at a time-limit truncation)
+    truncated: jax.Array  # [B] 1.0 where the time limit ended the episode
+    next_obs: jax.Array  # [B, O] s_{t+1}, reached before any auto-reset
+
+
+@flax.struct.dataclass
+class BufferState:
+    """A preallocated ring buffer of transitions."""
+
+    data: Transition  # leaves [capacity, ...]
+    position: jax.Array  # [] int32, next slot to write
+    size: jax.Array  # [] int32, filled slots
+
+
+@flax.struct.dataclass
+class RunningStats:
+    """Running mean and variance (Chan et al. parallel update) of x = [s, a]."""
+
+    count: jax.Array  # []
+    mean: jax.Array  # [O + A]
+    m2: jax.Array  # [O + A], sum of squared deviations
+
+
+@flax.struct.dataclass
+class Params:
+    """What the main optimizer updates, in one gradient step."""
+
+    policy: Any  # pi(a | s, w), all K options in one module
+    critic: Any  # Q_i(s, a) -> R^K, two-member ensemble (leading axis 2)
+    termination: Any  # beta(s) in (0, 1)^K
+    log_alpha: jax.Array  # [K], one temperature per option
+
+
+@flax.struct.dataclass
+class AssignerState:
+    """The DEC option assigner: trained on its own schedule and data, so it owns its optimizer."""
+
+    params: Any  # encoder, decoder and centres u [K, d]
+    opt: optax.OptState
+    updates: jax.Array  # [] int32, assigner minibatch updates so far
+    ready: jax.Array  # [] bool, pre-trained and centres seeded by k-means
+
+
+@flax.struct.dataclass
+class Counters:
+    step: jax.Array  # [] int32, gradient updates attempted
+    env_steps: jax.Array  # [] int32, transitions collected (per seed)
+    nonfinite_updates: jax.Array  # [] int32, updates skipped because something was not finite
+    consecutive_nonfinite: jax.Array  # [] int32
+    nonfinite_env_resets: jax.Array  # [] int32
+
+
+@flax.struct.dataclass
+class SOCState:
+    """Everything that changes during training; it is the checkpoint. Leading axis = seeds."""
+
+    params: Params
+    target_critic: Any
+    opt: optax.OptState
+    assigner: AssignerState
+    buffer: BufferState
+    stats: RunningStats
+    env: Any  # envs.EnvState, leading [num_envs]
+    option: jax.Array  # [num_envs] int32, the active option
+    option_steps: jax.Array  # [num_envs] int32, steps the active option has run
+    episode_return: jax.Array  # [num_envs], return of the running episode
+    key: jax.Array  # typed key; the only stored key
+    counters: Counters

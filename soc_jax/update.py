@@ -1,0 +1,219 @@
+"""`update_step`: one gradient step on every SOC objective, and the assigner's own steps.
+
+Every gradient is taken at the pre-update parameters and the optimizer is applied once (Acme).
+Non-finite losses or gradients never reach the parameters: the update is skipped and counted.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from soc_jax import buffer as buffer_lib
+from soc_jax import clustering, losses, normalization, options, targets
+from soc_jax.config import Config
+from soc_jax.networks import Agent, Assigner, gaussian_sym_kl
+from soc_jax.types import AssignerState, Metrics, Params, SOCState, Transition
+
+LOSS_NAMES = ("critic", "policy", "alpha", "termination")
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = jax.tree.leaves(tree)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def _select(pred: jax.Array, on_true, on_false):
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
+
+
+def net_inputs(state: SOCState, obs: jax.Array, cfg: Config) -> jax.Array:
+    """What the policy, critics and termination head see: normalised obs when configured."""
+    return normalization.normalize(state.stats, obs) if cfg.normalize_observations else obs
+
+
+def assigner_inputs(state: SOCState, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """x = normalise([s, a]) with the running statistics (DESIGN.md section 1)."""
+    return normalization.normalize(state.stats, jnp.concatenate([obs, action], axis=-1))
+
+
+def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Config) -> jax.Array:
+    """w_t for each tuple: `dec` uses the assigner's cluster once it is ready, `executed` never."""
+    if cfg.option_assignment == "executed":
+        return batch.option
+    x = assigner_inputs(state, batch.obs, batch.action)
+    dec = options.dec_options(state.assigner.params, agent.assigner, x, cfg.dec_nu)
+    return options.training_options(batch.option, dec, state.assigner.ready)
+
+
+def update_step(state: SOCState, batch: Transition, agent: Agent, cfg: Config
+                ) -> tuple[SOCState, Metrics]:
+    """One step on critic, policy, temperatures and termination, then the Polyak update."""
+    key, k_next, k_pi = jax.random.split(state.key, 3)
+    p = state.params
+    obs, next_obs = net_inputs(state, batch.obs, cfg), net_inputs(state, batch.next_obs, cfg)
+    option = training_options(state, batch, agent, cfg)  # [B]
+    k = agent.num_options
+
+    # Targets: computed once, shared by the critic and termination losses.
+    q_next, pi_next, v_next = targets.option_values(
+        agent.policy.apply, agent.critic.apply, p.policy, state.target_critic, p.log_alpha,
+        next_obs, k_next, cfg.option_temperature)
+    beta_next = agent.termination.apply(p.termination, next_obs)  # [B, K]
+    u_next = targets.arrival_value(beta_next, q_next, v_next)
+    y = targets.soft_option_target(batch.reward, batch.terminal, cfg.gamma, u_next)  # [B, K]
+    head_mask = (jnp.ones_like(y) if cfg.critic_heads == "all" else jax.nn.one_hot(option, k))
+    alpha = jnp.exp(p.log_alpha)
+
+    grad = jax.value_and_grad
+    (l_q, m_q), g_q = grad(losses.critic_loss, has_aux=True)(
+        p.critic, agent.critic.apply, obs, batch.action, y, head_mask)
+    (l_pi, m_pi), g_pi = grad(losses.policy_loss, has_aux=True)(
+        p.policy, agent.policy.apply, agent.critic.apply, p.critic, obs, option, alpha, k_pi)
+    log_prob = m_pi.pop("policy/log_prob")
+    (l_a, m_a), g_a = grad(losses.alpha_loss, has_aux=True)(
+        p.log_alpha, log_prob, option, -cfg.target_entropy_scale * agent.action_size)
+    (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
+        p.termination, agent.termination.apply, next_obs, option, batch.terminal, q_next, v_next,
+        cfg.termination_reg)
+
+    grads = Params(policy=g_pi, critic=g_q, termination=g_b, log_alpha=g_a)
+    finite_by_loss = {name: jnp.isfinite(loss) & _all_finite(g) for name, loss, g in
+                      zip(LOSS_NAMES, (l_q, l_pi, l_a, l_b), (g_q, g_pi, g_a, g_b), strict=True)}
+    finite = jnp.all(jnp.stack(list(finite_by_loss.values())))
+    updates, opt = agent.tx.update(grads, state.opt, p)
+    params = optax.apply_updates(p, updates)
+    target = optax.incremental_update(params.critic, state.target_critic, cfg.tau)  # (new, old)
+    params, opt, target = _select(finite, (params, opt, target), (p, state.opt, state.target_critic))
+
+    c = state.counters
+    skipped = (~finite).astype(jnp.int32)
+    counters = c.replace(step=c.step + 1, nonfinite_updates=c.nonfinite_updates + skipped,
+                         consecutive_nonfinite=(c.consecutive_nonfinite + 1) * skipped)
+    new_state = state.replace(params=params, target_critic=target, opt=opt, key=key,
+                              counters=counters)
+    usage = jnp.mean(jax.nn.one_hot(option, k), axis=0)
+    metrics = {**m_q, **m_pi, **m_a, **m_b,
+               "options/value_next": jnp.mean(v_next),
+               "options/pi_entropy": -jnp.mean(jnp.sum(pi_next * jnp.log(pi_next + 1e-8), -1)),
+               "options/train_usage_min": jnp.min(usage) * k,
+               "termination/beta_next_mean": jnp.mean(beta_next),
+               **{f"alpha/option_{w}": alpha[w] for w in range(k)},
+               **{f"nonfinite/{name}": (~ok).astype(jnp.float32)
+                  for name, ok in finite_by_loss.items()}}
+    return new_state, metrics
+
+
+# --- The DEC assigner: pre-training, k-means seeding, and its minibatch steps on the window. ---
+
+
+def _window_inputs(state: SOCState, window: int) -> tuple[jax.Array, Transition]:
+    data = buffer_lib.newest(state.buffer, window)
+    return assigner_inputs(state, data.obs, data.action), data
+
+
+def _policy_distribution(state: SOCState, obs: jax.Array, option: jax.Array, agent: Agent,
+                         cfg: Config) -> tuple[jax.Array, jax.Array]:
+    """Pre-tanh Gaussian (mu, log_std) [B, A] of option[b] at obs[b]."""
+    mu, log_std = agent.policy.apply(state.params.policy, net_inputs(state, obs, cfg))
+    idx = option[:, None, None]
+    return (jnp.take_along_axis(mu, idx, axis=1)[:, 0],
+            jnp.take_along_axis(log_std, idx, axis=1)[:, 0])
+
+
+def _set_centres(assigner_params, centres: jax.Array):
+    inner = dict(assigner_params["params"])
+    inner["centres"] = centres
+    return {**assigner_params, "params": inner}
+
+
+def _refit_centres(assigner_params, agent: Agent, x: jax.Array, key: jax.Array | None,
+                   cfg: Config):
+    """k-means in latent space: k-means++ seeding when `key` is given, else from the current centres."""
+    z, centres = agent.assigner.apply(assigner_params, x, method=Assigner.encode)
+    if key is not None:
+        centres = clustering.kmeans(key, z, agent.num_options, cfg.kmeans_iters)
+    else:
+        centres = clustering.lloyd(z, centres, cfg.kmeans_iters)
+    return _set_centres(assigner_params, centres)
+
+
+def assigner_init(state: SOCState, key: jax.Array, agent: Agent, cfg: Config
+                  ) -> tuple[SOCState, Metrics]:
+    """Pre-train the autoencoder on the window (reconstruction only), then seed u with k-means."""
+    x, _ = _window_inputs(state, cfg.assigner_window)
+    k_batches, k_means = jax.random.split(key)
+
+    def pretrain(carry, k_batch):
+        params, opt = carry
+        idx = jax.random.randint(k_batch, (cfg.assigner_batch,), 0, x.shape[0])
+        (loss, _), g = jax.value_and_grad(losses.reconstruction_loss, has_aux=True)(
+            params, agent.assigner, x[idx])
+        updates, opt = agent.assigner_tx.update(g, opt, params)
+        return (optax.apply_updates(params, updates), opt), loss
+
+    a = state.assigner
+    (params, opt), rec = jax.lax.scan(pretrain, (a.params, a.opt),
+                                      jax.random.split(k_batches, cfg.assigner_pretrain_steps))
+    params = _refit_centres(params, agent, x, k_means, cfg)
+    assigner = AssignerState(params=params, opt=opt, updates=a.updates,
+                             ready=jnp.ones((), jnp.bool_))
+    rec_last = rec[-1] if cfg.assigner_pretrain_steps else jnp.zeros(())
+    return state.replace(assigner=assigner), {"assigner/pretrain_reconstruction": rec_last}
+
+
+def vat_noise(key: jax.Array, assigner_params, agent: Agent, x: jax.Array, cfg: Config
+              ) -> jax.Array:
+    """The VAT perturbation r: Gaussian with std vat_eps, or Miyato's one power-iteration step."""
+    noise = cfg.vat_eps * jax.random.normal(key, x.shape)
+    if cfg.vat_mode == "gaussian":
+        return noise
+    z, centres = agent.assigner.apply(assigner_params, x, method=Assigner.encode)
+    q = clustering.soft_assignment(z, centres, cfg.dec_nu)
+    unit = lambda v: v / (jnp.linalg.norm(v, axis=-1, keepdims=True) + 1e-8)  # noqa: E731
+    probe = 1e-6 * unit(noise)
+    g = jax.grad(lambda r: losses.vat_loss(assigner_params, agent.assigner, x, q, r,
+                                           cfg.dec_nu))(probe)
+    return cfg.vat_eps * unit(jax.lax.stop_gradient(g))
+
+
+def assigner_step(state: SOCState, key: jax.Array, phase: jax.Array, agent: Agent, cfg: Config
+                  ) -> tuple[SOCState, Metrics]:
+    """`assigner_updates` DEC minibatch updates on the newest `assigner_window` transitions.
+
+    The DEC target P is computed once per window (DEC's periodic target update) and held constant.
+    `phase` is the window index, shared by all seeds, so the k-means re-fit every `kmeans_every`
+    updates is a real branch under vmap.
+    """
+    x, data = _window_inputs(state, cfg.assigner_window)
+    z, centres = agent.assigner.apply(state.assigner.params, x, method=Assigner.encode)
+    p_window = clustering.target_distribution(clustering.soft_assignment(z, centres, cfg.dec_nu))
+    weights = losses.AssignerWeights(cfg.lambda_kl, cfg.lambda_rec, cfg.lambda_vat,
+                                     cfg.lambda_act, cfg.lambda_sparsity, cfg.lambda_variance)
+
+    def one_update(carry, inputs):
+        params, opt = carry
+        i, k_step = inputs
+        k_idx, k_pair, k_noise = jax.random.split(k_step, 3)
+        idx = jax.random.randint(k_idx, (cfg.assigner_batch,), 0, x.shape[0])
+        pair = jax.random.permutation(k_pair, cfg.assigner_batch)
+        xb, ob = x[idx], data.obs[idx]
+        mu, log_std = _policy_distribution(state, ob, data.option[idx], agent, cfg)
+        d_act = gaussian_sym_kl(mu, log_std, mu[pair], log_std[pair])
+        noise = vat_noise(k_noise, params, agent, xb, cfg)
+        (_, metrics), g = jax.value_and_grad(losses.assigner_loss, has_aux=True)(
+            params, agent.assigner, xb, p_window[idx], noise, pair, d_act, weights, cfg.dec_nu)
+        ok = _all_finite(g)
+        updates, new_opt = agent.assigner_tx.update(g, opt, params)
+        params, opt = _select(ok, (optax.apply_updates(params, updates), new_opt), (params, opt))
+        refit = (phase * cfg.assigner_updates + i + 1) % cfg.kmeans_every == 0
+        params = jax.lax.cond(refit, lambda q: _refit_centres(q, agent, x, None, cfg),
+                              lambda q: q, params)
+        return (params, opt), {**metrics, "assigner/nonfinite": (~ok).astype(jnp.float32)}
+
+    a = state.assigner
+    steps = (jnp.arange(cfg.assigner_updates), jax.random.split(key, cfg.assigner_updates))
+    (params, opt), metrics = jax.lax.scan(one_update, (a.params, a.opt), steps)
+    assigner = a.replace(params=params, opt=opt, updates=a.updates + cfg.assigner_updates)
+    return state.replace(assigner=assigner), jax.tree.map(jnp.mean, metrics)
