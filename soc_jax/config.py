@@ -39,7 +39,7 @@ class Config:
     env: str = _field("hopper", "environment; picks its preset first")
     backend: str = _field("mjx", "Brax physics backend")
     episode_length: int = _field(1000, "time limit of an episode (truncation, not termination)")
-    seed: int = _field(0, "base seed; seed i of a sweep is fold_in(key(seed), i)")
+    seed: int = _field(0, "base seed; seed i of a sweep is the solo run with seed + i")
     num_seeds: int = _field(1, "independent seeds trained in one program (vmapped)")
     num_envs: int = _field(16, "parallel envs per seed")
     # Budget and schedule (env transitions per seed).
@@ -230,6 +230,9 @@ def validate(cfg: Config) -> None:
     if cfg.chunk_steps % cfg.num_envs:
         raise ConfigError(f"chunk_steps={cfg.chunk_steps}: expected a multiple of "
                           f"num_envs={cfg.num_envs}")
+    if cfg.total_steps % cfg.chunk_steps:
+        raise ConfigError(f"total_steps={cfg.total_steps}: expected a multiple of "
+                          f"chunk_steps={cfg.chunk_steps}")
     for key in ("batch_size", "assigner_window", "learning_starts"):
         if getattr(cfg, key) > cfg.buffer_size:
             raise ConfigError(f"{key}={getattr(cfg, key)}: expected at most "

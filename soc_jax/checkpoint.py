@@ -1,0 +1,99 @@
+"""Whole-state checkpoints with orbax's CheckpointManager: atomic, finite, exactly restorable.
+
+Orbax writes each step into a temporary directory and renames it only once complete, so a crash
+mid-save leaves the previous checkpoints usable and the half-written one invisible to `all_steps`.
+Typed PRNG keys are stored as their raw key data and re-wrapped on restore.
+"""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+CHECKPOINT_DIR = "checkpoints"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be written or restored."""
+
+
+def _is_key(x: Any) -> bool:
+    return hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def to_storable(state: Any) -> Any:
+    return jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, state)
+
+
+def from_storable(stored: Any, like: Any) -> Any:
+    """Re-wrap key data as typed keys wherever `like` holds a typed key."""
+    return jax.tree.map(
+        lambda s, t: jax.random.wrap_key_data(s, impl=jax.random.key_impl(t)) if _is_key(t) else s,
+        stored, like)
+
+
+def nonfinite_leaves(state: Any) -> list[str]:
+    """Paths of floating leaves holding a NaN or inf (empty when the state is safe to save)."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(to_storable(state))
+    bad = []
+    for path, leaf in flat:
+        if jnp.issubdtype(leaf.dtype, jnp.floating) and not bool(jnp.all(jnp.isfinite(leaf))):
+            bad.append(jax.tree_util.keystr(path))
+    return bad
+
+
+class Checkpointer:
+    """Saves (state, metadata) under `<run_dir>/checkpoints/<env_steps>`; keeps the newest `keep`."""
+
+    def __init__(self, run_dir: str | pathlib.Path, keep: int, create: bool = True):
+        self.directory = pathlib.Path(run_dir).resolve() / CHECKPOINT_DIR
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=create,
+                                               enable_async_checkpointing=False)
+        self._manager = ocp.CheckpointManager(self.directory, options=options)
+
+    def steps(self) -> list[int]:
+        """Complete checkpoints only: orbax ignores unfinished temporary directories."""
+        return sorted(self._manager.all_steps())
+
+    def save(self, step: int, state: Any, meta: dict[str, Any]) -> None:
+        bad = nonfinite_leaves(state)
+        if bad:
+            raise CheckpointError(f"refusing to checkpoint a non-finite state: {bad[:5]}")
+        self._manager.save(step, args=ocp.args.Composite(
+            state=ocp.args.StandardSave(to_storable(state)), meta=ocp.args.JsonSave(meta)),
+            force=True)
+        self._manager.wait_until_finished()
+
+    def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict[str, Any], int]:
+        """Restore into the structure of `like` (e.g. a freshly initialised state)."""
+        steps = self.steps()
+        if not steps:
+            raise CheckpointError(f"no complete checkpoint in {self.directory}")
+        step = steps[-1] if step is None else step
+        storable = to_storable(like)
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), storable)
+        try:
+            restored = self._manager.restore(step, args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
+        except Exception as err:  # orbax raises many types for corrupt or mismatched files
+            raise CheckpointError(
+                f"checkpoint {self.directory / str(step)} cannot be restored into this config's "
+                f"state ({type(err).__name__}: {err})") from err
+        _check_structure(restored.state, abstract, self.directory / str(step))
+        return from_storable(restored.state, like), dict(restored.meta), step
+
+    def close(self) -> None:
+        self._manager.close()
+
+
+def _check_structure(restored: Any, abstract: Any, where: pathlib.Path) -> None:
+    got = jax.tree.map(lambda x: (tuple(np.shape(x)), str(x.dtype)), restored)
+    want = jax.tree.map(lambda x: (tuple(x.shape), str(x.dtype)), abstract)
+    if jax.tree.structure(got) != jax.tree.structure(want) or got != want:
+        raise CheckpointError(f"checkpoint {where} does not match this config's state "
+                              "(shapes or dtypes differ)")

@@ -1,0 +1,129 @@
+"""Run-directory logging: metrics.jsonl (one JSON object a line), TensorBoard events, console."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import pathlib
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+METRICS_FILE = "metrics.jsonl"
+TB_DIR = "tb"
+
+
+def to_json_value(value: Any) -> Any:
+    """Arrays -> (nested) lists of floats; NaN/inf -> None so every line is strict JSON."""
+    array = np.asarray(value)
+    if array.ndim == 0:
+        scalar = array.item()
+        if isinstance(scalar, float) and not math.isfinite(scalar):
+            return None
+        return scalar
+    return [to_json_value(v) for v in array]
+
+
+def count_lines(path: pathlib.Path) -> int:
+    if not path.exists():
+        return 0
+    with path.open("rb") as f:
+        return sum(1 for _ in f)
+
+
+def truncate_lines(path: pathlib.Path, keep: int) -> None:
+    """Keep the first `keep` lines (drops lines written after the checkpoint a run resumes from)."""
+    if not path.exists():
+        return
+    with path.open("rb") as f:
+        lines = f.readlines()[:keep]
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("wb") as f:
+        f.writelines(lines)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class RunLogger:
+    """Appends to `<run_dir>/metrics.jsonl` and TensorBoard; each line is flushed when written."""
+
+    def __init__(self, run_dir: pathlib.Path, purge_step: int | None = None):
+        from tensorboardX import SummaryWriter
+
+        self.path = run_dir / METRICS_FILE
+        self._file = self.path.open("a", encoding="utf-8")
+        self._tb = SummaryWriter(str(run_dir / TB_DIR), purge_step=purge_step)
+        self.lines = count_lines(self.path)
+
+    def write(self, step: int, record: dict[str, Any]) -> None:
+        line = {"step": int(step), **{k: to_json_value(v) for k, v in record.items()}}
+        self._file.write(json.dumps(line) + "\n")
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self.lines += 1
+        for name, value in record.items():
+            array = np.asarray(value, dtype=np.float64) if _numeric(value) else None
+            if array is None or array.ndim > 1:
+                continue
+            if array.ndim == 0:
+                self._tb.add_scalar(name, float(array), step)
+            else:
+                for seed, v in enumerate(array):
+                    self._tb.add_scalar(f"{name}/seed{seed}", float(v), step)
+
+    def close(self) -> None:
+        self._tb.flush()
+        self._tb.close()
+        self._file.close()
+
+
+def _numeric(value: Any) -> bool:
+    try:
+        np.asarray(value, dtype=np.float64)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+class Progress:
+    """One updating line on a terminal; plain lines (one per `every` calls) when piped."""
+
+    def __init__(self, total_steps: int, start_steps: int = 0, stream=sys.stdout):
+        self.total, self.stream = total_steps, stream
+        self.tty = stream.isatty()
+        self._t0, self._s0 = time.time(), start_steps
+
+    def update(self, steps: int, steps_per_s: float, last_eval: list[float] | None,
+               force_line: bool = False) -> None:
+        elapsed = time.time() - self._t0
+        rate = (steps - self._s0) / elapsed if elapsed > 0 else 0.0
+        eta = (self.total - steps) / rate if rate > 0 else float("nan")
+        frac = steps / self.total
+        evals = ("" if last_eval is None else
+                 " eval " + "/".join(f"{r:.1f}" for r in last_eval))
+        text = (f"{steps:>9,}/{self.total:,} steps ({100 * frac:5.1f}%) "
+                f"{steps_per_s:8.0f} steps/s{evals} ETA {_clock(eta)}")
+        if self.tty:
+            bar = "#" * int(20 * frac)
+            self.stream.write(f"\r[{bar:<20}] {text}\033[K")
+            if force_line:
+                self.stream.write("\n")
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def message(self, text: str) -> None:
+        self.stream.write(("\n" if self.tty else "") + text + "\n")
+        self.stream.flush()
+
+
+def _clock(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "--:--"
+    m, s = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"

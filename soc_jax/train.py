@@ -1,0 +1,302 @@
+"""`python -m soc_jax.train [key=value ...]`: the host loop around the jitted, seed-vmapped chunks.
+
+The host only evaluates, logs and checkpoints between chunks. Bad input is rejected before any
+JAX work; a run never leaves a half-written checkpoint or results file behind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import importlib.metadata
+import json
+import os
+import pathlib
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from typing import Any
+
+from soc_jax import config as config_lib
+from soc_jax.config import Config, ConfigError
+
+CONFIG_FILE = "config.json"
+COMMAND_FILE = "command.txt"
+VERSIONS_FILE = "versions.json"
+EVAL_KEY_TAG = 0x5EED_E7A1  # folds eval keys away from the training keys of the same seed
+PACKAGES = ("soc_jax", "jax", "jaxlib", "flax", "optax", "brax", "mujoco", "mujoco-mjx",
+            "orbax-checkpoint", "numpy")
+EXIT_BAD_INPUT = 2
+EXIT_NONFINITE = 3
+
+
+class RunError(RuntimeError):
+    """A run that cannot start or continue; the message says why and what to do."""
+
+
+class NonFiniteError(RunError):
+    """Too many consecutive non-finite updates."""
+
+
+# --- Command line and run directory. ---
+
+
+def resolve_config(argv: list[str]) -> tuple[Config, bool]:
+    """Parse the command line; with `resume=`, the saved config plus an optional new total_steps."""
+    cfg, overrides = config_lib.parse_overrides(argv)
+    if not cfg.resume:
+        return cfg, False
+    run_dir = pathlib.Path(cfg.resume)
+    saved_path = run_dir / CONFIG_FILE
+    if not run_dir.is_dir():
+        raise RunError(f"resume={cfg.resume}: no such directory")
+    if not saved_path.is_file():
+        raise RunError(f"resume={cfg.resume}: not a run directory (no {CONFIG_FILE})")
+    if not (run_dir / "checkpoints").is_dir():
+        raise RunError(f"resume={cfg.resume}: the run has no checkpoints to resume from")
+    try:
+        saved = config_lib.from_dict(json.loads(saved_path.read_text()))
+    except (json.JSONDecodeError, TypeError, ConfigError) as err:
+        raise RunError(f"resume={cfg.resume}: unreadable {CONFIG_FILE} ({err})") from None
+    refused = sorted(k for k, v in overrides.items()
+                     if k not in ("resume", "total_steps") and getattr(saved, k) != v)
+    if refused:
+        raise RunError(f"resume continues the saved config; only total_steps may change, got "
+                       f"{', '.join(f'{k}={overrides[k]!r}' for k in refused)} "
+                       f"(saved: {', '.join(f'{k}={getattr(saved, k)!r}' for k in refused)})")
+    total = overrides.get("total_steps", saved.total_steps)
+    cfg = dataclasses.replace(saved, total_steps=total, resume=str(run_dir),
+                              run_dir=str(run_dir))
+    config_lib.validate(cfg)
+    return cfg, True
+
+
+def default_run_dir(cfg: Config) -> pathlib.Path:
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return pathlib.Path("runs") / cfg.env / stamp
+
+
+def prepare_run_dir(cfg: Config) -> pathlib.Path:
+    """Create a fresh run directory, refusing one that holds a run and one we cannot write."""
+    run_dir = pathlib.Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
+    if (run_dir / CONFIG_FILE).exists():
+        raise RunError(f"run_dir={run_dir} already holds a run; resume it with "
+                       f"`python -m soc_jax.train resume={run_dir}` or choose another run_dir")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / ".write_test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        raise RunError(f"run_dir={run_dir} is not writable ({err.strerror})") from None
+    return run_dir
+
+
+def write_atomic(path: pathlib.Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def write_run_files(run_dir: pathlib.Path, cfg: Config, argv: list[str]) -> None:
+    write_atomic(run_dir / CONFIG_FILE, json.dumps(config_lib.to_dict(cfg), indent=2) + "\n")
+    command = "python -m soc_jax.train " + " ".join(shlex.quote(a) for a in argv)
+    with (run_dir / COMMAND_FILE).open("a", encoding="utf-8") as f:
+        f.write(command + "\n")
+    write_atomic(run_dir / VERSIONS_FILE, json.dumps(package_versions(), indent=2) + "\n")
+
+
+def package_versions() -> dict[str, Any]:
+    versions: dict[str, Any] = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    try:
+        here = pathlib.Path(__file__).resolve().parent
+        versions["git_commit"] = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10,
+            check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        versions["git_commit"] = None
+    versions["python"] = sys.version.split()[0]
+    return versions
+
+
+# --- Safe stops. ---
+
+
+class StopFlag:
+    """First SIGINT/SIGTERM: finish the chunk, checkpoint, exit. Second SIGINT: exit at once."""
+
+    def __init__(self) -> None:
+        self.requested: str | None = None
+        self._previous = {}
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        if self.requested is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = signal.Signals(signum).name
+        print(f"\n{self.requested}: finishing the current chunk, then checkpointing "
+              "(SIGINT again to exit at once)", file=sys.stderr, flush=True)
+
+
+# --- The loop. ---
+
+
+def _crossed(before: int, after: int, every: int) -> bool:
+    return after // every > before // every
+
+
+def _per_seed(metrics: dict[str, Any]) -> dict[str, Any]:
+    import numpy as np
+
+    return {k: np.asarray(v) for k, v in metrics.items()}
+
+
+def _evaluate(algo, state, cfg: Config, steps: int) -> dict[str, Any]:
+    import jax
+    import numpy as np
+
+    from soc_jax.algorithm import seed_keys
+
+    keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_KEY_TAG), steps))(
+        seed_keys(cfg))
+    ev = jax.device_get(algo.evaluate(state, keys))
+    returns = np.asarray(ev["episode_return"])  # [S, E]
+    lengths = np.asarray(ev["episode_length"])
+    usage = np.asarray(ev["option_usage"]).sum(axis=1)  # [S, K]
+    switches = np.asarray(ev["option_switches"]).sum(axis=1)
+    total = lengths.sum(axis=1)
+    return {
+        "eval/episode_return": returns.mean(axis=1),
+        "eval/episode_return_std": returns.std(axis=1),
+        "eval/episode_length": lengths.mean(axis=1),
+        "eval/option_usage": usage / np.maximum(total, 1)[:, None],
+        "eval/option_duration": total / (switches + 1.0 * returns.shape[1]),
+        "eval/termination_rate": switches / np.maximum(total, 1),
+        "eval/beta_mean": np.asarray(ev["beta_mean"]).mean(axis=1),
+    }
+
+
+def _failed_losses(metrics: dict[str, Any]) -> list[str]:
+    import numpy as np
+
+    return [k.split("/", 1)[1] for k, v in metrics.items()
+            if k.startswith("nonfinite/") and np.nanmax(np.asarray(v)) > 0]
+
+
+def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
+    """Run (or continue) training; returns the run directory."""
+    if resuming:
+        run_dir = pathlib.Path(cfg.run_dir)
+    else:
+        run_dir = prepare_run_dir(cfg)
+        cfg = dataclasses.replace(cfg, run_dir=str(run_dir))
+
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+    from soc_jax import checkpoint as ckpt_lib
+    from soc_jax import metrics as metrics_lib
+    from soc_jax.algorithm import make_soc, seed_keys
+
+    env = envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length,
+                        num_envs=cfg.num_envs)
+    eval_env = envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length,
+                             num_envs=cfg.eval_episodes)
+    algo = make_soc(cfg, env, eval_env)
+    state = algo.init(seed_keys(cfg))
+    checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints, create=not resuming)
+    start_steps, last_eval = 0, None
+    if resuming:
+        try:
+            state, meta, start_steps = checkpointer.restore(state)
+        except ckpt_lib.CheckpointError as err:
+            raise RunError(f"resume={run_dir}: {err}") from None
+        metrics_lib.truncate_lines(run_dir / metrics_lib.METRICS_FILE, meta["metrics_lines"])
+        last_eval = meta.get("last_eval")
+    write_run_files(run_dir, cfg, argv)
+    logger = metrics_lib.RunLogger(run_dir, purge_step=start_steps if resuming else None)
+    progress = metrics_lib.Progress(cfg.total_steps, start_steps)
+    stop = StopFlag()
+    stop.install()
+    steps = start_steps
+    try:
+        progress.message(f"run directory: {run_dir}  ({cfg.env}/{cfg.backend}, "
+                         f"{cfg.num_seeds} seed(s) x {cfg.num_envs} envs, K={cfg.num_options})")
+        while steps < cfg.total_steps:
+            t0 = time.time()
+            chunk_index = steps // cfg.chunk_steps
+            state, metrics = algo.train_chunk(state, jnp.int32(chunk_index *
+                                                               cfg.iterations_per_chunk))
+            metrics = _per_seed(jax.device_get(metrics))
+            elapsed = time.time() - t0
+            before, steps = steps, steps + cfg.chunk_steps
+            record = {**metrics, "perf/chunk_seconds": elapsed,
+                      "perf/env_steps_per_s": cfg.chunk_steps * cfg.num_seeds / elapsed}
+            if before == start_steps:
+                record["perf/first_chunk_seconds"] = elapsed  # includes compilation
+            logger.write(steps, {"kind": "train", **record})
+            if int(metrics["counters/consecutive_nonfinite"].max()) >= cfg.max_nonfinite:
+                raise NonFiniteError(f"{cfg.max_nonfinite} consecutive updates were not finite "
+                               f"(failing losses: {', '.join(_failed_losses(metrics)) or '?'}); "
+                               "stopped without checkpointing the bad state")
+            if _crossed(before, steps, cfg.eval_every) or steps >= cfg.total_steps:
+                evaluation = _evaluate(algo, state, cfg, steps)
+                logger.write(steps, {"kind": "eval", **evaluation})
+                last_eval = [float(r) for r in evaluation["eval/episode_return"]]
+            progress.update(steps, record["perf/env_steps_per_s"], last_eval)
+            done = steps >= cfg.total_steps
+            if done or stop.requested or _crossed(before, steps, cfg.checkpoint_every):
+                meta = {"env_steps": steps, "metrics_lines": logger.lines,
+                        "last_eval": last_eval}
+                checkpointer.save(steps, state, meta)
+            if stop.requested and not done:
+                progress.message(f"stopped by {stop.requested} at {steps:,} steps; checkpoint "
+                                 f"saved. Resume with: python -m soc_jax.train resume={run_dir}")
+                break
+        else:
+            progress.message(f"done: {steps:,} steps; run directory: {run_dir}")
+    finally:
+        stop.restore()
+        logger.close()
+        checkpointer.close()
+    return run_dir
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a in ("-h", "--help", "help") for a in argv):
+        print(config_lib.help_text())
+        return 0
+    try:
+        cfg, resuming = resolve_config(argv)
+    except (ConfigError, RunError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        train(cfg, resuming, argv)
+    except RunError as err:
+        print(f"\nerror: {err}", file=sys.stderr)
+        return EXIT_NONFINITE if isinstance(err, NonFiniteError) else EXIT_BAD_INPUT
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
