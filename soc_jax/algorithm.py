@@ -28,6 +28,7 @@ class Algorithm(NamedTuple):
     init: Callable[[jax.Array], Any]  # seed keys [S] -> state
     train_chunk: Callable[[Any, jax.Array], tuple[Any, Metrics]]  # (state, t0) -> (state, m)
     evaluate: Callable[[Any, jax.Array], Metrics]  # (state, keys [S]) -> per-seed episode metrics
+    trace: Callable[[Any, jax.Array], Metrics]  # (state, keys [S]) -> per-step [S, T, N] traces
 
 
 def seed_keys(cfg: Config) -> jax.Array:
@@ -154,7 +155,12 @@ def _chunk(state: SOCState, t0: jax.Array, agent: Agent, env: Any, cfg: Config):
 
 
 def _evaluate(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
-    return rollout.evaluate(state.params, state.stats, key, agent, eval_env, cfg)
+    trace = rollout.eval_trace(state.params, state.stats, key, agent, eval_env, cfg)
+    return rollout.summarize_trace(trace, agent.num_options)
+
+
+def _trace(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
+    return rollout.eval_trace(state.params, state.stats, key, agent, eval_env, cfg)
 
 
 def make_soc(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
@@ -164,4 +170,16 @@ def make_soc(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
                              in_axes=(0, None)), donate_argnums=0)
     evaluate = jax.jit(jax.vmap(functools.partial(_evaluate, agent=agent, eval_env=eval_env,
                                                   cfg=cfg)))
-    return Algorithm(agent=agent, init=init, train_chunk=chunk, evaluate=evaluate)
+    trace = jax.jit(jax.vmap(functools.partial(_trace, agent=agent, eval_env=eval_env, cfg=cfg)))
+    return Algorithm(agent=agent, init=init, train_chunk=chunk, evaluate=evaluate, trace=trace)
+
+
+def make_from_config(cfg: Config, eval_episodes: int | None = None) -> Algorithm:
+    """The training env, the evaluation env (`eval_episodes` parallel episodes) and the algorithm."""
+    import envs  # the env suite imports Brax; keep `soc_jax.config` users free of it
+
+    def build(num_envs: int):
+        return envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length,
+                             num_envs=num_envs)
+
+    return make_soc(cfg, build(cfg.num_envs), build(eval_episodes or cfg.eval_episodes))

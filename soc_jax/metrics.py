@@ -70,10 +70,13 @@ class RunLogger:
             if array is None or array.ndim > 1:
                 continue
             if array.ndim == 0:
-                self._tb.add_scalar(name, float(array), step)
+                array = array[None]
+                tags = [name]
             else:
-                for seed, v in enumerate(array):
-                    self._tb.add_scalar(f"{name}/seed{seed}", float(v), step)
+                tags = [f"{name}/seed{seed}" for seed in range(array.shape[0])]
+            for tag, v in zip(tags, array, strict=True):
+                if math.isfinite(v):  # NaN marks "nothing happened yet" (e.g. warm-up losses)
+                    self._tb.add_scalar(tag, float(v), step)
 
     def close(self) -> None:
         self._tb.flush()

@@ -99,19 +99,22 @@ def env_step(state: SOCState, key: jax.Array, learning: jax.Array, agent: Agent,
     return new_state, transition, metrics
 
 
-def evaluate(params: Params, stats: RunningStats, key: jax.Array, agent: Agent, env: Any,
-             cfg: Config) -> Metrics:
+def eval_trace(params: Params, stats: RunningStats, key: jax.Array, agent: Agent, env: Any,
+               cfg: Config) -> Metrics:
     """`env.num_envs` deterministic episodes in parallel: mean actions, greedy option choice.
 
-    Each env runs its first episode only (steps after it ends are masked). Returns per-episode
-    return, option usage counts, option ends and termination probabilities, ready to average.
+    An option ends where beta_w(s') > 0.5 (the deterministic counterpart of sampling). Each env
+    runs its first episode only; `alive` marks the steps that belong to it.
+
+    Returns:
+        Per-step arrays [T, N]: option, beta (of the active option at s'), reward, alive,
+        option_end (the active option terminated at s', the episode going on).
     """
     k_reset, k_steps = jax.random.split(key)
-    env_state = env.reset(k_reset)
-    n, k = env.num_envs, agent.num_options
+    n = env.num_envs
 
     def step(carry, k_env):
-        env_state, option, need_option, alive, ret, usage, ends, beta_sum = carry
+        env_state, option, need_option, alive = carry
         x = _inputs(stats, env_state.obs, cfg)
         q_omega, _, _ = targets.option_values(agent.policy.apply, agent.critic.apply, params.policy,
                                               params.critic, params.log_alpha, x, k_env,
@@ -123,19 +126,24 @@ def evaluate(params: Params, stats: RunningStats, key: jax.Array, agent: Agent, 
         beta = agent.termination.apply(params.termination,
                                        _inputs(stats, next_env.next_obs, cfg))
         beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
-        # Deterministic evaluation: an option ends where beta_w(s') > 0.5.
-        option_end = beta_w > 0.5
         done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
-        a = alive.astype(jnp.float32)
-        carry = (next_env, option, option_end | done, alive & ~done, ret + a * next_env.reward,
-                 usage + a[:, None] * jax.nn.one_hot(option, k),
-                 ends + a * (option_end & ~done), beta_sum + a * beta_w)
-        return carry, None
+        option_end = (beta_w > 0.5) & ~done
+        out = {"option": option, "beta": beta_w, "reward": next_env.reward, "alive": alive,
+               "option_end": option_end & alive}
+        return (next_env, option, option_end | done, alive & ~done), out
 
-    init = (env_state, jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.ones(n, bool),
-            jnp.zeros(n), jnp.zeros((n, k)), jnp.zeros(n), jnp.zeros(n))
-    carry, _ = jax.lax.scan(step, init, jax.random.split(k_steps, env.episode_length))
-    _, _, _, _, ret, usage, ends, beta_sum = carry
-    length = jnp.sum(usage, axis=-1)
-    return {"episode_return": ret, "episode_length": length, "option_usage": usage,
-            "option_switches": ends, "beta_mean": beta_sum / jnp.maximum(length, 1.0)}
+    init = (env.reset(k_reset), jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.ones(n, bool))
+    _, trace = jax.lax.scan(step, init, jax.random.split(k_steps, env.episode_length))
+    return trace
+
+
+def summarize_trace(trace: Metrics, num_options: int) -> Metrics:
+    """Per-episode figures of an `eval_trace`: return, length, option usage counts, switches."""
+    alive = trace["alive"].astype(jnp.float32)  # [T, N]
+    length = jnp.sum(alive, axis=0)
+    return {"episode_return": jnp.sum(alive * trace["reward"], axis=0),
+            "episode_length": length,
+            "option_usage": jnp.sum(alive[..., None] * jax.nn.one_hot(trace["option"], num_options),
+                                    axis=0),
+            "option_switches": jnp.sum(trace["option_end"].astype(jnp.float32), axis=0),
+            "beta_mean": jnp.sum(alive * trace["beta"], axis=0) / jnp.maximum(length, 1.0)}

@@ -211,16 +211,11 @@ def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
     import jax
     import jax.numpy as jnp
 
-    import envs
     from soc_jax import checkpoint as ckpt_lib
     from soc_jax import metrics as metrics_lib
-    from soc_jax.algorithm import make_soc, seed_keys
+    from soc_jax.algorithm import make_from_config, seed_keys
 
-    env = envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length,
-                        num_envs=cfg.num_envs)
-    eval_env = envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length,
-                             num_envs=cfg.eval_episodes)
-    algo = make_soc(cfg, env, eval_env)
+    algo = make_from_config(cfg)
     state = algo.init(seed_keys(cfg))
     checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints, create=not resuming)
     start_steps, last_eval = 0, None

@@ -1,0 +1,161 @@
+"""`python -m soc_jax.evaluate run_dir=... [episodes=N] [step=S] [out=DIR]`: what each option does.
+
+Loads the newest (or the given) checkpoint of a run, runs deterministic episodes for every seed,
+prints their returns, and writes an option trace (option, termination probability and reward at
+every step) as JSON and an option timeline PNG (one band per episode, one colour per option, like
+the paper's Figure 3).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+from typing import Any
+
+from soc_jax import config as config_lib
+
+TRACE_FILE = "option_trace.json"
+TIMELINE_FILE = "option_timeline.png"
+EVAL_KEYS = {"run_dir": str, "episodes": int, "step": int, "out": str}
+TRACE_KEY_TAG = 0x7_4ACE
+
+
+class EvaluateError(ValueError):
+    pass
+
+
+def parse_args(argv: list[str]) -> dict[str, Any]:
+    args: dict[str, Any] = {"episodes": 10, "step": -1, "out": ""}
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep or key not in EVAL_KEYS:
+            raise EvaluateError(f"bad argument {arg!r}; expected key=value with key in "
+                                f"{', '.join(EVAL_KEYS)}")
+        try:
+            args[key] = EVAL_KEYS[key](value)
+        except ValueError:
+            raise EvaluateError(f"{key}={value!r}: expected {EVAL_KEYS[key].__name__}") from None
+    if "run_dir" not in args:
+        raise EvaluateError("run_dir=... is required")
+    if args["episodes"] < 1:
+        raise EvaluateError(f"episodes={args['episodes']}: expected a positive integer")
+    return args
+
+
+def load_run(run_dir: pathlib.Path, episodes: int, step: int = -1):
+    """(config, algorithm with `episodes` parallel eval envs, restored state, checkpoint step)."""
+    from soc_jax import checkpoint as ckpt_lib
+    from soc_jax.algorithm import make_from_config, seed_keys
+
+    config_path = run_dir / "config.json"
+    if not config_path.is_file():
+        raise EvaluateError(f"run_dir={run_dir}: not a run directory (no config.json)")
+    cfg = config_lib.from_dict(json.loads(config_path.read_text()))
+    algo = make_from_config(cfg, eval_episodes=episodes)
+    checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)
+    try:
+        state, _, restored_step = checkpointer.restore(algo.init(seed_keys(cfg)),
+                                                       None if step < 0 else step)
+    except ckpt_lib.CheckpointError as err:
+        raise EvaluateError(str(err)) from None
+    finally:
+        checkpointer.close()
+    return cfg, algo, state, restored_step
+
+
+def episode_records(trace: dict[str, Any]) -> list[list[dict[str, Any]]]:
+    """[S, T, N] arrays -> per seed, per episode: {"return", "length", "steps": [...]}."""
+    import numpy as np
+
+    alive = np.asarray(trace["alive"])
+    seeds = []
+    for s in range(alive.shape[0]):
+        episodes = []
+        for e in range(alive.shape[2]):
+            t_end = int(alive[s, :, e].sum())
+            steps = {name: np.asarray(trace[name])[s, :t_end, e].tolist()
+                     for name in ("option", "beta", "reward")}
+            episodes.append({"return": float(sum(steps["reward"])), "length": t_end,
+                             **steps})
+        seeds.append(episodes)
+    return seeds
+
+
+def plot_timeline(episodes: list[dict[str, Any]], num_options: int, path: pathlib.Path,
+                  title: str) -> None:
+    """One horizontal band per episode; the colour at step t is the active option."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    length = max(max(ep["length"] for ep in episodes), 1)
+    grid = np.full((len(episodes), length), np.nan)
+    for row, ep in enumerate(episodes):
+        grid[row, : ep["length"]] = ep["option"]
+    colours = plt.get_cmap("tab10").colors[:num_options]
+    fig, ax = plt.subplots(figsize=(10, 0.4 * len(episodes) + 1.2))
+    ax.imshow(grid, aspect="auto", interpolation="nearest", cmap=ListedColormap(colours),
+              vmin=-0.5, vmax=num_options - 0.5)
+    ax.set_xlabel("step")
+    ax.set_ylabel("episode")
+    ax.set_yticks(range(len(episodes)))
+    ax.set_title(title)
+    ax.legend(handles=[Patch(color=colours[w], label=f"option {w}") for w in range(num_options)],
+              loc="upper center", bbox_to_anchor=(0.5, -0.35), ncol=num_options, frameon=False)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def evaluate_run(run_dir: pathlib.Path, episodes: int, step: int, out: pathlib.Path
+                 ) -> dict[str, Any]:
+    import jax
+
+    from soc_jax.algorithm import seed_keys
+
+    cfg, algo, state, restored = load_run(run_dir, episodes, step)
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, TRACE_KEY_TAG))(seed_keys(cfg))
+    records = episode_records(jax.device_get(algo.trace(state, keys)))
+    out.mkdir(parents=True, exist_ok=True)
+    result = {"run_dir": str(run_dir), "checkpoint_step": restored, "env": cfg.env,
+              "num_options": cfg.num_options,
+              "seeds": [{"seed": cfg.seed + s, "episodes": eps} for s, eps in enumerate(records)]}
+    tmp = out / (TRACE_FILE + ".tmp")
+    tmp.write_text(json.dumps(result))
+    tmp.replace(out / TRACE_FILE)
+    plot_timeline(records[0], cfg.num_options, out / TIMELINE_FILE,
+                  f"{cfg.env}, seed {cfg.seed}, {restored:,} steps: active option per step")
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    try:
+        args = parse_args(argv)
+        run_dir = pathlib.Path(args["run_dir"])
+        out = pathlib.Path(args["out"]) if args["out"] else run_dir / "eval"
+        result = evaluate_run(run_dir, args["episodes"], args["step"], out)
+    except (EvaluateError, config_lib.ConfigError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for seed in result["seeds"]:
+        returns = [ep["return"] for ep in seed["episodes"]]
+        print(f"seed {seed['seed']}: mean return {sum(returns) / len(returns):.2f} over "
+              f"{len(returns)} episodes: " + " ".join(f"{r:.1f}" for r in returns))
+    print(f"wrote {out / TRACE_FILE} and {out / TIMELINE_FILE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+

@@ -1,0 +1,154 @@
+"""The training front door: CLI errors before any compilation, an end-to-end run on a probe env,
+seed sweeps, and `soc_jax.evaluate` on the result."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from soc_jax import algorithm, config, evaluate, train
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+FAST = ["env=bandit", "total_steps=600", "chunk_steps=200", "learning_starts=200",
+        "eval_every=200", "checkpoint_every=400"]
+
+
+@pytest.fixture
+def no_compile(monkeypatch):
+    """Fail the test if the run gets as far as building envs or jitted functions."""
+
+    def refuse(*_args, **_kwargs):
+        raise AssertionError("reached compilation")
+
+    monkeypatch.setattr(algorithm, "make_from_config", refuse)
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["num_optoins=3"], "unknown key 'num_optoins'; did you mean 'num_options'?"),
+    (["total_steps=-5"], "total_steps=-5: expected a positive integer"),
+    (["num_options=0"], "num_options=0: expected a positive integer"),
+    (["batch_size=4096", "buffer_size=1000", "learning_starts=100"],
+     "batch_size=4096: expected at most buffer_size=1000"),
+    (["num_envs=abc"], "num_envs='abc': expected int"),
+    (["gamma=1.5"], "gamma=1.5: expected a value in [0.0, 1.0]"),
+    (["env=pong"], "env='pong': expected one of hopper, ant"),
+    (["backend=bullet"], "backend='bullet': expected one of mjx, generalized"),
+    (["option_assignment=random"], "option_assignment='random': expected one of dec, executed"),
+    (["total_steps"], "is not key=value"),
+    (["normalize_observations=maybe"], "normalize_observations='maybe': expected bool"),
+])
+def test_bad_input_is_refused_before_compiling(argv, expected, no_compile, capsys, tmp_path):
+    code = train.main([*argv, f"run_dir={tmp_path / 'run'}"])
+    assert code == train.EXIT_BAD_INPUT
+    assert expected in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_help_lists_every_key_with_type_and_default(capsys):
+    assert train.main(["--help"]) == 0
+    text = capsys.readouterr().out
+    for name, field in config.FIELDS.items():
+        line = next(line for line in text.splitlines() if line.strip().startswith(name + " "))
+        assert f"default={field.default!r}" in line
+        assert field.metadata["doc"] in line
+
+
+def test_presets_apply_before_later_keys():
+    cfg, overrides = config.parse_overrides(["env=bandit", "num_envs=8", "chunk_steps=400"])
+    assert cfg.num_envs == 8 and cfg.batch_size == config.ENV_PRESETS["bandit"]["batch_size"]
+    assert overrides == {"env": "bandit", "num_envs": 8, "chunk_steps": 400}
+    assert config.parse_overrides(["total_steps=1e6"])[0].total_steps == 1_000_000
+
+
+def test_cli_subprocess_exits_nonzero_on_unknown_key(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "soc_jax.train", "gamma=0.9", "tua=0.1"],
+                            capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert result.returncode == train.EXIT_BAD_INPUT
+    assert "unknown key 'tua'; did you mean 'tau'?" in result.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.fixture(scope="module")
+def sweep_run(tmp_path_factory) -> pathlib.Path:
+    run_dir = tmp_path_factory.mktemp("sweep") / "run"
+    assert train.main([*FAST, "num_seeds=2", f"run_dir={run_dir}"]) == 0
+    return run_dir
+
+
+def _lines(run_dir: pathlib.Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_run_directory_holds_config_metrics_and_tensorboard(sweep_run):
+    saved = json.loads((sweep_run / "config.json").read_text())
+    assert saved["env"] == "bandit" and saved["num_seeds"] == 2 and saved["total_steps"] == 600
+    assert config.from_dict(saved).run_dir == str(sweep_run)
+    lines = _lines(sweep_run)
+    evals = [line for line in lines if line["kind"] == "eval"]
+    assert [line["step"] for line in evals] == [200, 400, 600]
+    for line in evals:
+        assert len(line["eval/episode_return"]) == 2  # one mean return per seed
+        assert np.allclose(np.sum(line["eval/option_usage"], axis=1), 1.0)
+    trains = [line for line in lines if line["kind"] == "train"]
+    assert [line["step"] for line in trains] == [200, 400, 600]
+    assert all(np.isfinite(line["critic/loss"]).all() for line in trains[1:])
+    assert {"alpha/mean", "termination/beta", "options/usage_0", "assigner/balance",
+            "perf/env_steps_per_s"} <= set(trains[-1])
+    events = list((sweep_run / "tb").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
+    versions = json.loads((sweep_run / "versions.json").read_text())
+    assert versions["jax"] == "0.9.2"
+    assert "soc_jax.train" in (sweep_run / "command.txt").read_text()
+    assert sorted(p.name for p in (sweep_run / "checkpoints").iterdir()) == ["400", "600"]
+
+
+def test_seeds_differ_and_seed_i_of_a_sweep_equals_a_solo_run(sweep_run, tmp_path):
+    sweep = [line for line in _lines(sweep_run) if line["kind"] == "eval"][-1]
+    r0, r1 = sweep["eval/episode_return"]
+    assert r0 != r1
+    solo_dir = tmp_path / "solo"
+    assert train.main([*FAST, "seed=1", f"run_dir={solo_dir}"]) == 0
+    solo = [line for line in _lines(solo_dir) if line["kind"] == "eval"][-1]
+    np.testing.assert_allclose(solo["eval/episode_return"][0], r1, rtol=1e-4, atol=1e-4)
+
+
+def test_existing_run_dir_is_refused(sweep_run, capsys):
+    before = (sweep_run / "metrics.jsonl").read_bytes()
+    assert train.main([*FAST, f"run_dir={sweep_run}"]) == train.EXIT_BAD_INPUT
+    assert "already holds a run" in capsys.readouterr().err
+    assert (sweep_run / "metrics.jsonl").read_bytes() == before
+
+
+def test_unwritable_run_dir_fails_before_training(tmp_path, capsys, no_compile):
+    if os.geteuid() == 0:
+        target = pathlib.Path("/proc/soc_jax_run")  # root may write anywhere but /proc
+    else:
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        target = locked / "run"
+    assert train.main([*FAST, f"run_dir={target}"]) == train.EXIT_BAD_INPUT
+    assert "is not writable" in capsys.readouterr().err
+
+
+def test_evaluate_writes_trace_and_timeline(sweep_run, capsys):
+    out = sweep_run / "eval_out"
+    assert evaluate.main([f"run_dir={sweep_run}", "episodes=3", f"out={out}"]) == 0
+    trace = json.loads((out / evaluate.TRACE_FILE).read_text())
+    assert trace["checkpoint_step"] == 600 and len(trace["seeds"]) == 2
+    episode = trace["seeds"][0]["episodes"][0]
+    assert episode["length"] == 1 == len(episode["option"]) == len(episode["beta"])
+    assert episode["return"] == pytest.approx(sum(episode["reward"]))
+    png = (out / evaluate.TIMELINE_FILE).read_bytes()
+    assert png.startswith(b"\x89PNG")
+    assert "seed 0: mean return" in capsys.readouterr().out
+
+
+def test_evaluate_rejects_a_non_run_directory(tmp_path, capsys):
+    assert evaluate.main([f"run_dir={tmp_path}"]) == 2
+    assert "not a run directory" in capsys.readouterr().err
