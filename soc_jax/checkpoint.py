@@ -26,25 +26,38 @@ def _is_key(x: Any) -> bool:
     return hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
-def to_storable(state: Any) -> Any:
-    return jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, state)
+def to_storable(state: Any) -> dict[str, Any]:
+    """A flat {"leaf_00012": array} dict of the non-empty leaves, keys as raw key data.
+
+    Zero-size leaves (e.g. MJX's `act` of a model without actuator state) carry no data and
+    orbax cannot write them; `from_storable` takes them from the template instead.
+    """
+    leaves = jax.tree.leaves(state)
+    return {f"leaf_{i:05d}": jax.random.key_data(x) if _is_key(x) else x
+            for i, x in enumerate(leaves) if np.size(x) > 0}
 
 
-def from_storable(stored: Any, like: Any) -> Any:
-    """Re-wrap key data as typed keys wherever `like` holds a typed key."""
-    return jax.tree.map(
-        lambda s, t: jax.random.wrap_key_data(s, impl=jax.random.key_impl(t)) if _is_key(t) else s,
-        stored, like)
+def from_storable(stored: dict[str, Any], like: Any) -> Any:
+    """Rebuild the structure of `like`, re-wrapping key data as typed keys where `like` has keys."""
+    leaves, treedef = jax.tree.flatten(like)
+    out = []
+    for i, template in enumerate(leaves):
+        name = f"leaf_{i:05d}"
+        if name not in stored:
+            out.append(template)
+        elif _is_key(template):
+            out.append(jax.random.wrap_key_data(stored[name], impl=jax.random.key_impl(template)))
+        else:
+            out.append(stored[name])
+    return jax.tree.unflatten(treedef, out)
 
 
 def nonfinite_leaves(state: Any) -> list[str]:
     """Paths of floating leaves holding a NaN or inf (empty when the state is safe to save)."""
-    flat, _ = jax.tree_util.tree_flatten_with_path(to_storable(state))
-    bad = []
-    for path, leaf in flat:
-        if jnp.issubdtype(leaf.dtype, jnp.floating) and not bool(jnp.all(jnp.isfinite(leaf))):
-            bad.append(jax.tree_util.keystr(path))
-    return bad
+    flat, _ = jax.tree_util.tree_flatten_with_path(state)
+    return [jax.tree_util.keystr(path) for path, leaf in flat
+            if not _is_key(leaf) and jnp.issubdtype(leaf.dtype, jnp.floating)
+            and not bool(jnp.all(jnp.isfinite(leaf)))]
 
 
 class Checkpointer:

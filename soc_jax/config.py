@@ -173,8 +173,12 @@ def help_text() -> str:
     return "\n".join(lines)
 
 
-def parse_overrides(argv: Sequence[str]) -> tuple[Config, dict[str, Any]]:
-    """`["env=ant", "num_options=8"]` -> (validated Config, the explicit overrides as typed values)."""
+def parse_overrides(argv: Sequence[str], check: bool = True) -> tuple[Config, dict[str, Any]]:
+    """`["env=ant", "num_options=8"]` -> (Config, the explicit overrides as typed values).
+
+    With `check=False` only keys, types and choices are checked (a resume validates the saved
+    config with its overrides instead).
+    """
     pairs: dict[str, str] = {}
     for arg in argv:
         key, sep, value = arg.partition("=")
@@ -190,7 +194,8 @@ def parse_overrides(argv: Sequence[str]) -> tuple[Config, dict[str, Any]]:
     _check_choice("env", env)
     cfg = dataclasses.replace(Config(), env=env, **ENV_PRESETS[env])
     cfg = dataclasses.replace(cfg, **overrides)
-    validate(cfg)
+    if check:
+        validate(cfg)
     return cfg, overrides
 
 

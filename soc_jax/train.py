@@ -45,8 +45,9 @@ class NonFiniteError(RunError):
 
 def resolve_config(argv: list[str]) -> tuple[Config, bool]:
     """Parse the command line; with `resume=`, the saved config plus an optional new total_steps."""
-    cfg, overrides = config_lib.parse_overrides(argv)
+    cfg, overrides = config_lib.parse_overrides(argv, check=False)
     if not cfg.resume:
+        config_lib.validate(cfg)
         return cfg, False
     run_dir = pathlib.Path(cfg.resume)
     saved_path = run_dir / CONFIG_FILE

@@ -3,7 +3,10 @@
 import os
 import pathlib
 
-import jax
+# XLA's C++ logging: the persistent cache's "machine type doesn't match" lines are noise here.
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+
+import jax  # noqa: E402
 
 CACHE_DIR = pathlib.Path(__file__).resolve().parent.parent / ".jax_cache"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(CACHE_DIR))

@@ -1,0 +1,98 @@
+"""Shared builders of the SOC core tests: a tiny config, the bandit probe env, hand-made batches.
+
+The builders are cached, so test modules that ask for the same config share the agent, the env
+and the jitted `init_state` / `update_step` (each compiles once per test session).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from soc_jax import algorithm, networks, update
+from soc_jax.config import Config
+from soc_jax.types import Transition
+
+# hidden 8, K = 2, batch 4; the assigner is tiny too, with a 32-transition window.
+TINY = {
+    "env": "bandit",
+    "episode_length": 1,
+    "num_envs": 4,
+    "num_options": 2,
+    "hidden_size": 8,
+    "batch_size": 4,
+    "buffer_size": 64,
+    "learning_starts": 4,
+    "chunk_steps": 8,
+    "latent_dim": 2,
+    "assigner_hidden": 8,
+    "assigner_window": 32,
+    "assigner_batch": 8,
+    "assigner_updates": 4,
+    "assigner_pretrain_steps": 3,
+    "kmeans_every": 2,
+    "kmeans_iters": 3,
+}
+
+
+def tiny_config(**overrides: Any) -> Config:
+    """The tiny test config, with `overrides` applied last."""
+    return dataclasses.replace(Config(), **{**TINY, **overrides})
+
+
+class Setup(NamedTuple):
+    """Static pieces of a bandit run and its jitted functions."""
+
+    cfg: Config
+    env: Any
+    agent: networks.Agent
+    init: Callable  # key -> SOCState, jitted
+    update: Callable  # (state, batch) -> (state, metrics), jitted
+    traces: list  # one entry appended per trace of `update`
+
+
+@functools.cache
+def bandit_setup(cfg: Config) -> Setup:
+    """The bandit probe env, the agent of `cfg` and jitted, trace-counted init and update."""
+    env = envs.make_env("bandit", num_envs=cfg.num_envs, episode_length=cfg.episode_length)
+    agent = networks.make_agent(cfg, env.observation_size, env.action_size)
+    traces: list = []
+
+    def counted_update(state, batch):
+        traces.append(1)  # a Python side effect: runs once per trace, never per call
+        return update.update_step(state, batch, agent, cfg)
+
+    init = jax.jit(functools.partial(algorithm.init_state, agent=agent, env=env, cfg=cfg))
+    return Setup(cfg, env, agent, init, jax.jit(counted_update), traces)
+
+
+def bandit_reward(action: jax.Array) -> jax.Array:
+    """r(a) = 1 - (a - 0.5)^2 of the bandit probe env. [B, 1] -> [B]."""
+    return 1.0 - (action[:, 0] - 0.5) ** 2
+
+
+def bandit_batch(action: jax.Array, option: jax.Array) -> Transition:
+    """Bandit transitions for actions [B, 1] taken by options [B]: every step terminates."""
+    b = action.shape[0]
+    return Transition(
+        obs=jnp.ones((b, 1)),
+        option=jnp.asarray(option, jnp.int32),
+        action=action,
+        reward=bandit_reward(action),
+        terminal=jnp.ones(b),
+        truncated=jnp.zeros(b),
+        next_obs=jnp.ones((b, 1)),
+    )
+
+
+def random_bandit_batch(key: jax.Array, size: int, num_options: int) -> Transition:
+    """`size` bandit transitions with uniform random actions in [-1, 1] and options."""
+    k_action, k_option = jax.random.split(key)
+    action = jax.random.uniform(k_action, (size, 1), minval=-1.0, maxval=1.0)
+    return bandit_batch(action, jax.random.randint(k_option, (size,), 0, num_options))

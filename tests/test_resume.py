@@ -1,0 +1,226 @@
+"""Reliability: exact resume, safe stops, crash-safe checkpoints, non-finite guards, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from soc_jax import checkpoint, config, losses, train
+from soc_jax.algorithm import make_from_config, seed_keys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+BASE = ["env=bandit", "num_seeds=2", "chunk_steps=200", "learning_starts=200", "eval_every=400",
+        "checkpoint_every=400"]
+
+
+def _lines(run_dir: pathlib.Path) -> list[dict]:
+    text = (run_dir / "metrics.jsonl").read_text().splitlines()
+    return [{k: v for k, v in json.loads(line).items() if not k.startswith("perf/")}
+            for line in text]
+
+
+def _restore(run_dir: pathlib.Path, step: int | None = None):
+    cfg = config.from_dict(json.loads((run_dir / "config.json").read_text()))
+    algo = make_from_config(cfg)
+    ckpt = checkpoint.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)
+    try:
+        return ckpt.restore(algo.init(seed_keys(cfg)), step)
+    finally:
+        ckpt.close()
+
+
+def _as_arrays(state):
+    return [np.asarray(jax.random.key_data(x) if checkpoint._is_key(x) else x)
+            for x in jax.tree.leaves(state)]
+
+
+def _snapshot(path: pathlib.Path) -> dict[str, bytes]:
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*"))
+            if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def straight_and_resumed(tmp_path_factory):
+    root = tmp_path_factory.mktemp("resume")
+    straight, split = root / "straight", root / "split"
+    assert train.main([*BASE, "total_steps=800", f"run_dir={straight}"]) == 0
+    assert train.main([*BASE, "total_steps=400", f"run_dir={split}"]) == 0
+    assert train.main([f"resume={split}", "total_steps=800"]) == 0
+    return straight, split
+
+
+def test_resumed_run_equals_the_straight_run_bitwise(straight_and_resumed):
+    straight, split = straight_and_resumed
+    state_a, meta_a, step_a = _restore(straight)
+    state_b, meta_b, step_b = _restore(split)
+    assert step_a == step_b == 800
+    for a, b in zip(_as_arrays(state_a), _as_arrays(state_b), strict=True):
+        np.testing.assert_array_equal(a, b)  # params, buffer, keys, counters, env state
+    assert _lines(straight) == _lines(split)  # no duplicated or missing step
+    assert [line["step"] for line in _lines(split) if line["kind"] == "train"] == [
+        200, 400, 600, 800]
+    assert json.loads((split / "config.json").read_text())["total_steps"] == 800
+
+
+def test_restoring_twice_gives_identical_pytrees(straight_and_resumed):
+    straight, _ = straight_and_resumed
+    first, _, _ = _restore(straight)
+    second, _, _ = _restore(straight)
+    assert jax.tree.structure(first) == jax.tree.structure(second)
+    for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(second), strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape
+    for a, b in zip(_as_arrays(first), _as_arrays(second), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_resume_refuses_overrides_other_than_total_steps(straight_and_resumed, capsys):
+    _, split = straight_and_resumed
+    before = _snapshot(split)
+    assert train.main([f"resume={split}", "num_options=3"]) == train.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "only total_steps may change" in err and "num_options=3" in err
+    assert _snapshot(split) == before
+
+
+def test_resume_of_missing_or_non_run_directory_fails_cleanly(tmp_path, capsys):
+    assert train.main([f"resume={tmp_path / 'nope'}"]) == train.EXIT_BAD_INPUT
+    assert "no such directory" in capsys.readouterr().err
+    (tmp_path / "notes.txt").write_text("not a run")
+    assert train.main([f"resume={tmp_path}"]) == train.EXIT_BAD_INPUT
+    assert "not a run directory" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_corrupt_checkpoint_fails_with_a_message_and_touches_nothing(straight_and_resumed,
+                                                                       tmp_path, capsys):
+    run = tmp_path / "corrupt"
+    shutil.copytree(straight_and_resumed[0], run)
+    newest = run / "checkpoints" / "800" / "state"
+    for f in newest.rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"\0garbage" * 4)
+    before = _snapshot(run)
+    assert train.main([f"resume={run}", "total_steps=1200"]) == train.EXIT_BAD_INPUT
+    assert "cannot be restored" in capsys.readouterr().err
+    assert _snapshot(run) == before
+
+
+def test_checkpoint_of_an_incompatible_config_is_refused(straight_and_resumed, tmp_path, capsys):
+    run = tmp_path / "incompatible"
+    shutil.copytree(straight_and_resumed[0], run)
+    saved = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**saved, "hidden_size": 16}))
+    before = _snapshot(run)
+    assert train.main([f"resume={run}", "total_steps=1200"]) == train.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "does not match" in err or "cannot be restored" in err
+    assert _snapshot(run) == before
+
+
+def _start(args: list[str], tmp_path: pathlib.Path) -> subprocess.Popen:
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1"}
+    return subprocess.Popen([sys.executable, "-m", "soc_jax.train", *args], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _wait_for(predicate, proc: subprocess.Popen, timeout: float = 240.0) -> None:
+    deadline = time.time() + timeout
+    while not predicate():
+        if proc.poll() is not None:
+            raise AssertionError(f"run exited early: {proc.communicate()}")
+        if time.time() > deadline:
+            proc.kill()
+            raise AssertionError("timed out waiting for the run")
+        time.sleep(0.05)
+
+
+def _trained_steps(run_dir: pathlib.Path) -> int:
+    path = run_dir / "metrics.jsonl"
+    if not path.exists():
+        return 0
+    steps = [json.loads(line)["step"] for line in path.read_text().splitlines() if line]
+    return max(steps, default=0)
+
+
+def test_sigterm_finishes_the_chunk_checkpoints_and_resumes(tmp_path):
+    run = tmp_path / "term"
+    proc = _start([*BASE, "total_steps=400000", f"run_dir={run}"], tmp_path)
+    _wait_for(lambda: _trained_steps(run) >= 400, proc)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "Resume with: python -m soc_jax.train resume=" in out
+    stopped = checkpoint.Checkpointer(run, 3, create=False)
+    last = stopped.steps()[-1]
+    stopped.close()
+    assert last == _trained_steps(run)  # the checkpoint is at the last logged chunk
+    assert train.main([f"resume={run}", f"total_steps={last + 400}"]) == 0
+    steps = [line["step"] for line in _lines(run) if line["kind"] == "train"]
+    assert steps == list(range(200, last + 401, 200))
+
+
+def test_sigkill_during_saves_leaves_the_newest_complete_checkpoint(tmp_path):
+    run = tmp_path / "kill"
+    proc = _start([*BASE, "total_steps=400000", "checkpoint_every=200", f"run_dir={run}"],
+                  tmp_path)
+    ckpts = run / "checkpoints"
+    _wait_for(lambda: ckpts.is_dir() and len([p for p in ckpts.iterdir()
+                                             if p.name.isdigit()]) >= 2, proc)
+    # Kill as soon as a save is in flight (a temporary directory exists), or soon after.
+    deadline = time.time() + 5
+    while time.time() < deadline and not any("tmp" in p.name for p in ckpts.iterdir()):
+        time.sleep(0.001)
+    proc.kill()
+    proc.wait()
+    (ckpts / "999999.orbax-checkpoint-tmp-123").mkdir(exist_ok=True)  # a save that never finished
+    state, meta, step = _restore(run)
+    assert step != 999999 and step == meta["env_steps"]
+    assert not checkpoint.nonfinite_leaves(state)
+    assert train.main([f"resume={run}", f"total_steps={step + 200}"]) == 0
+    assert _restore(run)[2] == step + 200
+
+
+def test_nonfinite_updates_are_skipped_then_abort_without_a_bad_checkpoint(tmp_path, monkeypatch,
+                                                                            capsys):
+    original = losses.critic_loss
+
+    def poisoned(*args, **kwargs):
+        loss, metrics = original(*args, **kwargs)
+        return loss * np.nan, metrics
+
+    monkeypatch.setattr(losses, "critic_loss", poisoned)
+    run = tmp_path / "nan"
+    code = train.main([*BASE, "total_steps=2000", "checkpoint_every=200", "max_nonfinite=20",
+                       f"run_dir={run}"])
+    assert code == train.EXIT_NONFINITE
+    assert "failing losses: critic" in capsys.readouterr().err
+    trains = [line for line in _lines(run) if line["kind"] == "train"]
+    assert trains[-1]["counters/nonfinite_updates"] == [51, 51]  # 1 + 50 updates, all skipped
+    assert trains[-1]["nonfinite/critic"] == [1.0, 1.0]
+    state, _, step = _restore(run)
+    assert step == 200  # the chunk that tripped the guard was never saved
+    saved = config.from_dict(json.loads((run / "config.json").read_text()))
+    init = make_from_config(saved).init(seed_keys(saved))
+    for a, b in zip(jax.tree.leaves(state.params), jax.tree.leaves(init.params), strict=True):
+        np.testing.assert_array_equal(a, b)  # every update was skipped: params are the initial ones
+    assert not checkpoint.nonfinite_leaves(state)
+
+
+def test_checkpointer_refuses_a_nonfinite_state(tmp_path):
+    state = {"w": np.array([1.0, np.nan], np.float32)}
+    ckpt = checkpoint.Checkpointer(tmp_path, 2)
+    with pytest.raises(checkpoint.CheckpointError, match="non-finite"):
+        ckpt.save(1, state, {})
+    assert ckpt.steps() == []
+    ckpt.close()
