@@ -104,12 +104,16 @@ class Config:
 
 
 # Presets: a newcomer's first run should learn within ~30 min on 2 CPU cores.
+# Locomotion: 16 envs (MJX on 2 CPU cores gets slower per env step past 16-128 envs) and 8 updates
+# per env-batch step, i.e. one update per 2 transitions. Presets are defaults; later keys win.
+_LOCOMOTION = {"num_envs": 16, "updates_per_step": 8, "total_steps": 1_000_000}
 ENV_PRESETS: dict[str, dict[str, Any]] = {
-    "hopper": {},
-    "walker2d": {},
-    "halfcheetah": {},
-    "ant": {},
-    "reacher": {"episode_length": 1000},
+    # hopper is `make train`'s default: 300k steps learn visibly in about half an hour here.
+    "hopper": {**_LOCOMOTION, "total_steps": 300_000},
+    "walker2d": _LOCOMOTION,
+    "halfcheetah": _LOCOMOTION,
+    "ant": _LOCOMOTION,
+    "reacher": _LOCOMOTION,
     "bandit": {
         "num_envs": 4, "batch_size": 32, "buffer_size": 2_000, "chunk_steps": 200,
         "total_steps": 2_000, "learning_starts": 200, "eval_every": 1_000, "eval_episodes": 4,
