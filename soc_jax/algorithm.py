@@ -40,16 +40,26 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
     k_params, k_env, k_state = jax.random.split(key, 3)
     params, assigner_params = init_params(agent, k_params, cfg.init_alpha)
     o, a, n = agent.observation_size, agent.action_size, env.num_envs
-    example = Transition(obs=jnp.zeros(o), option=jnp.zeros((), jnp.int32), action=jnp.zeros(a),
-                         reward=jnp.zeros(()), terminal=jnp.zeros(()), truncated=jnp.zeros(()),
-                         next_obs=jnp.zeros(o))
+    example = Transition(
+        obs=jnp.zeros(o),
+        option=jnp.zeros((), jnp.int32),
+        action=jnp.zeros(a),
+        reward=jnp.zeros(()),
+        terminal=jnp.zeros(()),
+        truncated=jnp.zeros(()),
+        next_obs=jnp.zeros(o),
+    )
     zero = jnp.zeros((), jnp.int32)
     return SOCState(
         params=params,
         target_critic=jax.tree.map(jnp.copy, params.critic),  # no aliasing: safe to donate
         opt=agent.tx.init(params),
-        assigner=AssignerState(params=assigner_params, opt=agent.assigner_tx.init(assigner_params),
-                               updates=zero, ready=jnp.zeros((), jnp.bool_)),
+        assigner=AssignerState(
+            params=assigner_params,
+            opt=agent.assigner_tx.init(assigner_params),
+            updates=zero,
+            ready=jnp.zeros((), jnp.bool_),
+        ),
         buffer=buffer_lib.init_buffer(example, cfg.buffer_size),
         stats=normalization.init_stats(o + a),
         env=env.reset(k_env),
@@ -57,8 +67,13 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
         option_steps=jnp.zeros(n, jnp.int32),
         episode_return=jnp.zeros(n),
         key=k_state,
-        counters=Counters(step=zero, env_steps=zero, nonfinite_updates=zero,
-                          consecutive_nonfinite=zero, nonfinite_env_resets=zero),
+        counters=Counters(
+            step=zero,
+            env_steps=zero,
+            nonfinite_updates=zero,
+            consecutive_nonfinite=zero,
+            nonfinite_env_resets=zero,
+        ),
     )
 
 
@@ -79,12 +94,13 @@ def _gradient_updates(state: SOCState, key: jax.Array, agent: Agent, cfg: Config
 
 
 def assigner_start(cfg: Config) -> int:
-    """Transitions after which the assigner is pre-trained: warm-up over and a full window stored."""
+    """Transitions after which the assigner is pre-trained: warm-up done and a window stored."""
     return max(cfg.learning_starts, cfg.assigner_window)
 
 
-def train_iteration(state: SOCState, t: jax.Array, agent: Agent, env: Any, cfg: Config
-                    ) -> tuple[SOCState, Metrics]:
+def train_iteration(
+    state: SOCState, t: jax.Array, agent: Agent, env: Any, cfg: Config
+) -> tuple[SOCState, Metrics]:
     """One env-batch step: act, store, `updates_per_step` updates, the assigner on schedule.
 
     `t` is the iteration index shared by all seeds, so every schedule is a real branch under vmap.
@@ -92,26 +108,33 @@ def train_iteration(state: SOCState, t: jax.Array, agent: Agent, env: Any, cfg: 
     key, k_env, k_update, k_assign = jax.random.split(state.key, 4)
     done_before = t * cfg.num_envs
     done_after = done_before + cfg.num_envs
-    state, transition, metrics = rollout.env_step(state.replace(key=key), k_env,
-                                                  done_before >= cfg.learning_starts, agent, env,
-                                                  cfg)
+    state, transition, metrics = rollout.env_step(
+        state.replace(key=key), k_env, done_before >= cfg.learning_starts, agent, env, cfg
+    )
     state = state.replace(buffer=buffer_lib.add(state.buffer, transition))
 
     learn = done_after >= cfg.learning_starts
-    state, m_update = _cond_with_zeros(learn, functools.partial(
-        _gradient_updates, agent=agent, cfg=cfg), state, k_update)
+    state, m_update = _cond_with_zeros(
+        learn, functools.partial(_gradient_updates, agent=agent, cfg=cfg), state, k_update
+    )
     metrics.update({f"update/{k}": v for k, v in m_update.items()})
     metrics["count/update"] = learn.astype(jnp.float32)
 
     if cfg.option_assignment == "dec":
         start, window = assigner_start(cfg), cfg.assigner_window
         first = (done_before < start) & (done_after >= start)
-        state, m_init = _cond_with_zeros(first, functools.partial(
-            assigner_init, agent=agent, cfg=cfg), state, k_assign)
+        state, m_init = _cond_with_zeros(
+            first, functools.partial(assigner_init, agent=agent, cfg=cfg), state, k_assign
+        )
         phase = done_after // window
         regular = (done_before >= start) & (phase > done_before // window)
-        state, m_assign = _cond_with_zeros(regular, functools.partial(
-            assigner_step, agent=agent, cfg=cfg), state, jax.random.fold_in(k_assign, 1), phase)
+        state, m_assign = _cond_with_zeros(
+            regular,
+            functools.partial(assigner_step, agent=agent, cfg=cfg),
+            state,
+            jax.random.fold_in(k_assign, 1),
+            phase,
+        )
         metrics.update({f"update/{k}": v for k, v in {**m_init, **m_assign}.items()})
         metrics["count/assigner"] = regular.astype(jnp.float32)
     return state, metrics
@@ -126,15 +149,17 @@ def summarize_chunk(metrics: Metrics, num_options: int) -> Metrics:
         "train/episodes": total["sum/episode_ends"],
         "train/reward_per_step": safe(total["sum/reward"], total["sum/steps"]),
         "options/duration": safe(total["sum/option_end_steps"], total["sum/option_ends"]),
-        **{f"options/usage_{w}": safe(total[f"sum/usage_{w}"], total["sum/steps"])
-           for w in range(num_options)},
+        **{
+            f"options/usage_{w}": safe(total[f"sum/usage_{w}"], total["sum/steps"])
+            for w in range(num_options)
+        },
     }
     for name, values in metrics.items():
         if name.startswith("update/assigner/") and "pretrain" not in name:
-            out[name[len("update/"):]] = safe(total[name], total["count/assigner"])
+            out[name[len("update/") :]] = safe(total[name], total["count/assigner"])
         elif name.startswith("update/"):
             weight = metrics["count/update"]
-            out[name[len("update/"):]] = safe(jnp.sum(values * weight), total["count/update"])
+            out[name[len("update/") :]] = safe(jnp.sum(values * weight), total["count/update"])
     if "update/assigner/pretrain_reconstruction" in metrics:
         out["assigner/pretrain_reconstruction"] = total["update/assigner/pretrain_reconstruction"]
     out["count/updates"] = total["count/update"]
@@ -144,13 +169,18 @@ def summarize_chunk(metrics: Metrics, num_options: int) -> Metrics:
 def _chunk(state: SOCState, t0: jax.Array, agent: Agent, env: Any, cfg: Config):
     ts = t0 + jnp.arange(cfg.iterations_per_chunk, dtype=jnp.int32)
     state, metrics = jax.lax.scan(
-        functools.partial(train_iteration, agent=agent, env=env, cfg=cfg), state, ts)
+        functools.partial(train_iteration, agent=agent, env=env, cfg=cfg), state, ts
+    )
     summary = summarize_chunk(metrics, agent.num_options)
     c = state.counters
-    summary.update({"counters/nonfinite_updates": c.nonfinite_updates,
-                    "counters/consecutive_nonfinite": c.consecutive_nonfinite,
-                    "counters/nonfinite_env_resets": c.nonfinite_env_resets,
-                    "counters/env_steps": c.env_steps})
+    summary.update(
+        {
+            "counters/nonfinite_updates": c.nonfinite_updates,
+            "counters/consecutive_nonfinite": c.consecutive_nonfinite,
+            "counters/nonfinite_env_resets": c.nonfinite_env_resets,
+            "counters/env_steps": c.env_steps,
+        }
+    )
     return state, summary
 
 
@@ -166,20 +196,24 @@ def _trace(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Co
 def make_soc(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
     agent = make_agent(cfg, env.observation_size, env.action_size)
     init = jax.jit(jax.vmap(functools.partial(init_state, agent=agent, env=env, cfg=cfg)))
-    chunk = jax.jit(jax.vmap(functools.partial(_chunk, agent=agent, env=env, cfg=cfg),
-                             in_axes=(0, None)), donate_argnums=0)
-    evaluate = jax.jit(jax.vmap(functools.partial(_evaluate, agent=agent, eval_env=eval_env,
-                                                  cfg=cfg)))
+    chunk = jax.jit(
+        jax.vmap(functools.partial(_chunk, agent=agent, env=env, cfg=cfg), in_axes=(0, None)),
+        donate_argnums=0,
+    )
+    evaluate = jax.jit(
+        jax.vmap(functools.partial(_evaluate, agent=agent, eval_env=eval_env, cfg=cfg))
+    )
     trace = jax.jit(jax.vmap(functools.partial(_trace, agent=agent, eval_env=eval_env, cfg=cfg)))
     return Algorithm(agent=agent, init=init, train_chunk=chunk, evaluate=evaluate, trace=trace)
 
 
 def make_from_config(cfg: Config, eval_episodes: int | None = None) -> Algorithm:
-    """The training env, the evaluation env (`eval_episodes` parallel episodes) and the algorithm."""
+    """The training env, the eval env (`eval_episodes` parallel episodes) and the algorithm."""
     import envs  # the env suite imports Brax; keep `soc_jax.config` users free of it
 
     def build(num_envs: int):
-        return envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length,
-                             num_envs=num_envs)
+        return envs.make_env(
+            cfg.env, backend=cfg.backend, episode_length=cfg.episode_length, num_envs=num_envs
+        )
 
     return make_soc(cfg, build(cfg.num_envs), build(eval_episodes or cfg.eval_episodes))

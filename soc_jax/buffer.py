@@ -10,8 +10,9 @@ from soc_jax.types import BufferState, Transition
 
 def init_buffer(example: Transition, capacity: int) -> BufferState:
     """Preallocate `capacity` slots shaped like one unbatched `example` transition."""
-    data = jax.tree.map(lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.asarray(x).dtype),
-                        example)
+    data = jax.tree.map(
+        lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example
+    )
     return BufferState(data=data, position=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 
@@ -20,14 +21,18 @@ def capacity_of(buffer: BufferState) -> int:
 
 
 def add(buffer: BufferState, batch: Transition) -> BufferState:
-    """Write a [N]-leading batch at the write position, wrapping past capacity (oldest overwritten)."""
+    """Writes a [N]-leading batch at the write position, wrapping past capacity (oldest lost)."""
     capacity = capacity_of(buffer)
     n = batch.reward.shape[0]
     idx = (buffer.position + jnp.arange(n)) % capacity
-    data = jax.tree.map(lambda store, x: store.at[idx].set(x.astype(store.dtype)), buffer.data,
-                        batch)
-    return BufferState(data=data, position=(buffer.position + n) % capacity,
-                       size=jnp.minimum(buffer.size + n, capacity))
+    data = jax.tree.map(
+        lambda store, x: store.at[idx].set(x.astype(store.dtype)), buffer.data, batch
+    )
+    return BufferState(
+        data=data,
+        position=(buffer.position + n) % capacity,
+        size=jnp.minimum(buffer.size + n, capacity),
+    )
 
 
 def sample(buffer: BufferState, key: jax.Array, batch_size: int) -> Transition:
@@ -42,6 +47,6 @@ def newest_indices(buffer: BufferState, n: int) -> jax.Array:
 
 
 def newest(buffer: BufferState, n: int) -> Transition:
-    """A view of the newest `n` transitions in arrival order (the assigner's semi-on-policy window)."""
+    """The newest `n` transitions in arrival order (the assigner's semi-on-policy window)."""
     idx = newest_indices(buffer, n)
     return jax.tree.map(lambda x: x[idx], buffer.data)

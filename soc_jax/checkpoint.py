@@ -33,8 +33,11 @@ def to_storable(state: Any) -> dict[str, Any]:
     orbax cannot write them; `from_storable` takes them from the template instead.
     """
     leaves = jax.tree.leaves(state)
-    return {f"leaf_{i:05d}": jax.random.key_data(x) if _is_key(x) else x
-            for i, x in enumerate(leaves) if np.size(x) > 0}
+    return {
+        f"leaf_{i:05d}": jax.random.key_data(x) if _is_key(x) else x
+        for i, x in enumerate(leaves)
+        if np.size(x) > 0
+    }
 
 
 def from_storable(stored: dict[str, Any], like: Any) -> Any:
@@ -55,18 +58,23 @@ def from_storable(stored: dict[str, Any], like: Any) -> Any:
 def nonfinite_leaves(state: Any) -> list[str]:
     """Paths of floating leaves holding a NaN or inf (empty when the state is safe to save)."""
     flat, _ = jax.tree_util.tree_flatten_with_path(state)
-    return [jax.tree_util.keystr(path) for path, leaf in flat
-            if not _is_key(leaf) and jnp.issubdtype(leaf.dtype, jnp.floating)
-            and not bool(jnp.all(jnp.isfinite(leaf)))]
+    return [
+        jax.tree_util.keystr(path)
+        for path, leaf in flat
+        if not _is_key(leaf)
+        and jnp.issubdtype(leaf.dtype, jnp.floating)
+        and not bool(jnp.all(jnp.isfinite(leaf)))
+    ]
 
 
 class Checkpointer:
-    """Saves (state, metadata) under `<run_dir>/checkpoints/<env_steps>`; keeps the newest `keep`."""
+    """Saves (state, metadata) as `<run_dir>/checkpoints/<env_steps>`; keeps the newest `keep`."""
 
     def __init__(self, run_dir: str | pathlib.Path, keep: int, create: bool = True):
         self.directory = pathlib.Path(run_dir).resolve() / CHECKPOINT_DIR
-        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=create,
-                                               enable_async_checkpointing=False)
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=keep, create=create, enable_async_checkpointing=False
+        )
         self._manager = ocp.CheckpointManager(self.directory, options=options)
 
     def steps(self) -> list[int]:
@@ -77,9 +85,13 @@ class Checkpointer:
         bad = nonfinite_leaves(state)
         if bad:
             raise CheckpointError(f"refusing to checkpoint a non-finite state: {bad[:5]}")
-        self._manager.save(step, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(to_storable(state)), meta=ocp.args.JsonSave(meta)),
-            force=True)
+        self._manager.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(to_storable(state)), meta=ocp.args.JsonSave(meta)
+            ),
+            force=True,
+        )
         self._manager.wait_until_finished()
 
     def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict[str, Any], int]:
@@ -91,12 +103,17 @@ class Checkpointer:
         storable = to_storable(like)
         abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), storable)
         try:
-            restored = self._manager.restore(step, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
+            restored = self._manager.restore(
+                step,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
+                ),
+            )
         except Exception as err:  # orbax raises many types for corrupt or mismatched files
             raise CheckpointError(
                 f"checkpoint {self.directory / str(step)} cannot be restored into this config's "
-                f"state ({type(err).__name__}: {err})") from err
+                f"state ({type(err).__name__}: {err})"
+            ) from err
         _check_structure(restored.state, abstract, self.directory / str(step))
         return from_storable(restored.state, like), dict(restored.meta), step
 
@@ -108,5 +125,6 @@ def _check_structure(restored: Any, abstract: Any, where: pathlib.Path) -> None:
     got = jax.tree.map(lambda x: (tuple(np.shape(x)), str(x.dtype)), restored)
     want = jax.tree.map(lambda x: (tuple(x.shape), str(x.dtype)), abstract)
     if jax.tree.structure(got) != jax.tree.structure(want) or got != want:
-        raise CheckpointError(f"checkpoint {where} does not match this config's state "
-                              "(shapes or dtypes differ)")
+        raise CheckpointError(
+            f"checkpoint {where} does not match this config's state (shapes or dtypes differ)"
+        )

@@ -1,4 +1,4 @@
-"""DEC's Student-t soft assignment, its sharpened target, and k-means (k-means++ init, Lloyd) in JAX."""
+"""DEC's Student-t soft assignment, its sharpened target, and k-means (k-means++, Lloyd) in JAX."""
 
 from __future__ import annotations
 
@@ -29,21 +29,25 @@ def kmeans_plus_plus(key: jax.Array, x: jax.Array, k: int) -> jax.Array:
     first = x[jax.random.randint(keys[0], (), 0, x.shape[0])]
     centres = jnp.zeros((k, x.shape[1]), x.dtype).at[0].set(first)
 
-    def pick(i: int, centres: jax.Array) -> jax.Array:
+    def pick(centres: jax.Array, xs: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, None]:
+        i, key = xs
         d2 = squared_distances(x, centres)  # [N, k]
         chosen = jnp.arange(k) < i  # only the centres picked so far count
         nearest = jnp.min(jnp.where(chosen[None, :], d2, jnp.inf), axis=1)
         logits = jnp.log(jnp.maximum(nearest, 1e-12))
-        return centres.at[i].set(x[jax.random.categorical(keys[i], logits)])
+        return centres.at[i].set(x[jax.random.categorical(key, logits)]), None
 
-    return jax.lax.fori_loop(1, k, pick, centres)
+    # A scan over the keys, not a fori_loop indexing them: each key is consumed exactly once,
+    # which `jax.debug_key_reuse` can see.
+    return jax.lax.scan(pick, centres, (jnp.arange(1, k), keys[1:]))[0]
 
 
 def lloyd(x: jax.Array, centres: jax.Array, iterations: int) -> jax.Array:
     """Lloyd iterations from `centres`; an emptied cluster keeps its centre."""
 
     def step(_: int, centres: jax.Array) -> jax.Array:
-        members = jax.nn.one_hot(jnp.argmin(squared_distances(x, centres), axis=1), centres.shape[0])
+        nearest = jnp.argmin(squared_distances(x, centres), axis=1)
+        members = jax.nn.one_hot(nearest, centres.shape[0])
         counts = jnp.sum(members, axis=0)  # [k]
         sums = members.T @ x  # [k, d]
         return jnp.where(counts[:, None] > 0, sums / jnp.maximum(counts[:, None], 1.0), centres)

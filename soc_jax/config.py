@@ -1,9 +1,9 @@
 """The typed, frozen run configuration, per-env presets and the `key=value` command-line parser.
 
-`python -m soc_jax.train env=ant num_options=8` resolves as: defaults, then the preset of `env`, then
-the other keys in the order given. Every step count (`total_steps`, `eval_every`, `learning_starts`,
-`checkpoint_every`, `chunk_steps`, `assigner_window`) counts env transitions per seed, summed over that
-seed's parallel envs: the x-axis of every learning curve.
+`python -m soc_jax.train env=ant num_options=8` resolves as: defaults, then the preset of `env`,
+then the other keys in the order given. Every step count (`total_steps`, `eval_every`,
+`learning_starts`, `checkpoint_every`, `chunk_steps`, `assigner_window`) counts env transitions per
+seed, summed over that seed's parallel envs: the x-axis of every learning curve.
 """
 
 from __future__ import annotations
@@ -115,18 +115,42 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
     "ant": _LOCOMOTION,
     "reacher": _LOCOMOTION,
     "bandit": {
-        "num_envs": 4, "batch_size": 32, "buffer_size": 2_000, "chunk_steps": 200,
-        "total_steps": 2_000, "learning_starts": 200, "eval_every": 1_000, "eval_episodes": 4,
-        "hidden_size": 32, "episode_length": 1, "assigner_window": 200, "assigner_updates": 10,
-        "assigner_batch": 32, "assigner_pretrain_steps": 20, "kmeans_every": 10,
-        "checkpoint_every": 1_000, "num_options": 2,
+        "num_envs": 4,
+        "batch_size": 32,
+        "buffer_size": 2_000,
+        "chunk_steps": 200,
+        "total_steps": 2_000,
+        "learning_starts": 200,
+        "eval_every": 1_000,
+        "eval_episodes": 4,
+        "hidden_size": 32,
+        "episode_length": 1,
+        "assigner_window": 200,
+        "assigner_updates": 10,
+        "assigner_batch": 32,
+        "assigner_pretrain_steps": 20,
+        "kmeans_every": 10,
+        "checkpoint_every": 1_000,
+        "num_options": 2,
     },
     "chain": {
-        "num_envs": 4, "batch_size": 32, "buffer_size": 5_000, "chunk_steps": 400,
-        "total_steps": 4_000, "learning_starts": 400, "eval_every": 1_000, "eval_episodes": 4,
-        "hidden_size": 32, "episode_length": 20, "assigner_window": 400, "assigner_updates": 10,
-        "assigner_batch": 32, "assigner_pretrain_steps": 20, "kmeans_every": 10,
-        "checkpoint_every": 2_000, "num_options": 2,
+        "num_envs": 4,
+        "batch_size": 32,
+        "buffer_size": 5_000,
+        "chunk_steps": 400,
+        "total_steps": 4_000,
+        "learning_starts": 400,
+        "eval_every": 1_000,
+        "eval_episodes": 4,
+        "hidden_size": 32,
+        "episode_length": 20,
+        "assigner_window": 400,
+        "assigner_updates": 10,
+        "assigner_batch": 32,
+        "assigner_pretrain_steps": 20,
+        "kmeans_every": 10,
+        "checkpoint_every": 2_000,
+        "num_options": 2,
     },
 }
 
@@ -170,8 +194,9 @@ def help_text() -> str:
     for name, field in FIELDS.items():
         kind = _base_type(field).__name__
         choices = f" {{{'|'.join(CHOICES[name])}}}" if name in CHOICES else ""
-        lines.append(f"  {name:<24} {kind:<5} default={field.default!r:<12} "
-                     f"{field.metadata['doc']}{choices}")
+        lines.append(
+            f"  {name:<24} {kind:<5} default={field.default!r:<12} {field.metadata['doc']}{choices}"
+        )
     lines.append("")
     lines.append(f"env presets: {', '.join(ENV_PRESETS)}")
     return "\n".join(lines)
@@ -212,18 +237,52 @@ def validate(cfg: Config) -> None:
     """Raise ConfigError naming the first bad key and what it expects."""
     for key in CHOICES:
         _check_choice(key, getattr(cfg, key))
-    positive = ["episode_length", "num_seeds", "num_envs", "total_steps", "chunk_steps",
-                "updates_per_step", "eval_every", "eval_episodes", "num_options", "hidden_size",
-                "batch_size", "buffer_size", "latent_dim", "assigner_hidden", "assigner_window",
-                "assigner_updates", "assigner_batch", "kmeans_every", "kmeans_iters",
-                "checkpoint_every", "keep_checkpoints", "max_nonfinite"]
+    positive = [
+        "episode_length",
+        "num_seeds",
+        "num_envs",
+        "total_steps",
+        "chunk_steps",
+        "updates_per_step",
+        "eval_every",
+        "eval_episodes",
+        "num_options",
+        "hidden_size",
+        "batch_size",
+        "buffer_size",
+        "latent_dim",
+        "assigner_hidden",
+        "assigner_window",
+        "assigner_updates",
+        "assigner_batch",
+        "kmeans_every",
+        "kmeans_iters",
+        "checkpoint_every",
+        "keep_checkpoints",
+        "max_nonfinite",
+    ]
     for key in positive:
         if getattr(cfg, key) <= 0:
             raise ConfigError(f"{key}={getattr(cfg, key)}: expected a positive integer")
-    non_negative = ["learning_starts", "assigner_pretrain_steps", "tau", "init_alpha",
-                    "option_epsilon", "lambda_kl", "lambda_rec", "lambda_vat", "vat_eps",
-                    "lambda_act", "lambda_sparsity", "lambda_variance", "policy_lr", "critic_lr",
-                    "alpha_lr", "termination_lr", "assigner_lr"]
+    non_negative = [
+        "learning_starts",
+        "assigner_pretrain_steps",
+        "tau",
+        "init_alpha",
+        "option_epsilon",
+        "lambda_kl",
+        "lambda_rec",
+        "lambda_vat",
+        "vat_eps",
+        "lambda_act",
+        "lambda_sparsity",
+        "lambda_variance",
+        "policy_lr",
+        "critic_lr",
+        "alpha_lr",
+        "termination_lr",
+        "assigner_lr",
+    ]
     for key in non_negative:
         value = getattr(cfg, key)
         if not (math.isfinite(value) and value >= 0):
@@ -237,21 +296,28 @@ def validate(cfg: Config) -> None:
     if cfg.log_std_min >= cfg.log_std_max:
         raise ConfigError(f"log_std_min={cfg.log_std_min} must be < log_std_max={cfg.log_std_max}")
     if cfg.chunk_steps % cfg.num_envs:
-        raise ConfigError(f"chunk_steps={cfg.chunk_steps}: expected a multiple of "
-                          f"num_envs={cfg.num_envs}")
+        raise ConfigError(
+            f"chunk_steps={cfg.chunk_steps}: expected a multiple of num_envs={cfg.num_envs}"
+        )
     if cfg.total_steps % cfg.chunk_steps:
-        raise ConfigError(f"total_steps={cfg.total_steps}: expected a multiple of "
-                          f"chunk_steps={cfg.chunk_steps}")
+        raise ConfigError(
+            f"total_steps={cfg.total_steps}: expected a multiple of chunk_steps={cfg.chunk_steps}"
+        )
     for key in ("batch_size", "assigner_window", "learning_starts"):
         if getattr(cfg, key) > cfg.buffer_size:
-            raise ConfigError(f"{key}={getattr(cfg, key)}: expected at most "
-                              f"buffer_size={cfg.buffer_size}")
+            raise ConfigError(
+                f"{key}={getattr(cfg, key)}: expected at most buffer_size={cfg.buffer_size}"
+            )
     if cfg.assigner_batch > cfg.assigner_window:
-        raise ConfigError(f"assigner_batch={cfg.assigner_batch}: expected at most "
-                          f"assigner_window={cfg.assigner_window}")
+        raise ConfigError(
+            f"assigner_batch={cfg.assigner_batch}: expected at most "
+            f"assigner_window={cfg.assigner_window}"
+        )
     if cfg.learning_starts < cfg.batch_size:
-        raise ConfigError(f"learning_starts={cfg.learning_starts}: expected at least "
-                          f"batch_size={cfg.batch_size} so the first minibatch is full")
+        raise ConfigError(
+            f"learning_starts={cfg.learning_starts}: expected at least "
+            f"batch_size={cfg.batch_size} so the first minibatch is full"
+        )
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

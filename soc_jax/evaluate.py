@@ -30,8 +30,9 @@ def parse_args(argv: list[str]) -> dict[str, Any]:
     for arg in argv:
         key, sep, value = arg.partition("=")
         if not sep or key not in EVAL_KEYS:
-            raise EvaluateError(f"bad argument {arg!r}; expected key=value with key in "
-                                f"{', '.join(EVAL_KEYS)}")
+            raise EvaluateError(
+                f"bad argument {arg!r}; expected key=value with key in {', '.join(EVAL_KEYS)}"
+            )
         try:
             args[key] = EVAL_KEYS[key](value)
         except ValueError:
@@ -55,8 +56,9 @@ def load_run(run_dir: pathlib.Path, episodes: int, step: int = -1):
     algo = make_from_config(cfg, eval_episodes=episodes)
     checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)
     try:
-        state, _, restored_step = checkpointer.restore(algo.init(seed_keys(cfg)),
-                                                       None if step < 0 else step)
+        state, _, restored_step = checkpointer.restore(
+            algo.init(seed_keys(cfg)), None if step < 0 else step
+        )
     except ckpt_lib.CheckpointError as err:
         raise EvaluateError(str(err)) from None
     finally:
@@ -74,16 +76,18 @@ def episode_records(trace: dict[str, Any]) -> list[list[dict[str, Any]]]:
         episodes = []
         for e in range(alive.shape[2]):
             t_end = int(alive[s, :, e].sum())
-            steps = {name: np.asarray(trace[name])[s, :t_end, e].tolist()
-                     for name in ("option", "beta", "reward")}
-            episodes.append({"return": float(sum(steps["reward"])), "length": t_end,
-                             **steps})
+            steps = {
+                name: np.asarray(trace[name])[s, :t_end, e].tolist()
+                for name in ("option", "beta", "reward")
+            }
+            episodes.append({"return": float(sum(steps["reward"])), "length": t_end, **steps})
         seeds.append(episodes)
     return seeds
 
 
-def plot_timeline(episodes: list[dict[str, Any]], num_options: int, path: pathlib.Path,
-                  title: str) -> None:
+def plot_timeline(
+    episodes: list[dict[str, Any]], num_options: int, path: pathlib.Path, title: str
+) -> None:
     """One horizontal band per episode; the colour at step t is the active option."""
     import matplotlib
 
@@ -99,14 +103,25 @@ def plot_timeline(episodes: list[dict[str, Any]], num_options: int, path: pathli
         grid[row, : ep["length"]] = ep["option"]
     colours = plt.get_cmap("tab10").colors[:num_options]
     fig, ax = plt.subplots(figsize=(10, 0.4 * len(episodes) + 1.2))
-    ax.imshow(grid, aspect="auto", interpolation="nearest", cmap=ListedColormap(colours),
-              vmin=-0.5, vmax=num_options - 0.5)
+    ax.imshow(
+        grid,
+        aspect="auto",
+        interpolation="nearest",
+        cmap=ListedColormap(colours),
+        vmin=-0.5,
+        vmax=num_options - 0.5,
+    )
     ax.set_xlabel("step")
     ax.set_ylabel("episode")
     ax.set_yticks(range(len(episodes)))
     ax.set_title(title)
-    ax.legend(handles=[Patch(color=colours[w], label=f"option {w}") for w in range(num_options)],
-              loc="upper center", bbox_to_anchor=(0.5, -0.35), ncol=num_options, frameon=False)
+    ax.legend(
+        handles=[Patch(color=colours[w], label=f"option {w}") for w in range(num_options)],
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.35),
+        ncol=num_options,
+        frameon=False,
+    )
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=100)
@@ -114,8 +129,9 @@ def plot_timeline(episodes: list[dict[str, Any]], num_options: int, path: pathli
     tmp.replace(path)
 
 
-def evaluate_run(run_dir: pathlib.Path, episodes: int, step: int, out: pathlib.Path
-                 ) -> dict[str, Any]:
+def evaluate_run(
+    run_dir: pathlib.Path, episodes: int, step: int, out: pathlib.Path
+) -> dict[str, Any]:
     import jax
 
     from soc_jax.algorithm import seed_keys
@@ -124,14 +140,22 @@ def evaluate_run(run_dir: pathlib.Path, episodes: int, step: int, out: pathlib.P
     keys = jax.vmap(lambda k: jax.random.fold_in(k, TRACE_KEY_TAG))(seed_keys(cfg))
     records = episode_records(jax.device_get(algo.trace(state, keys)))
     out.mkdir(parents=True, exist_ok=True)
-    result = {"run_dir": str(run_dir), "checkpoint_step": restored, "env": cfg.env,
-              "num_options": cfg.num_options,
-              "seeds": [{"seed": cfg.seed + s, "episodes": eps} for s, eps in enumerate(records)]}
+    result = {
+        "run_dir": str(run_dir),
+        "checkpoint_step": restored,
+        "env": cfg.env,
+        "num_options": cfg.num_options,
+        "seeds": [{"seed": cfg.seed + s, "episodes": eps} for s, eps in enumerate(records)],
+    }
     tmp = out / (TRACE_FILE + ".tmp")
     tmp.write_text(json.dumps(result))
     tmp.replace(out / TRACE_FILE)
-    plot_timeline(records[0], cfg.num_options, out / TIMELINE_FILE,
-                  f"{cfg.env}, seed {cfg.seed}, {restored:,} steps: active option per step")
+    plot_timeline(
+        records[0],
+        cfg.num_options,
+        out / TIMELINE_FILE,
+        f"{cfg.env}, seed {cfg.seed}, {restored:,} steps: active option per step",
+    )
     return result
 
 
@@ -150,12 +174,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for seed in result["seeds"]:
         returns = [ep["return"] for ep in seed["episodes"]]
-        print(f"seed {seed['seed']}: mean return {sum(returns) / len(returns):.2f} over "
-              f"{len(returns)} episodes: " + " ".join(f"{r:.1f}" for r in returns))
+        print(
+            f"seed {seed['seed']}: mean return {sum(returns) / len(returns):.2f} over "
+            f"{len(returns)} episodes: " + " ".join(f"{r:.1f}" for r in returns)
+        )
     print(f"wrote {out / TRACE_FILE} and {out / TIMELINE_FILE}")
     return 0
 
 
 if __name__ == "__main__":
     sys.exit(main())
-

@@ -24,8 +24,14 @@ def _per_option_mean(values: jax.Array, option: jax.Array, num_options: int) -> 
     return jnp.sum(per_option)
 
 
-def critic_loss(critic_params: Any, critic_apply: Callable, obs: jax.Array, action: jax.Array,
-                target: jax.Array, head_mask: jax.Array) -> tuple[jax.Array, Metrics]:
+def critic_loss(
+    critic_params: Any,
+    critic_apply: Callable,
+    obs: jax.Array,
+    action: jax.Array,
+    target: jax.Array,
+    head_mask: jax.Array,
+) -> tuple[jax.Array, Metrics]:
     """Soft option evaluation (paper 4.5): sum_i 0.5 * sum_w mask (Q_i(s, a)[w] - y_w)^2 / B.
 
     Args:
@@ -38,13 +44,23 @@ def critic_loss(critic_params: Any, critic_apply: Callable, obs: jax.Array, acti
     sq_err = head_mask[None] * (q - target[None]) ** 2
     loss = 0.5 * jnp.sum(sq_err) / obs.shape[0]
     q_assigned = jnp.sum(head_mask[None] * q, axis=-1) / jnp.maximum(jnp.sum(head_mask, -1), 1.0)
-    return loss, {"critic/loss": loss, "critic/q": jnp.mean(q_assigned),
-                  "critic/target": jnp.sum(head_mask * target) / jnp.sum(head_mask)}
+    return loss, {
+        "critic/loss": loss,
+        "critic/q": jnp.mean(q_assigned),
+        "critic/target": jnp.sum(head_mask * target) / jnp.sum(head_mask),
+    }
 
 
-def policy_loss(policy_params: Any, policy_apply: Callable, critic_apply: Callable,
-                critic_params: Any, obs: jax.Array, option: jax.Array, alpha: jax.Array,
-                key: jax.Array) -> tuple[jax.Array, Metrics]:
+def policy_loss(
+    policy_params: Any,
+    policy_apply: Callable,
+    critic_apply: Callable,
+    critic_params: Any,
+    obs: jax.Array,
+    option: jax.Array,
+    alpha: jax.Array,
+    key: jax.Array,
+) -> tuple[jax.Array, Metrics]:
     """Reparameterised intra-option policy loss (paper 4.6, eqs 14-16).
 
     L_pi = sum_w mean over tuples with w_t = w of (alpha_w log pi(a~ | s, w) - min_i Q_i(s, a~)[w]),
@@ -66,12 +82,16 @@ def policy_loss(policy_params: Any, policy_apply: Callable, critic_apply: Callab
     q_w = jnp.take_along_axis(jnp.min(q, axis=0), option[:, None], axis=1)[:, 0]  # [B]
     alpha_w = jax.lax.stop_gradient(alpha)[option]
     loss = _per_option_mean(alpha_w * log_prob - q_w, option, k)
-    return loss, {"policy/loss": loss, "policy/entropy": -jnp.mean(log_prob),
-                  "policy/log_prob": jax.lax.stop_gradient(log_prob)}
+    return loss, {
+        "policy/loss": loss,
+        "policy/entropy": -jnp.mean(log_prob),
+        "policy/log_prob": jax.lax.stop_gradient(log_prob),
+    }
 
 
-def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, option: jax.Array,
-               target_entropy: float) -> tuple[jax.Array, Metrics]:
+def alpha_loss(
+    log_alpha: jax.Array, log_prob: jax.Array, option: jax.Array, target_entropy: float
+) -> tuple[jax.Array, Metrics]:
     """Temperature loss, one alpha per option (SAC v2 eq 18 per option):
 
     L_alpha = sum_w mean over tuples with w_t = w of -log_alpha_w (log pi(a~ | s, w) + H_target).
@@ -80,14 +100,22 @@ def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, option: jax.Array,
         log_alpha [K]; log_prob [B] of the sampled action of each tuple's option (held constant).
     """
     log_prob = jax.lax.stop_gradient(log_prob)
-    loss = _per_option_mean(-log_alpha[option] * (log_prob + target_entropy), option,
-                            log_alpha.shape[0])
+    loss = _per_option_mean(
+        -log_alpha[option] * (log_prob + target_entropy), option, log_alpha.shape[0]
+    )
     return loss, {"alpha/loss": loss, "alpha/mean": jnp.mean(jnp.exp(log_alpha))}
 
 
-def termination_loss(termination_params: Any, termination_apply: Callable, next_obs: jax.Array,
-                     option: jax.Array, terminal: jax.Array, q_next: jax.Array, v_next: jax.Array,
-                     termination_reg: float) -> tuple[jax.Array, Metrics]:
+def termination_loss(
+    termination_params: Any,
+    termination_apply: Callable,
+    next_obs: jax.Array,
+    option: jax.Array,
+    terminal: jax.Array,
+    q_next: jax.Array,
+    v_next: jax.Array,
+    termination_reg: float,
+) -> tuple[jax.Array, Metrics]:
     """Option-critic termination loss (paper 4.7, eq 20, with the regulariser xi):
 
     L_beta = mean((1 - terminal) beta_w(s') const(Q_Omega(s', w) - V_Omega(s') + xi)).
@@ -100,8 +128,11 @@ def termination_loss(termination_params: Any, termination_apply: Callable, next_
     q_w = jnp.take_along_axis(q_next, option[:, None], axis=1)[:, 0]
     advantage = jax.lax.stop_gradient(q_w - v_next + termination_reg)  # [B], a constant
     loss = jnp.mean((1.0 - terminal) * beta_w * advantage)
-    return loss, {"termination/loss": loss, "termination/beta": jnp.mean(beta_w),
-                  "termination/advantage": jnp.mean(advantage)}
+    return loss, {
+        "termination/loss": loss,
+        "termination/beta": jnp.mean(beta_w),
+        "termination/advantage": jnp.mean(advantage),
+    }
 
 
 class AssignerWeights(NamedTuple):
@@ -121,17 +152,31 @@ def kl_rows(p: jax.Array, q: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(p > 0, p * (jnp.log(safe_p) - jnp.log(q)), 0.0), axis=-1)
 
 
-def vat_loss(assigner_params: Any, assigner: Assigner, x: jax.Array, q: jax.Array,
-             noise: jax.Array, nu: float) -> jax.Array:
+def vat_loss(
+    assigner_params: Any,
+    assigner: Assigner,
+    x: jax.Array,
+    q: jax.Array,
+    noise: jax.Array,
+    nu: float,
+) -> jax.Array:
     """KL(q(x) || q(x + r)) averaged over the batch; q(x) held constant (paper eq 5)."""
     z_noisy, centres = assigner.apply(assigner_params, x + noise, method=Assigner.encode)
     q_noisy = clustering.soft_assignment(z_noisy, centres, nu)
     return jnp.mean(kl_rows(jax.lax.stop_gradient(q), q_noisy))
 
 
-def assigner_loss(assigner_params: Any, assigner: Assigner, x: jax.Array, p: jax.Array,
-                  noise: jax.Array, pair: jax.Array, d_act: jax.Array, weights: AssignerWeights,
-                  nu: float) -> tuple[jax.Array, Metrics]:
+def assigner_loss(
+    assigner_params: Any,
+    assigner: Assigner,
+    x: jax.Array,
+    p: jax.Array,
+    noise: jax.Array,
+    pair: jax.Array,
+    d_act: jax.Array,
+    weights: AssignerWeights,
+    nu: float,
+) -> tuple[jax.Array, Metrics]:
     """DEC assigner loss (paper 4.1, eqs 1-7):
 
     kl KL(P||Q) + rec |x - xhat|^2 + vat KL(q(x)||q(x + r)) + act (|z_i - z_j| - D_act(i, j))^2
@@ -153,17 +198,30 @@ def assigner_loss(assigner_params: Any, assigner: Assigner, x: jax.Array, p: jax
     usage = jnp.mean(q, axis=0)  # [K]
     sparsity = jnp.sum((usage - 1.0 / q.shape[1]) ** 2)
     variance = -jnp.sum(jnp.var(q, axis=0))
-    loss = (weights.kl * kl + weights.rec * rec + weights.vat * vat + weights.act * act
-            + weights.sparsity * sparsity + weights.variance * variance)
+    loss = (
+        weights.kl * kl
+        + weights.rec * rec
+        + weights.vat * vat
+        + weights.act * act
+        + weights.sparsity * sparsity
+        + weights.variance * variance
+    )
     hard = jax.nn.one_hot(jnp.argmax(q, axis=-1), q.shape[1])
-    return loss, {"assigner/loss": loss, "assigner/kl": kl, "assigner/reconstruction": rec,
-                  "assigner/vat": vat, "assigner/actionable": act, "assigner/sparsity": sparsity,
-                  "assigner/variance": variance,
-                  "assigner/balance": jnp.min(jnp.mean(hard, 0)) * q.shape[1]}
+    return loss, {
+        "assigner/loss": loss,
+        "assigner/kl": kl,
+        "assigner/reconstruction": rec,
+        "assigner/vat": vat,
+        "assigner/actionable": act,
+        "assigner/sparsity": sparsity,
+        "assigner/variance": variance,
+        "assigner/balance": jnp.min(jnp.mean(hard, 0)) * q.shape[1],
+    }
 
 
-def reconstruction_loss(assigner_params: Any, assigner: Assigner, x: jax.Array
-                        ) -> tuple[jax.Array, Metrics]:
+def reconstruction_loss(
+    assigner_params: Any, assigner: Assigner, x: jax.Array
+) -> tuple[jax.Array, Metrics]:
     """Autoencoder pre-training loss |x - xhat|^2 (DEC's initialisation stage)."""
     _, x_hat, _ = assigner.apply(assigner_params, x)
     rec = jnp.mean(jnp.sum((x - x_hat) ** 2, axis=-1))

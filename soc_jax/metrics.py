@@ -100,16 +100,22 @@ class Progress:
         self.tty = stream.isatty()
         self._t0, self._s0 = time.time(), start_steps
 
-    def update(self, steps: int, steps_per_s: float, last_eval: list[float] | None,
-               force_line: bool = False) -> None:
+    def update(
+        self,
+        steps: int,
+        steps_per_s: float,
+        last_eval: list[float] | None,
+        force_line: bool = False,
+    ) -> None:
         elapsed = time.time() - self._t0
         rate = (steps - self._s0) / elapsed if elapsed > 0 else 0.0
         eta = (self.total - steps) / rate if rate > 0 else float("nan")
         frac = steps / self.total
-        evals = ("" if last_eval is None else
-                 " eval " + "/".join(f"{r:.1f}" for r in last_eval))
-        text = (f"{steps:>9,}/{self.total:,} steps ({100 * frac:5.1f}%) "
-                f"{steps_per_s:8.0f} steps/s{evals} ETA {_clock(eta)}")
+        evals = "" if last_eval is None else " eval " + "/".join(f"{r:.1f}" for r in last_eval)
+        text = (
+            f"{steps:>9,}/{self.total:,} steps ({100 * frac:5.1f}%) "
+            f"{steps_per_s:8.0f} steps/s{evals} ETA {_clock(eta)}"
+        )
         if self.tty:
             bar = "#" * int(20 * frac)
             self.stream.write(f"\r[{bar:<20}] {text}\033[K")

@@ -1,4 +1,4 @@
-"""Flax modules of SOC, the tanh-Gaussian distribution, and `make_agent` (the static half of a run)."""
+"""Flax modules of SOC, the tanh-Gaussian distribution, and `make_agent` (a run's static half)."""
 
 from __future__ import annotations
 
@@ -64,8 +64,14 @@ class CriticEnsemble(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        ensemble = nn.vmap(_CriticMember, variable_axes={"params": 0}, split_rngs={"params": True},
-                           in_axes=None, out_axes=0, axis_size=NUM_CRITICS)
+        ensemble = nn.vmap(
+            _CriticMember,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None,
+            out_axes=0,
+            axis_size=NUM_CRITICS,
+        )
         return ensemble(self.num_options, self.hidden_size)(obs, action)
 
 
@@ -91,8 +97,9 @@ class Assigner(nn.Module):
     def setup(self) -> None:
         self.encoder = MLP(self.hidden_size, self.latent_dim)
         self.decoder = MLP(self.hidden_size, self.input_size)
-        self.centres = self.param("centres", nn.initializers.normal(1.0),
-                                  (self.num_options, self.latent_dim))
+        self.centres = self.param(
+            "centres", nn.initializers.normal(1.0), (self.num_options, self.latent_dim)
+        )
 
     def __call__(self, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Returns (z, xhat, centres)."""
@@ -106,21 +113,24 @@ class Assigner(nn.Module):
 
 def tanh_gaussian_log_prob(pre_tanh: jax.Array, mu: jax.Array, log_std: jax.Array) -> jax.Array:
     """log pi(tanh(u)) for u ~ N(mu, std), with the change-of-variables term; sums the last axis."""
-    gaussian = -0.5 * ((pre_tanh - mu) / jnp.exp(log_std)) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+    z = (pre_tanh - mu) / jnp.exp(log_std)
+    gaussian = -0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)
     # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|.
     log_det = 2.0 * (math.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
     return jnp.sum(gaussian - log_det, axis=-1)
 
 
-def sample_tanh_gaussian(key: jax.Array, mu: jax.Array, log_std: jax.Array
-                         ) -> tuple[jax.Array, jax.Array]:
+def sample_tanh_gaussian(
+    key: jax.Array, mu: jax.Array, log_std: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """Reparameterised sample a = tanh(mu + std * eps) and its log-prob (paper eq 14)."""
     pre_tanh = mu + jnp.exp(log_std) * jax.random.normal(key, mu.shape)
     return jnp.tanh(pre_tanh), tanh_gaussian_log_prob(pre_tanh, mu, log_std)
 
 
-def gaussian_sym_kl(mu1: jax.Array, log_std1: jax.Array, mu2: jax.Array, log_std2: jax.Array
-                    ) -> jax.Array:
+def gaussian_sym_kl(
+    mu1: jax.Array, log_std1: jax.Array, mu2: jax.Array, log_std2: jax.Array
+) -> jax.Array:
     """KL(N1||N2) + KL(N2||N1) of diagonal Gaussians, summed over the last axis (closed form)."""
     var1, var2 = jnp.exp(2 * log_std1), jnp.exp(2 * log_std2)
     diff2 = (mu1 - mu2) ** 2
@@ -146,8 +156,12 @@ class Agent:
 def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
     k, h = cfg.num_options, cfg.hidden_size
     tx = optax.multi_transform(
-        {"policy": optax.adam(cfg.policy_lr), "critic": optax.adam(cfg.critic_lr),
-         "termination": optax.adam(cfg.termination_lr), "log_alpha": optax.adam(cfg.alpha_lr)},
+        {
+            "policy": optax.adam(cfg.policy_lr),
+            "critic": optax.adam(cfg.critic_lr),
+            "termination": optax.adam(cfg.termination_lr),
+            "log_alpha": optax.adam(cfg.alpha_lr),
+        },
         _group_labels,
     )
     return Agent(
@@ -165,8 +179,12 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
 
 def _group_labels(params: Params) -> Params:
     """Each leaf labelled with its group's name, for optax.multi_transform's per-group rates."""
-    return Params(**{name: jax.tree.map(lambda _, n=name: n, getattr(params, name))
-                     for name in ("policy", "critic", "termination", "log_alpha")})
+    return Params(
+        **{
+            name: jax.tree.map(lambda _, n=name: n, getattr(params, name))
+            for name in ("policy", "critic", "termination", "log_alpha")
+        }
+    )
 
 
 def init_params(agent: Agent, key: jax.Array, init_alpha: float) -> tuple[Params, dict]:
@@ -180,5 +198,6 @@ def init_params(agent: Agent, key: jax.Array, init_alpha: float) -> tuple[Params
         termination=agent.termination.init(k_beta, obs),
         log_alpha=jnp.full((agent.num_options,), math.log(init_alpha), jnp.float32),
     )
-    assigner = agent.assigner.init(k_dec, jnp.zeros((1, agent.observation_size + agent.action_size)))
+    sa_size = agent.observation_size + agent.action_size
+    assigner = agent.assigner.init(k_dec, jnp.zeros((1, sa_size)))
     return params, assigner

@@ -31,7 +31,7 @@ def std(stats: RunningStats) -> jax.Array:
 
 
 def normalize(stats: RunningStats, x: jax.Array) -> jax.Array:
-    """(x - mean) / std over the leading entries of the stats that x covers; identity before data."""
+    """(x - mean) / std over the leading entries of the stats that x covers; identity at first."""
     d = x.shape[-1]
     mean, scale = stats.mean[:d], std(stats)[:d]
     seen = stats.count > 0

@@ -11,8 +11,9 @@ from soc_jax import clustering
 from soc_jax.networks import Assigner
 
 
-def choose_options(key: jax.Array, q_omega: jax.Array, temperature: float,
-                   epsilon: float) -> jax.Array:
+def choose_options(
+    key: jax.Array, q_omega: jax.Array, temperature: float, epsilon: float
+) -> jax.Array:
     """w ~ (1 - eps) softmax(Q_Omega(s, .) / temperature) + eps uniform. q_omega [N, K] -> [N]."""
     k = q_omega.shape[-1]
     probs = (1.0 - epsilon) * jax.nn.softmax(q_omega / temperature, axis=-1) + epsilon / k
@@ -25,7 +26,7 @@ def greedy_options(q_omega: jax.Array) -> jax.Array:
 
 
 def sample_termination(key: jax.Array, beta: jax.Array, option: jax.Array) -> jax.Array:
-    """Terminate the active option with probability beta_w(s'). beta [N, K], option [N] -> [N] bool."""
+    """Ends the active option with probability beta_w(s'). beta [N, K], option [N] -> [N] bool."""
     beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
     return jax.random.uniform(key, beta_w.shape) < beta_w
 
@@ -37,7 +38,7 @@ def dec_options(assigner_params: Any, assigner: Assigner, x: jax.Array, nu: floa
 
 
 def training_options(executed: jax.Array, dec: jax.Array, use_dec: jax.Array) -> jax.Array:
-    """The option each tuple trains: the DEC cluster once the assigner is ready, else the executed one.
+    """The option each tuple trains: its DEC cluster once the assigner is ready, else the executed.
 
     `option_assignment=executed` passes use_dec=False always.
     """

@@ -17,18 +17,23 @@ def _inputs(stats: RunningStats, obs: jax.Array, cfg: Config) -> jax.Array:
     return normalization.normalize(stats, obs) if cfg.normalize_observations else obs
 
 
-def policy_act(params: Params, stats: RunningStats, obs: jax.Array, prev_option: jax.Array,
-               need_option: jax.Array, key: jax.Array, agent: Agent, cfg: Config
-               ) -> tuple[jax.Array, jax.Array]:
-    """Steps 1-2 of acting: re-draw w ~ pi_Omega(. | s) where needed (online critics), a ~ pi(. | s, w).
+def policy_act(
+    params: Params,
+    stats: RunningStats,
+    obs: jax.Array,
+    prev_option: jax.Array,
+    need_option: jax.Array,
+    key: jax.Array,
+    agent: Agent,
+    cfg: Config,
+) -> tuple[jax.Array, jax.Array]:
+    """Steps 1-2 of acting: w ~ pi_Omega(. | s) where needed (online critics), a ~ pi(. | s, w).
 
     Returns (option [N] int32, action [N, A]).
     """
     k_values, k_option, k_action = jax.random.split(key, 3)
     x = _inputs(stats, obs, cfg)
-    q_omega, _, _ = targets.option_values(agent.policy.apply, agent.critic.apply, params.policy,
-                                          params.critic, params.log_alpha, x, k_values,
-                                          cfg.option_temperature)
+    q_omega = _online_option_values(agent, params, x, k_values, cfg)
     fresh = options.choose_options(k_option, q_omega, cfg.option_temperature, cfg.option_epsilon)
     option = jnp.where(need_option, fresh, prev_option)
     mu, log_std = agent.policy.apply(params.policy, x)  # [N, K, A]
@@ -39,8 +44,9 @@ def policy_act(params: Params, stats: RunningStats, obs: jax.Array, prev_option:
     return option, action
 
 
-def random_act(prev_option: jax.Array, need_option: jax.Array, key: jax.Array, agent: Agent
-               ) -> tuple[jax.Array, jax.Array]:
+def random_act(
+    prev_option: jax.Array, need_option: jax.Array, key: jax.Array, agent: Agent
+) -> tuple[jax.Array, jax.Array]:
     """Warm-up: uniform options (re-drawn where needed) and uniform actions in [-1, 1]."""
     k_option, k_action = jax.random.split(key)
     n = prev_option.shape[0]
@@ -49,8 +55,9 @@ def random_act(prev_option: jax.Array, need_option: jax.Array, key: jax.Array, a
     return jnp.where(need_option, fresh, prev_option), action
 
 
-def env_step(state: SOCState, key: jax.Array, learning: jax.Array, agent: Agent, env: Any,
-             cfg: Config) -> tuple[SOCState, Transition, Metrics]:
+def env_step(
+    state: SOCState, key: jax.Array, learning: jax.Array, agent: Agent, env: Any, cfg: Config
+) -> tuple[SOCState, Transition, Metrics]:
     """Act, step the envs, sample terminations (DESIGN.md section 1, acting steps 1-4).
 
     `learning` is shared by all seeds (a real branch under vmap): False during the random warm-up.
@@ -60,16 +67,25 @@ def env_step(state: SOCState, key: jax.Array, learning: jax.Array, agent: Agent,
     need_option = state.option_steps == 0
     option, action = jax.lax.cond(
         learning,
-        lambda: policy_act(state.params, state.stats, env_state.obs, state.option, need_option,
-                           k_act, agent, cfg),
-        lambda: random_act(state.option, need_option, k_act, agent))
+        lambda: policy_act(
+            state.params, state.stats, env_state.obs, state.option, need_option, k_act, agent, cfg
+        ),
+        lambda: random_act(state.option, need_option, k_act, agent),
+    )
     next_env = env.step(env_state, action, k_env)
-    transition = Transition(obs=env_state.obs, option=option, action=action,
-                            reward=next_env.reward, terminal=next_env.terminated,
-                            truncated=next_env.truncated, next_obs=next_env.next_obs)
+    transition = Transition(
+        obs=env_state.obs,
+        option=option,
+        action=action,
+        reward=next_env.reward,
+        terminal=next_env.terminated,
+        truncated=next_env.truncated,
+        next_obs=next_env.next_obs,
+    )
 
-    beta = agent.termination.apply(state.params.termination,
-                                   _inputs(state.stats, next_env.next_obs, cfg))
+    beta = agent.termination.apply(
+        state.params.termination, _inputs(state.stats, next_env.next_obs, cfg)
+    )
     terminated_option = options.sample_termination(k_term, beta, option)
     episode_end = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
     option_end = terminated_option | episode_end
@@ -81,10 +97,16 @@ def env_step(state: SOCState, key: jax.Array, learning: jax.Array, agent: Agent,
     counters = state.counters.replace(
         env_steps=state.counters.env_steps + env_state.obs.shape[0],
         nonfinite_env_resets=state.counters.nonfinite_env_resets
-        + jnp.sum(next_env.nonfinite).astype(jnp.int32))
-    new_state = state.replace(env=next_env, option=option, option_steps=option_steps,
-                              episode_return=jnp.where(episode_end, 0.0, episode_return),
-                              stats=stats, counters=counters)
+        + jnp.sum(next_env.nonfinite).astype(jnp.int32),
+    )
+    new_state = state.replace(
+        env=next_env,
+        option=option,
+        option_steps=option_steps,
+        episode_return=jnp.where(episode_end, 0.0, episode_return),
+        stats=stats,
+        counters=counters,
+    )
     # Sums, so the chunk can form exact ratios (mean duration = steps in ended options / ends).
     metrics = {
         "sum/option_ends": jnp.sum(option_end.astype(jnp.float32)),
@@ -93,14 +115,17 @@ def env_step(state: SOCState, key: jax.Array, learning: jax.Array, agent: Agent,
         "sum/episode_return": jnp.sum(ends * episode_return),
         "sum/reward": jnp.sum(next_env.reward),
         "sum/steps": jnp.asarray(env_state.obs.shape[0], jnp.float32),
-        **{f"sum/usage_{w}": jnp.sum(option == w).astype(jnp.float32)
-           for w in range(agent.num_options)},
+        **{
+            f"sum/usage_{w}": jnp.sum(option == w).astype(jnp.float32)
+            for w in range(agent.num_options)
+        },
     }
     return new_state, transition, metrics
 
 
-def eval_trace(params: Params, stats: RunningStats, key: jax.Array, agent: Agent, env: Any,
-               cfg: Config) -> Metrics:
+def eval_trace(
+    params: Params, stats: RunningStats, key: jax.Array, agent: Agent, env: Any, cfg: Config
+) -> Metrics:
     """`env.num_envs` deterministic episodes in parallel: mean actions, greedy option choice.
 
     An option ends where beta_w(s') > 0.5 (the deterministic counterpart of sampling). Each env
@@ -116,20 +141,22 @@ def eval_trace(params: Params, stats: RunningStats, key: jax.Array, agent: Agent
     def step(carry, k_env):
         env_state, option, need_option, alive = carry
         x = _inputs(stats, env_state.obs, cfg)
-        q_omega, _, _ = targets.option_values(agent.policy.apply, agent.critic.apply, params.policy,
-                                              params.critic, params.log_alpha, x, k_env,
-                                              cfg.option_temperature)
+        q_omega = _online_option_values(agent, params, x, k_env, cfg)
         option = jnp.where(need_option, options.greedy_options(q_omega), option)
         mu, _ = agent.policy.apply(params.policy, x)
         action = jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
         next_env = env.step(env_state, action, k_env)
-        beta = agent.termination.apply(params.termination,
-                                       _inputs(stats, next_env.next_obs, cfg))
+        beta = agent.termination.apply(params.termination, _inputs(stats, next_env.next_obs, cfg))
         beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
         done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
         option_end = (beta_w > 0.5) & ~done
-        out = {"option": option, "beta": beta_w, "reward": next_env.reward, "alive": alive,
-               "option_end": option_end & alive}
+        out = {
+            "option": option,
+            "beta": beta_w,
+            "reward": next_env.reward,
+            "alive": alive,
+            "option_end": option_end & alive,
+        }
         return (next_env, option, option_end | done, alive & ~done), out
 
     init = (env.reset(k_reset), jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.ones(n, bool))
@@ -141,9 +168,28 @@ def summarize_trace(trace: Metrics, num_options: int) -> Metrics:
     """Per-episode figures of an `eval_trace`: return, length, option usage counts, switches."""
     alive = trace["alive"].astype(jnp.float32)  # [T, N]
     length = jnp.sum(alive, axis=0)
-    return {"episode_return": jnp.sum(alive * trace["reward"], axis=0),
-            "episode_length": length,
-            "option_usage": jnp.sum(alive[..., None] * jax.nn.one_hot(trace["option"], num_options),
-                                    axis=0),
-            "option_switches": jnp.sum(trace["option_end"].astype(jnp.float32), axis=0),
-            "beta_mean": jnp.sum(alive * trace["beta"], axis=0) / jnp.maximum(length, 1.0)}
+    return {
+        "episode_return": jnp.sum(alive * trace["reward"], axis=0),
+        "episode_length": length,
+        "option_usage": jnp.sum(
+            alive[..., None] * jax.nn.one_hot(trace["option"], num_options), axis=0
+        ),
+        "option_switches": jnp.sum(trace["option_end"].astype(jnp.float32), axis=0),
+        "beta_mean": jnp.sum(alive * trace["beta"], axis=0) / jnp.maximum(length, 1.0),
+    }
+
+
+def _online_option_values(
+    agent: Agent, params: Params, x: jax.Array, key: jax.Array, cfg: Config
+) -> jax.Array:
+    """Q_Omega(s, .) [N, K] from the online networks: what the agent acts on."""
+    return targets.option_values(
+        agent.policy.apply,
+        agent.critic.apply,
+        params.policy,
+        params.critic,
+        params.log_alpha,
+        x,
+        key,
+        cfg.option_temperature,
+    )[0]

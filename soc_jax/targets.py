@@ -14,8 +14,9 @@ import jax.numpy as jnp
 from soc_jax.networks import sample_tanh_gaussian
 
 
-def per_option_q(critic_apply: Callable, critic_params: Any, obs: jax.Array, actions: jax.Array
-                 ) -> jax.Array:
+def per_option_q(
+    critic_apply: Callable, critic_params: Any, obs: jax.Array, actions: jax.Array
+) -> jax.Array:
     """Q_i(s, a_w)[w] for one action per option: obs [B, O], actions [B, K, A] -> [2, B, K]."""
     k = actions.shape[1]
     obs_k = jnp.broadcast_to(obs[:, None, :], obs.shape[:1] + (k,) + obs.shape[1:])
@@ -23,9 +24,16 @@ def per_option_q(critic_apply: Callable, critic_params: Any, obs: jax.Array, act
     return jnp.diagonal(q_all, axis1=-2, axis2=-1)  # entry w: head w at option w's own action
 
 
-def option_values(policy_apply: Callable, critic_apply: Callable, policy_params: Any,
-                  critic_params: Any, log_alpha: jax.Array, obs: jax.Array, key: jax.Array,
-                  option_temperature: float) -> tuple[jax.Array, jax.Array, jax.Array]:
+def option_values(
+    policy_apply: Callable,
+    critic_apply: Callable,
+    policy_params: Any,
+    critic_params: Any,
+    log_alpha: jax.Array,
+    obs: jax.Array,
+    key: jax.Array,
+    option_temperature: float,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Q_Omega(s, w), pi_Omega(w | s) and V_Omega(s) (paper eqs 10-12, DESIGN.md section 1).
 
     Q_Omega(s, w) = min_i Q_i(s, a_w)[w] - alpha_w log pi(a_w | s, w), a_w ~ pi(. | s, w);
@@ -48,8 +56,9 @@ def arrival_value(beta: jax.Array, q_omega: jax.Array, v_omega: jax.Array) -> ja
     return (1.0 - beta) * q_omega + beta * v_omega[:, None]
 
 
-def soft_option_target(reward: jax.Array, terminal: jax.Array, gamma: float,
-                       u_next: jax.Array) -> jax.Array:
+def soft_option_target(
+    reward: jax.Array, terminal: jax.Array, gamma: float, u_next: jax.Array
+) -> jax.Array:
     """y_w = r + gamma (1 - terminal) U(s', w) for every head w (paper eq 9, DESIGN 4.5). [B, K].
 
     `terminal` is a true termination only: a time-limit truncation still bootstraps.

@@ -26,8 +26,18 @@ CONFIG_FILE = "config.json"
 COMMAND_FILE = "command.txt"
 VERSIONS_FILE = "versions.json"
 EVAL_KEY_TAG = 0x5EED_E7A1  # folds eval keys away from the training keys of the same seed
-PACKAGES = ("soc_jax", "jax", "jaxlib", "flax", "optax", "brax", "mujoco", "mujoco-mjx",
-            "orbax-checkpoint", "numpy")
+PACKAGES = (
+    "soc_jax",
+    "jax",
+    "jaxlib",
+    "flax",
+    "optax",
+    "brax",
+    "mujoco",
+    "mujoco-mjx",
+    "orbax-checkpoint",
+    "numpy",
+)
 EXIT_BAD_INPUT = 2
 EXIT_NONFINITE = 3
 
@@ -61,15 +71,19 @@ def resolve_config(argv: list[str]) -> tuple[Config, bool]:
         saved = config_lib.from_dict(json.loads(saved_path.read_text()))
     except (json.JSONDecodeError, TypeError, ConfigError) as err:
         raise RunError(f"resume={cfg.resume}: unreadable {CONFIG_FILE} ({err})") from None
-    refused = sorted(k for k, v in overrides.items()
-                     if k not in ("resume", "total_steps") and getattr(saved, k) != v)
+    refused = sorted(
+        k
+        for k, v in overrides.items()
+        if k not in ("resume", "total_steps") and getattr(saved, k) != v
+    )
     if refused:
-        raise RunError(f"resume continues the saved config; only total_steps may change, got "
-                       f"{', '.join(f'{k}={overrides[k]!r}' for k in refused)} "
-                       f"(saved: {', '.join(f'{k}={getattr(saved, k)!r}' for k in refused)})")
+        raise RunError(
+            f"resume continues the saved config; only total_steps may change, got "
+            f"{', '.join(f'{k}={overrides[k]!r}' for k in refused)} "
+            f"(saved: {', '.join(f'{k}={getattr(saved, k)!r}' for k in refused)})"
+        )
     total = overrides.get("total_steps", saved.total_steps)
-    cfg = dataclasses.replace(saved, total_steps=total, resume=str(run_dir),
-                              run_dir=str(run_dir))
+    cfg = dataclasses.replace(saved, total_steps=total, resume=str(run_dir), run_dir=str(run_dir))
     config_lib.validate(cfg)
     return cfg, True
 
@@ -83,8 +97,10 @@ def prepare_run_dir(cfg: Config) -> pathlib.Path:
     """Create a fresh run directory, refusing one that holds a run and one we cannot write."""
     run_dir = pathlib.Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
     if (run_dir / CONFIG_FILE).exists():
-        raise RunError(f"run_dir={run_dir} already holds a run; resume it with "
-                       f"`python -m soc_jax.train resume={run_dir}` or choose another run_dir")
+        raise RunError(
+            f"run_dir={run_dir} already holds a run; resume it with "
+            f"`python -m soc_jax.train resume={run_dir}` or choose another run_dir"
+        )
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         probe = run_dir / ".write_test"
@@ -122,8 +138,13 @@ def package_versions() -> dict[str, Any]:
     try:
         here = pathlib.Path(__file__).resolve().parent
         versions["git_commit"] = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10,
-            check=True).stdout.strip()
+            ["git", "rev-parse", "HEAD"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         versions["git_commit"] = None
     versions["python"] = sys.version.split()[0]
@@ -152,8 +173,12 @@ class StopFlag:
         if self.requested is not None and signum == signal.SIGINT:
             raise KeyboardInterrupt
         self.requested = signal.Signals(signum).name
-        print(f"\n{self.requested}: finishing the current chunk, then checkpointing "
-              "(SIGINT again to exit at once)", file=sys.stderr, flush=True)
+        print(
+            f"\n{self.requested}: finishing the current chunk, then checkpointing "
+            "(SIGINT again to exit at once)",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 # --- The loop. ---
@@ -176,7 +201,8 @@ def _evaluate(algo, state, cfg: Config, steps: int) -> dict[str, Any]:
     from soc_jax.algorithm import seed_keys
 
     keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_KEY_TAG), steps))(
-        seed_keys(cfg))
+        seed_keys(cfg)
+    )
     ev = jax.device_get(algo.evaluate(state, keys))
     returns = np.asarray(ev["episode_return"])  # [S, E]
     lengths = np.asarray(ev["episode_length"])
@@ -197,8 +223,11 @@ def _evaluate(algo, state, cfg: Config, steps: int) -> dict[str, Any]:
 def _failed_losses(metrics: dict[str, Any]) -> list[str]:
     import numpy as np
 
-    return [k.split("/", 1)[1] for k, v in metrics.items()
-            if k.startswith("nonfinite/") and np.nanmax(np.asarray(v)) > 0]
+    return [
+        k.split("/", 1)[1]
+        for k, v in metrics.items()
+        if k.startswith("nonfinite/") and np.nanmax(np.asarray(v)) > 0
+    ]
 
 
 def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
@@ -234,25 +263,33 @@ def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
     stop.install()
     steps = start_steps
     try:
-        progress.message(f"run directory: {run_dir}  ({cfg.env}/{cfg.backend}, "
-                         f"{cfg.num_seeds} seed(s) x {cfg.num_envs} envs, K={cfg.num_options})")
+        progress.message(
+            f"run directory: {run_dir}  ({cfg.env}/{cfg.backend}, "
+            f"{cfg.num_seeds} seed(s) x {cfg.num_envs} envs, K={cfg.num_options})"
+        )
         while steps < cfg.total_steps:
             t0 = time.time()
             chunk_index = steps // cfg.chunk_steps
-            state, metrics = algo.train_chunk(state, jnp.int32(chunk_index *
-                                                               cfg.iterations_per_chunk))
+            state, metrics = algo.train_chunk(
+                state, jnp.int32(chunk_index * cfg.iterations_per_chunk)
+            )
             metrics = _per_seed(jax.device_get(metrics))
             elapsed = time.time() - t0
             before, steps = steps, steps + cfg.chunk_steps
-            record = {**metrics, "perf/chunk_seconds": elapsed,
-                      "perf/env_steps_per_s": cfg.chunk_steps * cfg.num_seeds / elapsed}
+            record = {
+                **metrics,
+                "perf/chunk_seconds": elapsed,
+                "perf/env_steps_per_s": cfg.chunk_steps * cfg.num_seeds / elapsed,
+            }
             if before == start_steps:
                 record["perf/first_chunk_seconds"] = elapsed  # includes compilation
             logger.write(steps, {"kind": "train", **record})
             if int(metrics["counters/consecutive_nonfinite"].max()) >= cfg.max_nonfinite:
-                raise NonFiniteError(f"{cfg.max_nonfinite} consecutive updates were not finite "
-                               f"(failing losses: {', '.join(_failed_losses(metrics)) or '?'}); "
-                               "stopped without checkpointing the bad state")
+                raise NonFiniteError(
+                    f"{cfg.max_nonfinite} consecutive updates were not finite "
+                    f"(failing losses: {', '.join(_failed_losses(metrics)) or '?'}); "
+                    "stopped without checkpointing the bad state"
+                )
             if _crossed(before, steps, cfg.eval_every) or steps >= cfg.total_steps:
                 evaluation = _evaluate(algo, state, cfg, steps)
                 logger.write(steps, {"kind": "eval", **evaluation})
@@ -260,12 +297,13 @@ def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
             progress.update(steps, record["perf/env_steps_per_s"], last_eval)
             done = steps >= cfg.total_steps
             if done or stop.requested or _crossed(before, steps, cfg.checkpoint_every):
-                meta = {"env_steps": steps, "metrics_lines": logger.lines,
-                        "last_eval": last_eval}
+                meta = {"env_steps": steps, "metrics_lines": logger.lines, "last_eval": last_eval}
                 checkpointer.save(steps, state, meta)
             if stop.requested and not done:
-                progress.message(f"stopped by {stop.requested} at {steps:,} steps; checkpoint "
-                                 f"saved. Resume with: python -m soc_jax.train resume={run_dir}")
+                progress.message(
+                    f"stopped by {stop.requested} at {steps:,} steps; checkpoint "
+                    f"saved. Resume with: python -m soc_jax.train resume={run_dir}"
+                )
                 break
         else:
             progress.message(f"done: {steps:,} steps; run directory: {run_dir}")

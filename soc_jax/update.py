@@ -47,8 +47,9 @@ def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Conf
     return options.training_options(batch.option, dec, state.assigner.ready)
 
 
-def update_step(state: SOCState, batch: Transition, agent: Agent, cfg: Config
-                ) -> tuple[SOCState, Metrics]:
+def update_step(
+    state: SOCState, batch: Transition, agent: Agent, cfg: Config
+) -> tuple[SOCState, Metrics]:
     """One step on critic, policy, temperatures and termination, then the Polyak update."""
     key, k_next, k_pi = jax.random.split(state.key, 3)
     p = state.params
@@ -58,50 +59,80 @@ def update_step(state: SOCState, batch: Transition, agent: Agent, cfg: Config
 
     # Targets: computed once, shared by the critic and termination losses.
     q_next, pi_next, v_next = targets.option_values(
-        agent.policy.apply, agent.critic.apply, p.policy, state.target_critic, p.log_alpha,
-        next_obs, k_next, cfg.option_temperature)
+        agent.policy.apply,
+        agent.critic.apply,
+        p.policy,
+        state.target_critic,
+        p.log_alpha,
+        next_obs,
+        k_next,
+        cfg.option_temperature,
+    )
     beta_next = agent.termination.apply(p.termination, next_obs)  # [B, K]
     u_next = targets.arrival_value(beta_next, q_next, v_next)
     y = targets.soft_option_target(batch.reward, batch.terminal, cfg.gamma, u_next)  # [B, K]
-    head_mask = (jnp.ones_like(y) if cfg.critic_heads == "all" else jax.nn.one_hot(option, k))
+    head_mask = jnp.ones_like(y) if cfg.critic_heads == "all" else jax.nn.one_hot(option, k)
     alpha = jnp.exp(p.log_alpha)
 
     grad = jax.value_and_grad
     (l_q, m_q), g_q = grad(losses.critic_loss, has_aux=True)(
-        p.critic, agent.critic.apply, obs, batch.action, y, head_mask)
+        p.critic, agent.critic.apply, obs, batch.action, y, head_mask
+    )
     (l_pi, m_pi), g_pi = grad(losses.policy_loss, has_aux=True)(
-        p.policy, agent.policy.apply, agent.critic.apply, p.critic, obs, option, alpha, k_pi)
+        p.policy, agent.policy.apply, agent.critic.apply, p.critic, obs, option, alpha, k_pi
+    )
     log_prob = m_pi.pop("policy/log_prob")
     (l_a, m_a), g_a = grad(losses.alpha_loss, has_aux=True)(
-        p.log_alpha, log_prob, option, -cfg.target_entropy_scale * agent.action_size)
+        p.log_alpha, log_prob, option, -cfg.target_entropy_scale * agent.action_size
+    )
     (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
-        p.termination, agent.termination.apply, next_obs, option, batch.terminal, q_next, v_next,
-        cfg.termination_reg)
+        p.termination,
+        agent.termination.apply,
+        next_obs,
+        option,
+        batch.terminal,
+        q_next,
+        v_next,
+        cfg.termination_reg,
+    )
 
     grads = Params(policy=g_pi, critic=g_q, termination=g_b, log_alpha=g_a)
-    finite_by_loss = {name: jnp.isfinite(loss) & _all_finite(g) for name, loss, g in
-                      zip(LOSS_NAMES, (l_q, l_pi, l_a, l_b), (g_q, g_pi, g_a, g_b), strict=True)}
+    finite_by_loss = {
+        name: jnp.isfinite(loss) & _all_finite(g)
+        for name, loss, g in zip(
+            LOSS_NAMES, (l_q, l_pi, l_a, l_b), (g_q, g_pi, g_a, g_b), strict=True
+        )
+    }
     finite = jnp.all(jnp.stack(list(finite_by_loss.values())))
     updates, opt = agent.tx.update(grads, state.opt, p)
     params = optax.apply_updates(p, updates)
     target = optax.incremental_update(params.critic, state.target_critic, cfg.tau)  # (new, old)
-    params, opt, target = _select(finite, (params, opt, target), (p, state.opt, state.target_critic))
+    old = (p, state.opt, state.target_critic)
+    params, opt, target = _select(finite, (params, opt, target), old)
 
     c = state.counters
     skipped = (~finite).astype(jnp.int32)
-    counters = c.replace(step=c.step + 1, nonfinite_updates=c.nonfinite_updates + skipped,
-                         consecutive_nonfinite=(c.consecutive_nonfinite + 1) * skipped)
-    new_state = state.replace(params=params, target_critic=target, opt=opt, key=key,
-                              counters=counters)
+    counters = c.replace(
+        step=c.step + 1,
+        nonfinite_updates=c.nonfinite_updates + skipped,
+        consecutive_nonfinite=(c.consecutive_nonfinite + 1) * skipped,
+    )
+    new_state = state.replace(
+        params=params, target_critic=target, opt=opt, key=key, counters=counters
+    )
     usage = jnp.mean(jax.nn.one_hot(option, k), axis=0)
-    metrics = {**m_q, **m_pi, **m_a, **m_b,
-               "options/value_next": jnp.mean(v_next),
-               "options/pi_entropy": -jnp.mean(jnp.sum(pi_next * jnp.log(pi_next + 1e-8), -1)),
-               "options/train_usage_min": jnp.min(usage) * k,
-               "termination/beta_next_mean": jnp.mean(beta_next),
-               **{f"alpha/option_{w}": alpha[w] for w in range(k)},
-               **{f"nonfinite/{name}": (~ok).astype(jnp.float32)
-                  for name, ok in finite_by_loss.items()}}
+    metrics = {
+        **m_q,
+        **m_pi,
+        **m_a,
+        **m_b,
+        "options/value_next": jnp.mean(v_next),
+        "options/pi_entropy": -jnp.mean(jnp.sum(pi_next * jnp.log(pi_next + 1e-8), -1)),
+        "options/train_usage_min": jnp.min(usage) * k,
+        "termination/beta_next_mean": jnp.mean(beta_next),
+        **{f"alpha/option_{w}": alpha[w] for w in range(k)},
+        **{f"nonfinite/{name}": (~ok).astype(jnp.float32) for name, ok in finite_by_loss.items()},
+    }
     return new_state, metrics
 
 
@@ -113,13 +144,16 @@ def _window_inputs(state: SOCState, window: int) -> tuple[jax.Array, Transition]
     return assigner_inputs(state, data.obs, data.action), data
 
 
-def _policy_distribution(state: SOCState, obs: jax.Array, option: jax.Array, agent: Agent,
-                         cfg: Config) -> tuple[jax.Array, jax.Array]:
+def _policy_distribution(
+    state: SOCState, obs: jax.Array, option: jax.Array, agent: Agent, cfg: Config
+) -> tuple[jax.Array, jax.Array]:
     """Pre-tanh Gaussian (mu, log_std) [B, A] of option[b] at obs[b]."""
     mu, log_std = agent.policy.apply(state.params.policy, net_inputs(state, obs, cfg))
     idx = option[:, None, None]
-    return (jnp.take_along_axis(mu, idx, axis=1)[:, 0],
-            jnp.take_along_axis(log_std, idx, axis=1)[:, 0])
+    return (
+        jnp.take_along_axis(mu, idx, axis=1)[:, 0],
+        jnp.take_along_axis(log_std, idx, axis=1)[:, 0],
+    )
 
 
 def _set_centres(assigner_params, centres: jax.Array):
@@ -128,9 +162,8 @@ def _set_centres(assigner_params, centres: jax.Array):
     return {**assigner_params, "params": inner}
 
 
-def _refit_centres(assigner_params, agent: Agent, x: jax.Array, key: jax.Array | None,
-                   cfg: Config):
-    """k-means in latent space: k-means++ seeding when `key` is given, else from the current centres."""
+def _refit_centres(assigner_params, agent: Agent, x: jax.Array, key: jax.Array | None, cfg: Config):
+    """k-means in latent space: k-means++ seeding when `key` is given, else the current centres."""
     z, centres = agent.assigner.apply(assigner_params, x, method=Assigner.encode)
     if key is not None:
         centres = clustering.kmeans(key, z, agent.num_options, cfg.kmeans_iters)
@@ -139,8 +172,9 @@ def _refit_centres(assigner_params, agent: Agent, x: jax.Array, key: jax.Array |
     return _set_centres(assigner_params, centres)
 
 
-def assigner_init(state: SOCState, key: jax.Array, agent: Agent, cfg: Config
-                  ) -> tuple[SOCState, Metrics]:
+def assigner_init(
+    state: SOCState, key: jax.Array, agent: Agent, cfg: Config
+) -> tuple[SOCState, Metrics]:
     """Pre-train the autoencoder on the window (reconstruction only), then seed u with k-means."""
     x, _ = _window_inputs(state, cfg.assigner_window)
     k_batches, k_means = jax.random.split(key)
@@ -149,22 +183,26 @@ def assigner_init(state: SOCState, key: jax.Array, agent: Agent, cfg: Config
         params, opt = carry
         idx = jax.random.randint(k_batch, (cfg.assigner_batch,), 0, x.shape[0])
         (loss, _), g = jax.value_and_grad(losses.reconstruction_loss, has_aux=True)(
-            params, agent.assigner, x[idx])
+            params, agent.assigner, x[idx]
+        )
         updates, opt = agent.assigner_tx.update(g, opt, params)
         return (optax.apply_updates(params, updates), opt), loss
 
     a = state.assigner
-    (params, opt), rec = jax.lax.scan(pretrain, (a.params, a.opt),
-                                      jax.random.split(k_batches, cfg.assigner_pretrain_steps))
+    (params, opt), rec = jax.lax.scan(
+        pretrain, (a.params, a.opt), jax.random.split(k_batches, cfg.assigner_pretrain_steps)
+    )
     params = _refit_centres(params, agent, x, k_means, cfg)
-    assigner = AssignerState(params=params, opt=opt, updates=a.updates,
-                             ready=jnp.ones((), jnp.bool_))
+    assigner = AssignerState(
+        params=params, opt=opt, updates=a.updates, ready=jnp.ones((), jnp.bool_)
+    )
     rec_last = rec[-1] if cfg.assigner_pretrain_steps else jnp.zeros(())
     return state.replace(assigner=assigner), {"assigner/pretrain_reconstruction": rec_last}
 
 
-def vat_noise(key: jax.Array, assigner_params, agent: Agent, x: jax.Array, cfg: Config
-              ) -> jax.Array:
+def vat_noise(
+    key: jax.Array, assigner_params, agent: Agent, x: jax.Array, cfg: Config
+) -> jax.Array:
     """The VAT perturbation r: Gaussian with std vat_eps, or Miyato's one power-iteration step."""
     noise = cfg.vat_eps * jax.random.normal(key, x.shape)
     if cfg.vat_mode == "gaussian":
@@ -173,13 +211,15 @@ def vat_noise(key: jax.Array, assigner_params, agent: Agent, x: jax.Array, cfg: 
     q = clustering.soft_assignment(z, centres, cfg.dec_nu)
     unit = lambda v: v / (jnp.linalg.norm(v, axis=-1, keepdims=True) + 1e-8)  # noqa: E731
     probe = 1e-6 * unit(noise)
-    g = jax.grad(lambda r: losses.vat_loss(assigner_params, agent.assigner, x, q, r,
-                                           cfg.dec_nu))(probe)
+    g = jax.grad(lambda r: losses.vat_loss(assigner_params, agent.assigner, x, q, r, cfg.dec_nu))(
+        probe
+    )
     return cfg.vat_eps * unit(jax.lax.stop_gradient(g))
 
 
-def assigner_step(state: SOCState, key: jax.Array, phase: jax.Array, agent: Agent, cfg: Config
-                  ) -> tuple[SOCState, Metrics]:
+def assigner_step(
+    state: SOCState, key: jax.Array, phase: jax.Array, agent: Agent, cfg: Config
+) -> tuple[SOCState, Metrics]:
     """`assigner_updates` DEC minibatch updates on the newest `assigner_window` transitions.
 
     The DEC target P is computed once per window (DEC's periodic target update) and held constant.
@@ -189,8 +229,14 @@ def assigner_step(state: SOCState, key: jax.Array, phase: jax.Array, agent: Agen
     x, data = _window_inputs(state, cfg.assigner_window)
     z, centres = agent.assigner.apply(state.assigner.params, x, method=Assigner.encode)
     p_window = clustering.target_distribution(clustering.soft_assignment(z, centres, cfg.dec_nu))
-    weights = losses.AssignerWeights(cfg.lambda_kl, cfg.lambda_rec, cfg.lambda_vat,
-                                     cfg.lambda_act, cfg.lambda_sparsity, cfg.lambda_variance)
+    weights = losses.AssignerWeights(
+        cfg.lambda_kl,
+        cfg.lambda_rec,
+        cfg.lambda_vat,
+        cfg.lambda_act,
+        cfg.lambda_sparsity,
+        cfg.lambda_variance,
+    )
 
     def one_update(carry, inputs):
         params, opt = carry
@@ -203,13 +249,15 @@ def assigner_step(state: SOCState, key: jax.Array, phase: jax.Array, agent: Agen
         d_act = gaussian_sym_kl(mu, log_std, mu[pair], log_std[pair])
         noise = vat_noise(k_noise, params, agent, xb, cfg)
         (_, metrics), g = jax.value_and_grad(losses.assigner_loss, has_aux=True)(
-            params, agent.assigner, xb, p_window[idx], noise, pair, d_act, weights, cfg.dec_nu)
+            params, agent.assigner, xb, p_window[idx], noise, pair, d_act, weights, cfg.dec_nu
+        )
         ok = _all_finite(g)
         updates, new_opt = agent.assigner_tx.update(g, opt, params)
         params, opt = _select(ok, (optax.apply_updates(params, updates), new_opt), (params, opt))
         refit = (phase * cfg.assigner_updates + i + 1) % cfg.kmeans_every == 0
-        params = jax.lax.cond(refit, lambda q: _refit_centres(q, agent, x, None, cfg),
-                              lambda q: q, params)
+        params = jax.lax.cond(
+            refit, lambda q: _refit_centres(q, agent, x, None, cfg), lambda q: q, params
+        )
         return (params, opt), {**metrics, "assigner/nonfinite": (~ok).astype(jnp.float32)}
 
     a = state.assigner

@@ -1,4 +1,4 @@
-"""The functional ring buffer (buffer.py): wrap-around, sampling of filled slots, the newest window."""
+"""The functional ring buffer: wrap-around, sampling of filled slots, the newest window."""
 
 import chex
 import jax
@@ -13,17 +13,29 @@ O, A = 2, 1
 
 
 def _example() -> Transition:
-    return Transition(obs=jnp.zeros(O), option=jnp.zeros((), jnp.int32), action=jnp.zeros(A),
-                      reward=jnp.zeros(()), terminal=jnp.zeros(()), truncated=jnp.zeros(()),
-                      next_obs=jnp.zeros(O))
+    return Transition(
+        obs=jnp.zeros(O),
+        option=jnp.zeros((), jnp.int32),
+        action=jnp.zeros(A),
+        reward=jnp.zeros(()),
+        terminal=jnp.zeros(()),
+        truncated=jnp.zeros(()),
+        next_obs=jnp.zeros(O),
+    )
 
 
 def _numbered(first: int, n: int) -> Transition:
     """n transitions numbered first..first+n-1 in every field, so any slot says what it holds."""
     ids = np.arange(first, first + n, dtype=np.float32)  # [n]; numpy: no eager compiles
-    return Transition(obs=np.stack([ids, -ids], axis=1), option=ids.astype(np.int32) % 3,
-                      action=ids[:, None], reward=ids, terminal=ids, truncated=ids,
-                      next_obs=np.stack([ids + 0.5, ids], axis=1))
+    return Transition(
+        obs=np.stack([ids, -ids], axis=1),
+        option=ids.astype(np.int32) % 3,
+        action=ids[:, None],
+        reward=ids,
+        terminal=ids,
+        truncated=ids,
+        next_obs=np.stack([ids + 0.5, ids], axis=1),
+    )
 
 
 def _assert_consistent(data: Transition) -> None:
@@ -52,7 +64,8 @@ class BufferTest(chex.TestCase):
         self.assertEqual((int(buffer.position), int(buffer.size)), (0, 5))
         _assert_consistent(buffer.data)
         chex.assert_trees_all_equal_shapes_and_dtypes(
-            buffer.data, buffer_lib.init_buffer(_example(), 5).data)
+            buffer.data, buffer_lib.init_buffer(_example(), 5).data
+        )
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_sample_returns_filled_slots_only(self):

@@ -57,14 +57,16 @@ class SoftAssignmentTest(chex.TestCase):
         self.assertTrue(np.all(_row_entropy(p) < _row_entropy(q)))
         # On unbalanced soft assignments of random points, sharper on average.
         k_z, k_u = jax.random.split(jax.random.key(2))
-        q = clustering.soft_assignment(jax.random.normal(k_z, (64, 2)),
-                                       jax.random.normal(k_u, (3, 2)))
+        q = clustering.soft_assignment(
+            jax.random.normal(k_z, (64, 2)), jax.random.normal(k_u, (3, 2))
+        )
         p = clustering.target_distribution(q)
         self.assertLess(float(jnp.mean(_row_entropy(p))), float(jnp.mean(_row_entropy(q))))
 
     def test_squared_distances(self):
-        d2 = clustering.squared_distances(jnp.array([[0.0, 0.0], [1.0, 2.0]]),
-                                          jnp.array([[1.0, 0.0], [0.0, 0.0], [3.0, 4.0]]))
+        d2 = clustering.squared_distances(
+            jnp.array([[0.0, 0.0], [1.0, 2.0]]), jnp.array([[1.0, 0.0], [0.0, 0.0], [3.0, 4.0]])
+        )
         # [[1, 0, 25], [0 + 4, 1 + 4, 4 + 4]]
         np.testing.assert_allclose(d2, jnp.array([[1.0, 0.0, 25.0], [4.0, 5.0, 8.0]]))
 

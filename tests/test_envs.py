@@ -1,7 +1,8 @@
 """Tests for envs: the Brax suite on MJX, and the wrapper's time limit, auto-reset and guards.
 
-Compiling a Brax env on MJX takes 20-45 s on 2 CPU cores, so each env's reset and step are
-compiled once per module, together, as one jitted reset + `lax.scan` rollout.
+Compiling a Brax env on MJX takes 30-60 s on 2 CPU cores, so each env is compiled once per module,
+as one jitted reset + `lax.scan` rollout, and every Brax check reads that one rollout; the
+wrapper's corner cases use a tiny stand-in core instead.
 """
 
 import dataclasses
@@ -17,8 +18,11 @@ import envs
 BRAX_ENVS = ("ant", "hopper", "walker2d", "halfcheetah", "reacher")
 NUM_ENVS = 4
 STEPS = 100
-SHORT_EPISODE = 5
-HOPPER_RESET_NOISE = 5e-3  # Brax hopper: uniform(-0.005, 0.005) on every q and qd at reset
+EPISODE_LENGTH = 25  # short, so that the 100 steps cross several time limits
+# Brax hopper and walker2d add uniform(-0.005, 0.005) noise to every q and qd at reset, and their
+# obs are (z, joint angles, clipped qd): two initial obs differ by at most 0.01 in each entry.
+RESET_NOISE = {"hopper": 5e-3, "walker2d": 5e-3}
+NUM_POSITIONS = {"hopper": 5, "walker2d": 8}  # leading obs entries that are positions
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -45,7 +49,12 @@ def _make_rollout(env: envs.Env):
     return jax.jit(rollout)
 
 
-def _run(env: envs.Env, actions: jax.Array) -> types.SimpleNamespace:
+@pytest.fixture(scope="module", params=BRAX_ENVS)
+def mjx_run(request) -> types.SimpleNamespace:
+    """100 uniform random steps of a batch of 4 on the default (MJX) backend, compiled once."""
+    env = envs.make_env(request.param, episode_length=EPISODE_LENGTH, num_envs=NUM_ENVS)
+    shape = (STEPS, NUM_ENVS, env.action_size)
+    actions = jax.random.uniform(jax.random.key(123), shape, minval=-1.0, maxval=1.0)
     rollout = _make_rollout(env)
     first, steps = jax.device_get(rollout(jax.random.key(0), actions))
     return types.SimpleNamespace(
@@ -53,34 +62,13 @@ def _run(env: envs.Env, actions: jax.Array) -> types.SimpleNamespace:
     )
 
 
-def _random_actions(env: envs.Env, steps: int) -> jax.Array:
-    shape = (steps, env.num_envs, env.action_size)
-    return jax.random.uniform(jax.random.key(123), shape, minval=-1.0, maxval=1.0)
-
-
-@pytest.fixture(scope="module", params=BRAX_ENVS)
-def mjx_run(request) -> types.SimpleNamespace:
-    """100 random steps of a batch of 4, on the default (MJX) backend, default time limit."""
-    env = envs.make_env(request.param, num_envs=NUM_ENVS)
-    return _run(env, _random_actions(env, STEPS))
-
-
-@pytest.fixture(scope="module")
-def short_hopper() -> types.SimpleNamespace:
-    """Hopper on the cheap `spring` backend with 5-step episodes and zero torques: it never falls
-    within 5 steps, so every episode ends by truncation."""
-    env = envs.make_env("hopper", backend="spring", episode_length=SHORT_EPISODE, num_envs=3)
-    return _run(env, jnp.zeros((3 * SHORT_EPISODE - 1, env.num_envs, env.action_size)))
-
-
-def _previous_episode_step(run: types.SimpleNamespace) -> np.ndarray:
-    """[T, N] the episode_step each step started from."""
-    return np.concatenate([run.first.episode_step[None], run.steps.episode_step[:-1]])
+def _ended(steps) -> np.ndarray:
+    return (steps.terminated + steps.truncated + steps.nonfinite) > 0  # [T, N]
 
 
 def test_brax_env_builds_on_mjx_with_documented_sizes(mjx_run):
     env, info = mjx_run.env, envs.ENV_INFO[mjx_run.env.name]
-    assert (env.backend, env.num_envs, env.episode_length) == ("mjx", NUM_ENVS, 1000)
+    assert (env.backend, env.num_envs, env.episode_length) == ("mjx", NUM_ENVS, EPISODE_LENGTH)
     assert env.observation_size == info["observation_size"]
     assert env.action_size == info["action_size"]
     assert isinstance(env.observation_size, int) and isinstance(env.action_size, int)
@@ -106,21 +94,49 @@ def test_random_steps_are_finite(mjx_run):
     np.testing.assert_array_equal(steps.nonfinite, 0)
 
 
-def test_episode_bookkeeping(mjx_run):
+def test_time_limit_truncates_and_never_terminates(mjx_run):
     steps, name = mjx_run.steps, mjx_run.env.name
     for flag in (steps.terminated, steps.truncated):
         assert set(np.unique(flag)) <= {0.0, 1.0}
-    ended = (steps.terminated + steps.truncated + steps.nonfinite) > 0
-    expected = np.where(ended, 0, _previous_episode_step(mjx_run) + 1)
-    np.testing.assert_array_equal(steps.episode_step, expected)
-    np.testing.assert_array_equal(steps.truncated, 0)  # 100 steps < the 1000-step limit
-    np.testing.assert_array_equal(steps.obs[~ended], steps.next_obs[~ended])
-    # After a termination the env starts over, away from the state it fell into.
-    assert (np.abs(steps.obs - steps.next_obs).max(axis=-1)[ended] > 1e-3).all()
-    if not envs.ENV_INFO[name]["terminates"]:
+    before = np.concatenate([mjx_run.first.episode_step[None], steps.episode_step[:-1]])  # [T, N]
+    at_limit = before + 1 == EPISODE_LENGTH
+    np.testing.assert_array_equal(steps.truncated, at_limit & (steps.terminated == 0))
+    np.testing.assert_array_equal(steps.episode_step, np.where(_ended(steps), 0, before + 1))
+    if not envs.ENV_INFO[name]["terminates"]:  # so every episode is cut at exactly 25 steps
         np.testing.assert_array_equal(steps.terminated, 0)
-    if name == "hopper":  # random torques topple it within 100 steps (0.8 s)
+        t = np.arange(STEPS)[:, None]
+        expected = np.broadcast_to((t + 1) % EPISODE_LENGTH == 0, steps.truncated.shape)
+        np.testing.assert_array_equal(steps.truncated, expected)
+    if name == "hopper":  # random torques topple some hoppers within 25 steps (0.2 s)
         assert steps.terminated.sum() > 0
+
+
+def test_auto_reset_draws_a_fresh_initial_state(mjx_run):
+    first, steps, name = mjx_run.first, mjx_run.steps, mjx_run.env.name
+    ended = _ended(steps)
+    assert ended.any()
+    np.testing.assert_array_equal(steps.obs[~ended], steps.next_obs[~ended])
+    # The new episode's first obs is not where the old one stopped, nor a cached first state (as
+    # Brax's AutoResetWrapper would give), and two resets of the same env differ.
+    moved = np.abs(steps.obs - steps.next_obs).max(axis=-1)  # [T, N]
+    assert (moved[ended] > 1e-3).all()
+    t_end, n_end = np.nonzero(ended)
+    assert (np.abs(steps.obs[t_end, n_end] - first.obs[n_end]).max(axis=-1) > 0).all()
+    assert len(np.unique(steps.obs[t_end, n_end], axis=0)) == len(t_end)
+    if name in RESET_NOISE:
+        # A plausible start: within the reset noise of another initial state, which the state an
+        # episode ended in is not.
+        bound = 2 * RESET_NOISE[name] + 1e-5
+        assert np.abs(steps.obs[t_end, n_end][:, None] - first.obs[None]).max() <= bound
+        assert (np.abs(steps.next_obs[t_end, n_end] - first.obs[n_end]).max(axis=-1) > bound).all()
+        # The physics was reset too: the next step moves on from the fresh obs' positions, not
+        # from where the episode ended.
+        keep = t_end + 1 < STEPS
+        t, n, p = t_end[keep], n_end[keep], NUM_POSITIONS[name]
+        after = steps.next_obs[t + 1, n, :p]
+        from_fresh = np.abs(after - steps.obs[t, n, :p]).max(axis=-1)
+        from_old = np.abs(after - steps.next_obs[t, n, :p]).max(axis=-1)
+        assert (from_fresh < from_old).all()
 
 
 def test_same_key_same_trajectory_other_key_differs(mjx_run):
@@ -129,40 +145,6 @@ def test_same_key_same_trajectory_other_key_differs(mjx_run):
     for a, b in zip(jax.tree.leaves(mjx_run.steps), jax.tree.leaves(again), strict=True):
         np.testing.assert_array_equal(a, b)
     assert not np.allclose(mjx_run.steps.next_obs, other.next_obs)
-
-
-def test_truncates_exactly_at_episode_length(short_hopper):
-    steps = short_hopper.steps
-    t = np.arange(steps.reward.shape[0])[:, None]  # [T, 1]
-    at_limit = ((t + 1) % SHORT_EPISODE == 0).astype(np.float32)
-    np.testing.assert_array_equal(steps.truncated, np.broadcast_to(at_limit, steps.truncated.shape))
-    np.testing.assert_array_equal(steps.terminated, 0)  # the time limit alone never terminates
-    episode_step = np.broadcast_to((t + 1) % SHORT_EPISODE, steps.episode_step.shape)
-    np.testing.assert_array_equal(steps.episode_step, episode_step)
-    assert (steps.reward > 0.9).all()  # still healthy: about +1 per step, not 0
-
-
-def test_auto_reset_draws_a_fresh_initial_state(short_hopper):
-    first, steps = short_hopper.first, short_hopper.steps
-    ends = np.flatnonzero(steps.truncated[:, 0])  # steps 4 and 9
-    for t in ends:
-        # A plausible start: within the reset noise of another initial state ...
-        assert np.abs(steps.obs[t] - first.obs).max() <= 2 * HOPPER_RESET_NOISE + 1e-5
-        # ... unlike the state the episode reached (it has been falling for 5 steps) ...
-        assert (np.abs(steps.next_obs[t] - first.obs).max(axis=-1) > 2 * HOPPER_RESET_NOISE).all()
-        # ... and a new draw, not a cached first state as in Brax's AutoResetWrapper.
-        assert (np.abs(steps.obs[t] - first.obs).max(axis=-1) > 0).all()
-        # The physics state was reset too: the next step continues from the fresh obs.
-        jump = np.abs(steps.next_obs[t + 1] - steps.obs[t]).max()
-        assert jump < np.abs(steps.next_obs[t + 1] - steps.next_obs[t]).max()
-    assert not np.allclose(steps.obs[ends[0]], steps.obs[ends[1]])
-
-
-def test_short_hopper_same_key_same_trajectory(short_hopper):
-    again = jax.device_get(short_hopper.rollout(jax.random.key(0), short_hopper.actions)[1])
-    other = jax.device_get(short_hopper.rollout(jax.random.key(7), short_hopper.actions)[1])
-    np.testing.assert_array_equal(short_hopper.steps.obs, again.obs)
-    assert not np.allclose(short_hopper.steps.obs, other.obs)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,7 +170,7 @@ def test_nonfinite_physics_is_reset_and_never_leaks():
     state = jax.jit(env.reset)(jax.random.key(0))
     step = jax.jit(env.step)
     state = step(state, jnp.zeros((3, 1)), jax.random.key(1))
-    before = state.obs
+    before = np.asarray(state.obs)
     state = step(state, jnp.array([[0.0], [1.0], [0.0]]), jax.random.key(2))
     np.testing.assert_array_equal(state.nonfinite, [0, 1, 0])
     np.testing.assert_array_equal(state.terminated, 0)  # the NaN-driven done bit is ignored
@@ -198,7 +180,7 @@ def test_nonfinite_physics_is_reset_and_never_leaks():
     np.testing.assert_array_equal(state.episode_step, [2, 0, 2])
     assert np.isfinite(state.obs).all() and np.isfinite(state.inner["position"]).all()
     assert ((state.obs[1] >= 0) & (state.obs[1] < 1)).all()  # a fresh initial obs
-    np.testing.assert_array_equal(state.obs[[0, 2]], before[[0, 2]] + 1.0)
+    np.testing.assert_array_equal(np.asarray(state.obs)[[0, 2]], before[[0, 2]] + 1.0)
 
 
 def test_nonfinite_on_the_last_step_is_also_truncated():

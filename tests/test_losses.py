@@ -22,14 +22,19 @@ class CriticLossTest(chex.TestCase):
     OPTION = jnp.array([0, 1, 0, 0])  # [B] w_t
     # Q_i - y. Assigned entries (w_t): member 0 [1, 0, -1, 2], member 1 [0, 2, 0, 0]; every
     # other entry is off by +-1.
-    ERR = jnp.array([
-        [[1.0, 1.0], [1.0, 0.0], [-1.0, -1.0], [2.0, 1.0]],
-        [[0.0, -1.0], [-1.0, 2.0], [0.0, 1.0], [0.0, -1.0]],
-    ])  # [2, B, K]
+    ERR = jnp.array(
+        [
+            [[1.0, 1.0], [1.0, 0.0], [-1.0, -1.0], [2.0, 1.0]],
+            [[0.0, -1.0], [-1.0, 2.0], [0.0, 1.0], [0.0, -1.0]],
+        ]
+    )  # [2, B, K]
 
     def _loss_fn(self):
-        return self.variant(lambda q, y, mask: losses.critic_loss(
-            q, lambda p, s, a: p, jnp.zeros((B, 3)), jnp.zeros((B, 1)), y, mask))
+        return self.variant(
+            lambda q, y, mask: losses.critic_loss(
+                q, lambda p, s, a: p, jnp.zeros((B, 3)), jnp.zeros((B, 1)), y, mask
+            )
+        )
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_assigned_heads_hand_computed(self):
@@ -59,6 +64,28 @@ class CriticLossTest(chex.TestCase):
         chex.assert_trees_all_equal(g_y, jnp.zeros_like(self.Y))
 
 
+def _real_networks(num_options: int, observation_size: int = 3, action_size: int = 2):
+    """The real flax policy and critics at hidden size 8, initialised in one jitted call.
+
+    Returns:
+        agent, policy params, critic params and a differently initialised target critic.
+    """
+    cfg = dataclasses.replace(Config(), num_options=num_options, hidden_size=8)
+    agent = networks.make_agent(cfg, observation_size, action_size)
+
+    @jax.jit
+    def init(key):
+        k_pi, k_q, k_target = jax.random.split(key, 3)
+        obs, act = jnp.zeros((1, observation_size)), jnp.zeros((1, action_size))
+        return (
+            agent.policy.init(k_pi, obs),
+            agent.critic.init(k_q, obs, act),
+            agent.critic.init(k_target, obs, act),
+        )
+
+    return (agent, *init(jax.random.key(num_options)))
+
+
 def _stub_policy(params, obs):
     """One free (mu, log_std) pair per option: params {"mu", "log_std"} [K, A] -> [B, K, A]."""
     shape = obs.shape[:1] + params["mu"].shape
@@ -66,24 +93,35 @@ def _stub_policy(params, obs):
 
 
 def _reference_log_prob(pre_tanh, mu, log_std):
-    """log pi(tanh(u)) of a tanh-squashed diagonal Gaussian, written independently. [..., A] -> [...]."""
+    """log pi(tanh(u)) of a tanh-squashed diagonal Gaussian, written anew. [..., A] -> [...]."""
     log_normal = jax.scipy.stats.norm.logpdf(pre_tanh, mu, jnp.exp(log_std))
-    return jnp.sum(log_normal - jnp.log1p(-jnp.tanh(pre_tanh) ** 2), axis=-1)
+    return jnp.sum(log_normal - jnp.log1p(-(jnp.tanh(pre_tanh) ** 2)), axis=-1)
 
 
 class PolicyLossTest(chex.TestCase):
     # B = 4, K = 3, A = 1. The critic ignores the action: Q = params, [2, B, K].
     OPTION = jnp.array([0, 0, 2, 2])  # option 1 has no tuple
-    Q = jnp.array([
-        [[1.0, 9.0, 9.0], [3.0, 9.0, 9.0], [9.0, 9.0, -2.0], [9.0, 9.0, 4.0]],
-        [[5.0, 0.0, 0.0], [7.0, 0.0, 0.0], [0.0, 0.0, 3.0], [0.0, 0.0, 6.0]],
-    ])  # min over members at w_t: [1, 3, -2, 4]
+    Q = jnp.array(
+        [
+            [[1.0, 9.0, 9.0], [3.0, 9.0, 9.0], [9.0, 9.0, -2.0], [9.0, 9.0, 4.0]],
+            [[5.0, 0.0, 0.0], [7.0, 0.0, 0.0], [0.0, 0.0, 3.0], [0.0, 0.0, 6.0]],
+        ]
+    )  # min over members at w_t: [1, 3, -2, 4]
     POLICY = {"mu": jnp.array([[0.2], [-0.4], [0.7]]), "log_std": jnp.array([[-0.3], [0.1], [0.0]])}
 
     def _loss_fn(self):
-        return self.variant(lambda policy, alpha, key: losses.policy_loss(
-            policy, _stub_policy, lambda p, s, a: p, self.Q, jnp.zeros((B, 2)), self.OPTION,
-            alpha, key))
+        return self.variant(
+            lambda policy, alpha, key: losses.policy_loss(
+                policy,
+                _stub_policy,
+                lambda p, s, a: p,
+                self.Q,
+                jnp.zeros((B, 2)),
+                self.OPTION,
+                alpha,
+                key,
+            )
+        )
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_hand_computed_without_entropy(self):
@@ -113,7 +151,8 @@ class PolicyLossTest(chex.TestCase):
     def test_option_without_tuples_gets_zero_gradient(self):
         loss_fn = self._loss_fn()
         g = jax.grad(lambda p: loss_fn(p, jnp.array([0.5, 3.0, 2.0]), jax.random.key(2))[0])(
-            self.POLICY)
+            self.POLICY
+        )
         for name in ("mu", "log_std"):
             np.testing.assert_array_equal(g[name][1], jnp.zeros(1))  # option 1: exactly zero
             self.assertTrue(np.all(g[name][jnp.array([0, 2])] != 0.0))  # options 0 and 2 do learn
@@ -126,38 +165,45 @@ class PolicyLossTest(chex.TestCase):
 
     def test_real_network_option_slice_gets_zero_gradient(self):
         # K = 3, A = 2: the output layer has 2 * K * A = 12 columns, option w owns [4w, 4w + 4).
-        cfg = dataclasses.replace(Config(), num_options=3, hidden_size=8)
-        agent = networks.make_agent(cfg, observation_size=3, action_size=2)
-        params, _ = networks.init_params(agent, jax.random.key(4), 1.0)
+        agent, policy_params, critic_params, _ = _real_networks(num_options=3)
         obs = jax.random.normal(jax.random.key(5), (B, 3))
 
         def loss(policy_params):
-            return losses.policy_loss(policy_params, agent.policy.apply, agent.critic.apply,
-                                      params.critic, obs, self.OPTION, jnp.ones(3),
-                                      jax.random.key(6))[0]
+            return losses.policy_loss(
+                policy_params,
+                agent.policy.apply,
+                agent.critic.apply,
+                critic_params,
+                obs,
+                self.OPTION,
+                jnp.ones(3),
+                jax.random.key(6),
+            )[0]
 
-        g = jax.jit(jax.grad(loss))(params.policy)["params"]["MLP_0"]["Dense_2"]
+        g = jax.jit(jax.grad(loss))(policy_params)["params"]["MLP_0"]["Dense_2"]
         chex.assert_shape(g["kernel"], (8, 12))
         np.testing.assert_array_equal(g["kernel"][:, 4:8], jnp.zeros((8, 4)))
         np.testing.assert_array_equal(g["bias"][4:8], jnp.zeros(4))
         for w in (0, 2):
-            self.assertGreater(float(jnp.abs(g["bias"][4 * w:4 * w + 4]).min()), 0.0)
+            self.assertGreater(float(jnp.abs(g["bias"][4 * w : 4 * w + 4]).min()), 0.0)
 
 
 class AlphaLossTest(chex.TestCase):
     @chex.variants(with_jit=True, without_jit=True)
     def test_hand_computed_value_and_gradients(self):
         # K = 3, options [0, 0, 0, 1] (option 2 has no tuple), target entropy -1.
-        loss_fn = self.variant(lambda la, lp: losses.alpha_loss(la, lp, jnp.array([0, 0, 0, 1]),
-                                                                -1.0))
+        loss_fn = self.variant(
+            lambda la, lp: losses.alpha_loss(la, lp, jnp.array([0, 0, 0, 1]), -1.0)
+        )
         log_alpha, log_prob = jnp.array([0.5, -1.0, 2.0]), jnp.array([1.0, 2.0, 3.0, -1.0])
         loss, metrics = loss_fn(log_alpha, log_prob)
         # option 0: -0.5 * mean(0, 1, 2) = -0.5; option 1: -(-1) * (-1 - 1) = -2; total -2.5
         np.testing.assert_allclose(loss, -2.5, rtol=1e-6)
         np.testing.assert_allclose(metrics["alpha/mean"], np.mean(np.exp(log_alpha)), rtol=1e-6)
         # dL/dlog_alpha_w = -mean_{w_t = w}(log pi + H): [-1, 2, 0]; option 2 exactly 0.
-        g_la, g_lp = jax.grad(lambda la, lp: loss_fn(la, lp)[0], argnums=(0, 1))(log_alpha,
-                                                                                 log_prob)
+        g_la, g_lp = jax.grad(lambda la, lp: loss_fn(la, lp)[0], argnums=(0, 1))(
+            log_alpha, log_prob
+        )
         np.testing.assert_allclose(g_la, jnp.array([-1.0, 2.0, 0.0]), rtol=1e-6)
         chex.assert_trees_all_equal(g_la[2], jnp.zeros(()))
         chex.assert_trees_all_equal(g_lp, jnp.zeros(B))  # log-probs held constant
@@ -172,8 +218,11 @@ class TerminationLossTest(chex.TestCase):
     # Q_Omega(s', w_t) - V + xi: [3 - 1, -1 - 1, 0.5 - 0, 2 - 0] + 0.01 = [2.01, -1.99, 0.51, 2.01]
 
     def _loss_fn(self, xi=0.01):
-        return self.variant(lambda beta, q, v: losses.termination_loss(
-            beta, lambda p, s: p, jnp.zeros((B, 3)), self.OPTION, self.TERMINAL, q, v, xi))
+        return self.variant(
+            lambda beta, q, v: losses.termination_loss(
+                beta, lambda p, s: p, jnp.zeros((B, 3)), self.OPTION, self.TERMINAL, q, v, xi
+            )
+        )
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_hand_computed_value_and_gradient_signs(self):
@@ -207,8 +256,9 @@ class TerminationLossTest(chex.TestCase):
     @chex.variants(with_jit=True, without_jit=True)
     def test_no_gradient_into_option_values(self):
         loss_fn = self._loss_fn()
-        g_q, g_v = jax.grad(lambda q, v: loss_fn(jnp.full((B, 2), 0.5), q, v)[0],
-                            argnums=(0, 1))(self.Q_NEXT, self.V_NEXT)
+        g_q, g_v = jax.grad(lambda q, v: loss_fn(jnp.full((B, 2), 0.5), q, v)[0], argnums=(0, 1))(
+            self.Q_NEXT, self.V_NEXT
+        )
         chex.assert_trees_all_equal((g_q, g_v), (jnp.zeros((B, 2)), jnp.zeros(B)))
 
 
@@ -220,11 +270,8 @@ class SacReductionTest(chex.TestCase):
     @classmethod
     def setUpClass(cls):
         super().setUpClass()
-        cfg = dataclasses.replace(Config(), num_options=1, hidden_size=8)
-        cls.agent = networks.make_agent(cfg, cls.O, cls.A)
-        cls.params, _ = networks.init_params(cls.agent, jax.random.key(0), 1.0)
-        other, _ = networks.init_params(cls.agent, jax.random.key(1), 1.0)
-        cls.target_critic = other.critic  # a target that differs from the online critic
+        # The target critic differs from the online one, as it does after any update.
+        cls.agent, cls.policy_params, cls.critic_params, cls.target_critic = _real_networks(1)
         cls.log_alpha = jnp.array([math.log(0.3)])
         k_obs, k_next, k_act, k_r = jax.random.split(jax.random.key(2), 4)
         cls.obs = jax.random.normal(k_obs, (B, cls.O))  # [B, O] s_tm1
@@ -243,7 +290,7 @@ class SacReductionTest(chex.TestCase):
 
     def _sac_target(self, key):
         noise = jax.random.normal(key, (B, 1, self.A))[:, 0]  # the draw option_values makes
-        a_tp1, log_pi_tp1 = self._sac_sample(self.params.policy, self.next_obs, noise)
+        a_tp1, log_pi_tp1 = self._sac_sample(self.policy_params, self.next_obs, noise)
         q_tp1 = jnp.min(self.agent.critic.apply(self.target_critic, self.next_obs, a_tp1), 0)[:, 0]
         v_tp1 = q_tp1 - jnp.exp(self.log_alpha[0]) * log_pi_tp1
         return self.reward + self.GAMMA * (1.0 - self.terminal) * v_tp1  # [B]
@@ -254,7 +301,7 @@ class SacReductionTest(chex.TestCase):
 
     def _sac_policy_loss(self, policy_params, key):
         a, log_pi = self._sac_sample(policy_params, self.obs, jax.random.normal(key, (B, self.A)))
-        q = jnp.min(self.agent.critic.apply(self.params.critic, self.obs, a), 0)[:, 0]
+        q = jnp.min(self.agent.critic.apply(self.critic_params, self.obs, a), 0)[:, 0]
         return jnp.mean(jnp.exp(self.log_alpha[0]) * log_pi - q), log_pi
 
     def _sac_alpha_loss(self, log_alpha, log_pi):
@@ -264,8 +311,15 @@ class SacReductionTest(chex.TestCase):
 
     def _soc_target(self, key):
         q_next, pi_next, v_next = targets.option_values(
-            self.agent.policy.apply, self.agent.critic.apply, self.params.policy,
-            self.target_critic, self.log_alpha, self.next_obs, key, 1.0)
+            self.agent.policy.apply,
+            self.agent.critic.apply,
+            self.policy_params,
+            self.target_critic,
+            self.log_alpha,
+            self.next_obs,
+            key,
+            1.0,
+        )
         np.testing.assert_allclose(pi_next, jnp.ones((B, 1)))
         u_next = targets.arrival_value(jnp.zeros((B, 1)), q_next, v_next)  # beta = 0
         return targets.soft_option_target(self.reward, self.terminal, self.GAMMA, u_next)
@@ -276,43 +330,58 @@ class SacReductionTest(chex.TestCase):
         chex.assert_shape(y_soc, (B, 1))
         np.testing.assert_allclose(y_soc[:, 0], y_sac, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(y_sac[1], self.reward[1])  # the terminal row
-        soc = lambda p: losses.critic_loss(p, self.agent.critic.apply, self.obs, self.action,
-                                           y_soc, jnp.ones((B, 1)))[0]
+        soc = lambda p: losses.critic_loss(
+            p, self.agent.critic.apply, self.obs, self.action, y_soc, jnp.ones((B, 1))
+        )[0]
         sac = lambda p: self._sac_critic_loss(p, y_sac)
-        np.testing.assert_allclose(soc(self.params.critic), sac(self.params.critic), rtol=1e-5)
-        chex.assert_trees_all_close(jax.grad(soc)(self.params.critic),
-                                    jax.grad(sac)(self.params.critic), rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(soc(self.critic_params), sac(self.critic_params), rtol=1e-5)
+        chex.assert_trees_all_close(
+            jax.grad(soc)(self.critic_params),
+            jax.grad(sac)(self.critic_params),
+            rtol=1e-4,
+            atol=1e-6,
+        )
 
     def test_policy_and_temperature_losses(self):
         key = jax.random.key(4)
         option = jnp.zeros(B, jnp.int32)
 
         def soc(policy_params):
-            return losses.policy_loss(policy_params, self.agent.policy.apply,
-                                      self.agent.critic.apply, self.params.critic, self.obs,
-                                      option, jnp.exp(self.log_alpha), key)
+            return losses.policy_loss(
+                policy_params,
+                self.agent.policy.apply,
+                self.agent.critic.apply,
+                self.critic_params,
+                self.obs,
+                option,
+                jnp.exp(self.log_alpha),
+                key,
+            )
 
-        (l_soc, m_soc), g_soc = jax.value_and_grad(soc, has_aux=True)(self.params.policy)
+        (l_soc, m_soc), g_soc = jax.value_and_grad(soc, has_aux=True)(self.policy_params)
         (l_sac, log_pi), g_sac = jax.value_and_grad(
-            lambda p: self._sac_policy_loss(p, key), has_aux=True)(self.params.policy)
+            lambda p: self._sac_policy_loss(p, key), has_aux=True
+        )(self.policy_params)
         np.testing.assert_allclose(l_soc, l_sac, rtol=1e-5)
         np.testing.assert_allclose(m_soc["policy/log_prob"], log_pi, rtol=1e-5, atol=1e-6)
         chex.assert_trees_all_close(g_soc, g_sac, rtol=1e-4, atol=1e-6)
 
-        soc_alpha = lambda la: losses.alpha_loss(la, m_soc["policy/log_prob"], option,
-                                                 self.ENTROPY)[0]
+        soc_alpha = lambda la: losses.alpha_loss(
+            la, m_soc["policy/log_prob"], option, self.ENTROPY
+        )[0]
         sac_alpha = lambda la: self._sac_alpha_loss(la[0], log_pi)
-        np.testing.assert_allclose(soc_alpha(self.log_alpha), sac_alpha(self.log_alpha),
-                                   rtol=1e-5)
-        np.testing.assert_allclose(jax.grad(soc_alpha)(self.log_alpha),
-                                   jax.grad(sac_alpha)(self.log_alpha), rtol=1e-5)
+        np.testing.assert_allclose(soc_alpha(self.log_alpha), sac_alpha(self.log_alpha), rtol=1e-5)
+        np.testing.assert_allclose(
+            jax.grad(soc_alpha)(self.log_alpha), jax.grad(sac_alpha)(self.log_alpha), rtol=1e-5
+        )
 
 
 class AssignerLossTest(chex.TestCase):
     """The DEC assigner loss on a real tiny Assigner (input 3, latent 2, hidden 8, K = 2)."""
 
-    WEIGHTS = losses.AssignerWeights(kl=2.0, rec=3.0, vat=5.0, act=7.0, sparsity=11.0,
-                                     variance=13.0)
+    WEIGHTS = losses.AssignerWeights(
+        kl=2.0, rec=3.0, vat=5.0, act=7.0, sparsity=11.0, variance=13.0
+    )
     PAIR = jnp.array([1, 2, 3, 0])
 
     def setUp(self):
@@ -325,8 +394,17 @@ class AssignerLossTest(chex.TestCase):
         self.p = clustering.target_distribution(self.q)
 
     def _loss(self, p, noise, d_act, params=None):
-        return losses.assigner_loss(self.params if params is None else params, self.assigner,
-                                    self.x, p, noise, self.PAIR, d_act, self.WEIGHTS, 1.0)
+        return losses.assigner_loss(
+            self.params if params is None else params,
+            self.assigner,
+            self.x,
+            p,
+            noise,
+            self.PAIR,
+            d_act,
+            self.WEIGHTS,
+            1.0,
+        )
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_terms_against_reference(self):
@@ -335,15 +413,20 @@ class AssignerLossTest(chex.TestCase):
         loss, m = self.variant(self._loss)(self.p, noise, d_act)
         kl = jnp.mean(jnp.sum(self.p * jnp.log(self.p / self.q), axis=1))
         rec = jnp.mean(jnp.sum((self.x - self.x_hat) ** 2, axis=1))
-        z_noisy, centres = self.assigner.apply(self.params, self.x + noise,
-                                               method=Assigner.encode)
+        z_noisy, centres = self.assigner.apply(self.params, self.x + noise, method=Assigner.encode)
         q_noisy = clustering.soft_assignment(z_noisy, centres, 1.0)
         vat = jnp.mean(jnp.sum(self.q * jnp.log(self.q / q_noisy), axis=1))
         act = jnp.mean((jnp.linalg.norm(self.z - self.z[self.PAIR], axis=1) - d_act) ** 2)
         sparsity = jnp.sum((jnp.mean(self.q, 0) - 0.5) ** 2)
         variance = -jnp.sum(jnp.var(self.q, 0))
-        for name, value in [("kl", kl), ("reconstruction", rec), ("vat", vat),
-                            ("actionable", act), ("sparsity", sparsity), ("variance", variance)]:
+        for name, value in [
+            ("kl", kl),
+            ("reconstruction", rec),
+            ("vat", vat),
+            ("actionable", act),
+            ("sparsity", sparsity),
+            ("variance", variance),
+        ]:
             np.testing.assert_allclose(m[f"assigner/{name}"], value, rtol=1e-4, atol=1e-7)
         self.assertGreater(float(m["assigner/vat"]), 0.0)  # a real perturbation moves q
         expected = 2 * kl + 3 * rec + 5 * vat + 7 * act + 11 * sparsity + 13 * variance
@@ -353,8 +436,11 @@ class AssignerLossTest(chex.TestCase):
     def test_vat_is_zero_without_noise(self):
         _, m = self.variant(self._loss)(self.p, jnp.zeros((B, 3)), jnp.zeros(B))
         np.testing.assert_allclose(m["assigner/vat"], 0.0, atol=1e-7)
-        vat = self.variant(lambda params: losses.vat_loss(params, self.assigner, self.x, self.q,
-                                                          jnp.zeros((B, 3)), 1.0))(self.params)
+        vat = self.variant(
+            lambda params: losses.vat_loss(
+                params, self.assigner, self.x, self.q, jnp.zeros((B, 3)), 1.0
+            )
+        )(self.params)
         np.testing.assert_allclose(vat, 0.0, atol=1e-7)
 
     @chex.variants(with_jit=True, without_jit=True)
@@ -376,11 +462,13 @@ class AssignerLossTest(chex.TestCase):
         g_p, g_d = jax.grad(loss_fn, argnums=(0, 1))(self.p, jnp.ones(B))
         chex.assert_trees_all_equal((g_p, g_d), (jnp.zeros((B, 2)), jnp.zeros(B)))
         noise = jax.random.normal(jax.random.key(3), (B, 3))
-        g_q = jax.grad(lambda q: losses.vat_loss(self.params, self.assigner, self.x, q, noise,
-                                                 1.0))(self.q)
+        g_q = jax.grad(
+            lambda q: losses.vat_loss(self.params, self.assigner, self.x, q, noise, 1.0)
+        )(self.q)
         chex.assert_trees_all_equal(g_q, jnp.zeros((B, 2)))
         g_params = jax.grad(lambda params: self._loss(self.p, noise, jnp.ones(B), params)[0])(
-            self.params)
+            self.params
+        )
         self.assertTrue(all(np.all(np.isfinite(g)) for g in jax.tree.leaves(g_params)))
         self.assertGreater(float(jnp.abs(g_params["params"]["centres"]).sum()), 0.0)
 
@@ -399,8 +487,9 @@ class AssignerLossTest(chex.TestCase):
         ls1, ls2 = jnp.array([0.0, 0.0]), jnp.array([0.0, 1.0])
         e2 = math.exp(2.0)
         expected = 1.0 + 0.5 * e2 + 0.5 / e2 - 1.0
-        np.testing.assert_allclose(networks.gaussian_sym_kl(mu1, ls1, mu2, ls2), expected,
-                                   rtol=1e-6)
+        np.testing.assert_allclose(
+            networks.gaussian_sym_kl(mu1, ls1, mu2, ls2), expected, rtol=1e-6
+        )
         np.testing.assert_allclose(networks.gaussian_sym_kl(mu2, ls2, mu2, ls2), 0.0, atol=1e-7)
 
 

@@ -19,14 +19,21 @@ from soc_jax import checkpoint, config, losses, train
 from soc_jax.algorithm import make_from_config, seed_keys
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-BASE = ["env=bandit", "num_seeds=2", "chunk_steps=200", "learning_starts=200", "eval_every=400",
-        "checkpoint_every=400"]
+BASE = [
+    "env=bandit",
+    "num_seeds=2",
+    "chunk_steps=200",
+    "learning_starts=200",
+    "eval_every=400",
+    "checkpoint_every=400",
+]
 
 
 def _lines(run_dir: pathlib.Path) -> list[dict]:
     text = (run_dir / "metrics.jsonl").read_text().splitlines()
-    return [{k: v for k, v in json.loads(line).items() if not k.startswith("perf/")}
-            for line in text]
+    return [
+        {k: v for k, v in json.loads(line).items() if not k.startswith("perf/")} for line in text
+    ]
 
 
 def _restore(run_dir: pathlib.Path, step: int | None = None):
@@ -40,13 +47,16 @@ def _restore(run_dir: pathlib.Path, step: int | None = None):
 
 
 def _as_arrays(state):
-    return [np.asarray(jax.random.key_data(x) if checkpoint._is_key(x) else x)
-            for x in jax.tree.leaves(state)]
+    return [
+        np.asarray(jax.random.key_data(x) if checkpoint._is_key(x) else x)
+        for x in jax.tree.leaves(state)
+    ]
 
 
 def _snapshot(path: pathlib.Path) -> dict[str, bytes]:
-    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*"))
-            if p.is_file()}
+    return {
+        str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +78,11 @@ def test_resumed_run_equals_the_straight_run_bitwise(straight_and_resumed):
         np.testing.assert_array_equal(a, b)  # params, buffer, keys, counters, env state
     assert _lines(straight) == _lines(split)  # no duplicated or missing step
     assert [line["step"] for line in _lines(split) if line["kind"] == "train"] == [
-        200, 400, 600, 800]
+        200,
+        400,
+        600,
+        800,
+    ]
     assert json.loads((split / "config.json").read_text())["total_steps"] == 800
 
 
@@ -101,8 +115,9 @@ def test_resume_of_missing_or_non_run_directory_fails_cleanly(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
 
-def test_corrupt_checkpoint_fails_with_a_message_and_touches_nothing(straight_and_resumed,
-                                                                       tmp_path, capsys):
+def test_corrupt_checkpoint_fails_with_a_message_and_touches_nothing(
+    straight_and_resumed, tmp_path, capsys
+):
     run = tmp_path / "corrupt"
     shutil.copytree(straight_and_resumed[0], run)
     newest = run / "checkpoints" / "800" / "state"
@@ -128,10 +143,19 @@ def test_checkpoint_of_an_incompatible_config_is_refused(straight_and_resumed, t
 
 
 def _start(args: list[str], tmp_path: pathlib.Path) -> subprocess.Popen:
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
-           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1"}
-    return subprocess.Popen([sys.executable, "-m", "soc_jax.train", *args], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    env = {
+        **os.environ,
+        "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
+    }
+    return subprocess.Popen(
+        [sys.executable, "-m", "soc_jax.train", *args],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
 
 
 def _wait_for(predicate, proc: subprocess.Popen, timeout: float = 240.0) -> None:
@@ -172,11 +196,11 @@ def test_sigterm_finishes_the_chunk_checkpoints_and_resumes(tmp_path):
 
 def test_sigkill_during_saves_leaves_the_newest_complete_checkpoint(tmp_path):
     run = tmp_path / "kill"
-    proc = _start([*BASE, "total_steps=400000", "checkpoint_every=200", f"run_dir={run}"],
-                  tmp_path)
+    proc = _start([*BASE, "total_steps=400000", "checkpoint_every=200", f"run_dir={run}"], tmp_path)
     ckpts = run / "checkpoints"
-    _wait_for(lambda: ckpts.is_dir() and len([p for p in ckpts.iterdir()
-                                             if p.name.isdigit()]) >= 2, proc)
+    _wait_for(
+        lambda: ckpts.is_dir() and len([p for p in ckpts.iterdir() if p.name.isdigit()]) >= 2, proc
+    )
     # Kill as soon as a save is in flight (a temporary directory exists), or soon after.
     deadline = time.time() + 5
     while time.time() < deadline and not any("tmp" in p.name for p in ckpts.iterdir()):
@@ -191,8 +215,9 @@ def test_sigkill_during_saves_leaves_the_newest_complete_checkpoint(tmp_path):
     assert _restore(run)[2] == step + 200
 
 
-def test_nonfinite_updates_are_skipped_then_abort_without_a_bad_checkpoint(tmp_path, monkeypatch,
-                                                                            capsys):
+def test_nonfinite_updates_are_skipped_then_abort_without_a_bad_checkpoint(
+    tmp_path, monkeypatch, capsys
+):
     original = losses.critic_loss
 
     def poisoned(*args, **kwargs):
@@ -201,8 +226,9 @@ def test_nonfinite_updates_are_skipped_then_abort_without_a_bad_checkpoint(tmp_p
 
     monkeypatch.setattr(losses, "critic_loss", poisoned)
     run = tmp_path / "nan"
-    code = train.main([*BASE, "total_steps=2000", "checkpoint_every=200", "max_nonfinite=20",
-                       f"run_dir={run}"])
+    code = train.main(
+        [*BASE, "total_steps=2000", "checkpoint_every=200", "max_nonfinite=20", f"run_dir={run}"]
+    )
     assert code == train.EXIT_NONFINITE
     assert "failing losses: critic" in capsys.readouterr().err
     trains = [line for line in _lines(run) if line["kind"] == "train"]

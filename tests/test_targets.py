@@ -29,10 +29,12 @@ Q_MIN = jnp.array([[1.0, 0.0], [0.0, 1.0], [2.0, 0.0], [1.0, 0.0]])  # [B, K]
 PI = jnp.array([[0.75, 0.25], [0.25, 0.75], [0.9, 0.1], [0.75, 0.25]])  # [B, K]
 V = jnp.array([0.75, 0.75, 1.8, 0.75])  # [B]
 # Each member is above the min somewhere, so a max (or a single member) would give other numbers.
-Q_MEMBERS = jnp.stack([
-    Q_MIN + jnp.array([[0.0, 5.0], [5.0, 0.0], [0.0, 1.0], [0.0, 0.0]]),
-    Q_MIN + jnp.array([[3.0, 0.0], [0.0, 3.0], [1.0, 0.0], [0.0, 0.0]]),
-])  # [2, B, K]
+Q_MEMBERS = jnp.stack(
+    [
+        Q_MIN + jnp.array([[0.0, 5.0], [5.0, 0.0], [0.0, 1.0], [0.0, 0.0]]),
+        Q_MIN + jnp.array([[3.0, 0.0], [0.0, 3.0], [1.0, 0.0], [0.0, 0.0]]),
+    ]
+)  # [2, B, K]
 
 # The batch. beta(s') rows: [1, 0] (head 0 arrives in V, head 1 keeps Q), [0.5, 0], [0, 1] and
 # [0.3, 0.6]. Row 2 is truncated (time limit) but not terminal, row 3 is terminal.
@@ -82,15 +84,24 @@ def _reference_log_prob(key, mu, log_std):
     std = jnp.exp(log_std)
     pre_tanh = mu + std * jax.random.normal(key, mu.shape)
     log_normal = jax.scipy.stats.norm.logpdf(pre_tanh, mu, std)
-    return jnp.sum(log_normal - jnp.log1p(-jnp.tanh(pre_tanh) ** 2), axis=-1)
+    return jnp.sum(log_normal - jnp.log1p(-(jnp.tanh(pre_tanh) ** 2)), axis=-1)
 
 
 class OptionValuesTest(chex.TestCase):
     @chex.variants(with_jit=True, without_jit=True)
     def test_hand_computed_without_entropy(self):
-        option_values = self.variant(lambda log_alpha, key: targets.option_values(
-            _stub_policy, _stub_critic, ZERO_POLICY, None, log_alpha, jnp.zeros((B, O)), key,
-            TEMPERATURE))
+        option_values = self.variant(
+            lambda log_alpha, key: targets.option_values(
+                _stub_policy,
+                _stub_critic,
+                ZERO_POLICY,
+                None,
+                log_alpha,
+                jnp.zeros((B, O)),
+                key,
+                TEMPERATURE,
+            )
+        )
         q_omega, pi_omega, v_omega = option_values(NO_ALPHA, jax.random.key(0))
         chex.assert_shape([q_omega, pi_omega], (B, K))
         chex.assert_shape(v_omega, (B,))
@@ -105,8 +116,11 @@ class OptionValuesTest(chex.TestCase):
         policy = {"mu": jnp.array([[0.3], [-0.6]]), "log_std": jnp.array([[-0.5], [0.2]])}
         log_alpha = jnp.log(jnp.array([0.5, 2.0]))
         key = jax.random.key(1)
-        option_values = self.variant(lambda p, la, k: targets.option_values(
-            _stub_policy, _stub_critic, p, None, la, jnp.zeros((B, O)), k, TEMPERATURE))
+        option_values = self.variant(
+            lambda p, la, k: targets.option_values(
+                _stub_policy, _stub_critic, p, None, la, jnp.zeros((B, O)), k, TEMPERATURE
+            )
+        )
         q_omega, pi_omega, v_omega = option_values(policy, log_alpha, key)
         mu, log_std = _stub_policy(policy, jnp.zeros((B, O)))
         log_prob = _reference_log_prob(key, mu, log_std)  # [B, K]
@@ -141,7 +155,7 @@ class SoftOptionTargetTest(chex.TestCase):
         np.testing.assert_allclose(y[1, 1], REWARD[1] + GAMMA * Q_MIN[1, 1], atol=1e-6)  # beta 0
         np.testing.assert_allclose(y[3], jnp.full(K, REWARD[3]), atol=1e-6)  # terminal: r
         self.assertEqual(float(TRUNCATED[2]), 1.0)
-        np.testing.assert_allclose(y[2], REWARD[2] + GAMMA * U[2], atol=1e-6)  # truncated: bootstraps
+        np.testing.assert_allclose(y[2], REWARD[2] + GAMMA * U[2], atol=1e-6)  # truncated
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_from_stub_networks(self):
@@ -149,8 +163,15 @@ class SoftOptionTargetTest(chex.TestCase):
         @self.variant
         def target_of(key):
             q_omega, _, v_omega = targets.option_values(
-                _stub_policy, _stub_critic, ZERO_POLICY, None, NO_ALPHA, jnp.zeros((B, O)), key,
-                TEMPERATURE)
+                _stub_policy,
+                _stub_critic,
+                ZERO_POLICY,
+                None,
+                NO_ALPHA,
+                jnp.zeros((B, O)),
+                key,
+                TEMPERATURE,
+            )
             u_next = targets.arrival_value(BETA, q_omega, v_omega)
             return targets.soft_option_target(REWARD, TERMINAL, GAMMA, u_next)
 

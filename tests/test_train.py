@@ -15,8 +15,14 @@ import pytest
 from soc_jax import algorithm, config, evaluate, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-FAST = ["env=bandit", "total_steps=600", "chunk_steps=200", "learning_starts=200",
-        "eval_every=200", "checkpoint_every=400"]
+FAST = [
+    "env=bandit",
+    "total_steps=600",
+    "chunk_steps=200",
+    "learning_starts=200",
+    "eval_every=200",
+    "checkpoint_every=400",
+]
 
 
 @pytest.fixture
@@ -29,20 +35,25 @@ def no_compile(monkeypatch):
     monkeypatch.setattr(algorithm, "make_from_config", refuse)
 
 
-@pytest.mark.parametrize("argv, expected", [
-    (["num_optoins=3"], "unknown key 'num_optoins'; did you mean 'num_options'?"),
-    (["total_steps=-5"], "total_steps=-5: expected a positive integer"),
-    (["num_options=0"], "num_options=0: expected a positive integer"),
-    (["batch_size=4096", "buffer_size=1000", "learning_starts=100"],
-     "batch_size=4096: expected at most buffer_size=1000"),
-    (["num_envs=abc"], "num_envs='abc': expected int"),
-    (["gamma=1.5"], "gamma=1.5: expected a value in [0.0, 1.0]"),
-    (["env=pong"], "env='pong': expected one of hopper, ant"),
-    (["backend=bullet"], "backend='bullet': expected one of mjx, generalized"),
-    (["option_assignment=random"], "option_assignment='random': expected one of dec, executed"),
-    (["total_steps"], "is not key=value"),
-    (["normalize_observations=maybe"], "normalize_observations='maybe': expected bool"),
-])
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["num_optoins=3"], "unknown key 'num_optoins'; did you mean 'num_options'?"),
+        (["total_steps=-5"], "total_steps=-5: expected a positive integer"),
+        (["num_options=0"], "num_options=0: expected a positive integer"),
+        (
+            ["batch_size=4096", "buffer_size=1000", "learning_starts=100"],
+            "batch_size=4096: expected at most buffer_size=1000",
+        ),
+        (["num_envs=abc"], "num_envs='abc': expected int"),
+        (["gamma=1.5"], "gamma=1.5: expected a value in [0.0, 1.0]"),
+        (["env=pong"], "env='pong': expected one of hopper, ant"),
+        (["backend=bullet"], "backend='bullet': expected one of mjx, generalized"),
+        (["option_assignment=random"], "option_assignment='random': expected one of dec, executed"),
+        (["total_steps"], "is not key=value"),
+        (["normalize_observations=maybe"], "normalize_observations='maybe': expected bool"),
+    ],
+)
 def test_bad_input_is_refused_before_compiling(argv, expected, no_compile, capsys, tmp_path):
     code = train.main([*argv, f"run_dir={tmp_path / 'run'}"])
     assert code == train.EXIT_BAD_INPUT
@@ -67,8 +78,13 @@ def test_presets_apply_before_later_keys():
 
 
 def test_cli_subprocess_exits_nonzero_on_unknown_key(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "soc_jax.train", "gamma=0.9", "tua=0.1"],
-                            capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "soc_jax.train", "gamma=0.9", "tua=0.1"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert result.returncode == train.EXIT_BAD_INPUT
     assert "unknown key 'tua'; did you mean 'tau'?" in result.stderr
     assert not (tmp_path / "runs").exists()
@@ -98,8 +114,13 @@ def test_run_directory_holds_config_metrics_and_tensorboard(sweep_run):
     trains = [line for line in lines if line["kind"] == "train"]
     assert [line["step"] for line in trains] == [200, 400, 600]
     assert all(np.isfinite(line["critic/loss"]).all() for line in trains[1:])
-    assert {"alpha/mean", "termination/beta", "options/usage_0", "assigner/balance",
-            "perf/env_steps_per_s"} <= set(trains[-1])
+    assert {
+        "alpha/mean",
+        "termination/beta",
+        "options/usage_0",
+        "assigner/balance",
+        "perf/env_steps_per_s",
+    } <= set(trains[-1])
     events = list((sweep_run / "tb").glob("events.out.tfevents.*"))
     assert events and events[0].stat().st_size > 0
     versions = json.loads((sweep_run / "versions.json").read_text())

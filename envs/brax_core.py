@@ -1,0 +1,42 @@
+"""Adapts a raw (unwrapped) Brax env to the `Core` interface of `envs.wrapper`."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+from brax import envs as brax_envs
+
+BACKENDS = ("mjx", "generalized", "positional", "spring")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BraxCore:
+    """One Brax env with its reward and termination, and none of Brax's training wrappers."""
+
+    env: brax_envs.Env
+
+    def reset(self, key: jax.Array) -> tuple[brax_envs.State, jax.Array]:
+        """Draws a random initial state; returns (Brax state, obs [O])."""
+        state = self.env.reset(key)
+        return state, state.obs
+
+    def step(self, inner: brax_envs.State, action: jax.Array) -> tuple[Any, ...]:
+        """One control step (`n_frames` physics steps); returns (state, obs, reward, done)."""
+        state = self.env.step(inner, action)
+        return state, state.obs, state.reward, state.done
+
+    @property
+    def observation_size(self) -> int:
+        # Brax's own property runs an eager reset, which is slow on MJX; a trace is enough.
+        return int(jax.eval_shape(self.env.reset, jax.random.key(0)).obs.shape[-1])
+
+    @property
+    def action_size(self) -> int:
+        return int(self.env.action_size)
+
+
+def make_brax_core(name: str, backend: str, **kwargs: Any) -> BraxCore:
+    """Builds Brax env `name` on physics `backend`; `kwargs` go to its constructor."""
+    return BraxCore(brax_envs.get_environment(name, backend=backend, **kwargs))
