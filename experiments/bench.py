@@ -1,0 +1,445 @@
+"""Training throughput of SOC (K = 4, K = 1) against Brax's SAC at matched settings, seed scaling,
+and the FLOP/s of one `update_step` against a measured matrix-product peak. Run by `make bench`.
+
+One command measures every row side by side. Each row runs in its own worker process (this script
+with `--worker`), one after another, so that its compile time and peak memory are its own and not
+what an earlier row left behind; the persistent compilation cache is off in the workers.
+
+    python experiments/bench.py                       # hopper and ant, about 15 min on 2 cores
+    python experiments/bench.py --envs hopper --chunks 4
+    BENCH_OUT=runs/bench.json make bench
+
+Protocol (same for every algorithm): env, backend, `num_envs`, `batch_size`, gradient updates per
+env-batch step and 256x256 networks are equal. A chunk (SOC) or epoch (Brax) is `chunk_steps` env
+steps per seed; the first is compiled, the second warms up, and steps/s is the total env steps of
+chunks 3.. divided by their wall time. SOC's compile time is the ahead-of-time compile of its
+chunk; Brax's, which compiles inside `train`, is its first epoch's time minus a steady epoch's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import pathlib
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from typing import Any
+
+ALGOS = ("soc-k4", "soc-k1", "brax-sac")
+DEFAULT_OUT = "runs/bench.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """What every row of one env shares."""
+
+    env: str
+    backend: str = "mjx"
+    num_envs: int = 16
+    batch_size: int = 256
+    updates_per_step: int = 8
+    hidden_size: int = 256
+    chunk_steps: int = 1024
+    chunks: int = 5  # chunks 1-2 compile and warm up; 3.. are timed
+    buffer_size: int = 1_000_000
+
+
+# --------------------------------------------------------------------------------------------
+# Workers: each measures one row and prints it as the last line of stdout (JSON).
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+
+
+def _soc_config(s: Setting, num_options: int, num_seeds: int):
+    from soc_jax.config import Config, validate
+
+    # The assigner is pre-trained at max(learning_starts, window) = the end of chunk 2, so the
+    # timed chunks hold its regular window updates and none of its one-off pre-training.
+    cfg = Config(
+        env=s.env,
+        backend=s.backend,
+        num_envs=s.num_envs,
+        num_seeds=num_seeds,
+        num_options=num_options,
+        batch_size=s.batch_size,
+        updates_per_step=s.updates_per_step,
+        hidden_size=s.hidden_size,
+        chunk_steps=s.chunk_steps,
+        learning_starts=s.chunk_steps,
+        assigner_window=min(2 * s.chunk_steps, s.buffer_size),
+        assigner_batch=min(Config.assigner_batch, 2 * s.chunk_steps),
+        buffer_size=s.buffer_size,
+        total_steps=s.chunk_steps * s.chunks,
+        eval_every=s.chunk_steps * s.chunks,
+        checkpoint_every=s.chunk_steps * s.chunks,
+        eval_episodes=1,
+    )
+    validate(cfg)
+    return cfg
+
+
+def _time_chunks(compiled, state, cfg, first_chunk: int, count: int):
+    """Runs `count` chunks from chunk index `first_chunk`; returns (state, seconds)."""
+    import jax
+    import jax.numpy as jnp
+
+    start = time.perf_counter()
+    for c in range(first_chunk, first_chunk + count):
+        state, metrics = compiled(state, jnp.int32(c * cfg.iterations_per_chunk))
+        jax.block_until_ready(metrics)
+    return state, time.perf_counter() - start
+
+
+def soc_worker(s: Setting, num_options: int, num_seeds: int, sequential: int) -> dict[str, Any]:
+    """Steady env steps/s of `num_seeds` vmapped seeds; with `sequential` > 0, also that many
+    1-seed runs one after another (the same program, one seed each)."""
+    import jax.numpy as jnp
+
+    from soc_jax import algorithm
+
+    cfg = _soc_config(s, num_options, num_seeds)
+    algo = algorithm.make_from_config(cfg, eval_episodes=1)
+    state = algo.init(algorithm.seed_keys(cfg))
+    start = time.perf_counter()
+    compiled = algo.train_chunk.lower(state, jnp.int32(0)).compile()
+    compile_s = time.perf_counter() - start
+    state, _ = _time_chunks(compiled, state, cfg, 0, 2)
+    state, seconds = _time_chunks(compiled, state, cfg, 2, s.chunks - 2)
+    timed_steps = cfg.chunk_steps * (s.chunks - 2) * num_seeds
+    row = {
+        "algo": f"soc-k{num_options}",
+        "num_seeds": num_seeds,
+        "steps_per_s": timed_steps / seconds,
+        "compile_s": compile_s,
+        "updates_per_s": timed_steps / cfg.num_envs * cfg.updates_per_step / seconds,
+    }
+    if sequential:
+        total = 0.0
+        for i in range(sequential):
+            solo = dataclasses.replace(cfg, seed=cfg.seed + i)
+            one = algo.init(algorithm.seed_keys(solo))
+            one, _ = _time_chunks(compiled, one, cfg, 0, 2)
+            _, secs = _time_chunks(compiled, one, cfg, 2, s.chunks - 2)
+            total += secs
+        row["sequential"] = {
+            "num_seeds": sequential,
+            "steps_per_s": cfg.chunk_steps * (s.chunks - 2) * sequential / total,
+        }
+    if num_seeds == 1:
+        row.update(update_flops(algo, state, cfg))
+    del state
+    row["peak_rss_mb"] = _peak_rss_mb()
+    return row
+
+
+def update_flops(algo, state, cfg, updates: int = 100) -> dict[str, float]:
+    """XLA's FLOP count of one `update_step`, and its achieved FLOP/s over `updates` updates."""
+    import jax
+
+    from soc_jax import buffer as buffer_lib
+    from soc_jax.update import update_step
+
+    one_seed = jax.tree.map(lambda x: x[0], state)
+    batch = buffer_lib.sample(one_seed.buffer, jax.random.key(0), cfg.batch_size)
+    step = jax.jit(functools.partial(update_step, agent=algo.agent, cfg=cfg))
+    cost = step.lower(one_seed, batch).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    flops = float(cost["flops"])
+
+    def many(state, key):
+        def body(state, k):
+            return update_step(
+                state, buffer_lib.sample(state.buffer, k, cfg.batch_size), algo.agent, cfg
+            )
+
+        return jax.lax.scan(body, state, jax.random.split(key, updates))
+
+    run = jax.jit(many).lower(one_seed, jax.random.key(1)).compile()
+    jax.block_until_ready(run(one_seed, jax.random.key(1)))  # warm-up
+    seconds = []
+    for r in range(3):
+        start = time.perf_counter()
+        jax.block_until_ready(run(one_seed, jax.random.key(2 + r)))
+        seconds.append(time.perf_counter() - start)
+    per_update = statistics.median(seconds) / updates
+    return {
+        "update_gflop": flops / 1e9,
+        "update_gflops_per_s": flops / per_update / 1e9,
+        "isolated_updates_per_s": 1.0 / per_update,
+    }
+
+
+def brax_sac_worker(s: Setting) -> dict[str, Any]:
+    """Brax's own SAC at the same settings; steps/s from Brax's per-epoch `training/sps`."""
+    from brax import envs as brax_envs
+    from brax.training.agents.sac import train as sac
+
+    from soc_jax.config import Config
+
+    defaults = Config()
+    epochs = s.chunks
+    records: list[dict[str, float]] = []
+
+    def progress(step: int, metrics: dict[str, Any]) -> None:
+        if "training/sps" in metrics:
+            records.append(
+                {
+                    "step": step,
+                    "sps": float(metrics["training/sps"]),
+                    "walltime": float(metrics["training/walltime"]),
+                }
+            )
+
+    env = brax_envs.get_environment(s.env, backend=s.backend)
+    sac.train(
+        environment=env,
+        num_timesteps=s.chunk_steps * (epochs + 1),  # the first chunk's worth is the prefill
+        episode_length=1000,
+        num_envs=s.num_envs,
+        num_eval_envs=1,
+        learning_rate=defaults.critic_lr,
+        discounting=defaults.gamma,
+        tau=defaults.tau,
+        batch_size=s.batch_size,
+        num_evals=epochs + 1,
+        normalize_observations=defaults.normalize_observations,
+        min_replay_size=s.chunk_steps,
+        max_replay_size=s.buffer_size,
+        grad_updates_per_step=s.updates_per_step,
+        deterministic_eval=True,
+        progress_fn=progress,
+        seed=0,
+    )
+    if len(records) != epochs:
+        raise RuntimeError(f"expected {epochs} Brax epochs, got {len(records)}")
+    epoch_s = [s.chunk_steps / r["sps"] for r in records]
+    steady = epoch_s[2:]
+    return {
+        "algo": "brax-sac",
+        "num_seeds": 1,
+        "steps_per_s": s.chunk_steps * len(steady) / sum(steady),
+        "compile_s": epoch_s[0] - statistics.median(steady),
+        "updates_per_s": s.chunk_steps
+        * len(steady)
+        / s.num_envs
+        * s.updates_per_step
+        / sum(steady),
+        "peak_rss_mb": _peak_rss_mb(),
+    }
+
+
+def run_worker(spec: dict[str, Any]) -> dict[str, Any]:
+    s = Setting(**spec["setting"])
+    if spec["algo"] == "brax-sac":
+        row = brax_sac_worker(s)
+    else:
+        k = int(spec["algo"].removeprefix("soc-k"))
+        row = soc_worker(s, k, spec.get("num_seeds", 1), spec.get("sequential", 0))
+    return {"env": s.env, "backend": s.backend, **row}
+
+
+# --------------------------------------------------------------------------------------------
+# The parent: plans the rows, runs the workers, prints the table, writes the JSON.
+
+
+def matmul_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
+    """FLOP/s of a jitted f32 [n, n] @ [n, n], best of `repeats`: the peak the update is held to."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32)
+    b = jax.random.normal(jax.random.key(1), (n, n), jnp.float32)
+    matmul = jax.jit(jnp.matmul).lower(a, b).compile()
+    jax.block_until_ready(matmul(a, b))
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(matmul(a, b))
+        best = min(best, time.perf_counter() - start)
+    return 2.0 * n**3 / best / 1e9
+
+
+def plan(args: argparse.Namespace) -> list[dict[str, Any]]:
+    specs = []
+    for i, env in enumerate(args.envs):
+        setting = dataclasses.asdict(
+            Setting(
+                env=env,
+                backend=args.backend,
+                num_envs=args.num_envs,
+                batch_size=args.batch_size,
+                updates_per_step=args.updates_per_step,
+                hidden_size=args.hidden_size,
+                chunk_steps=args.chunk_steps,
+                chunks=args.chunks,
+                buffer_size=args.buffer_size,
+            )
+        )
+        for algo in args.algos:
+            # Seed scaling on the first env only: the 1-seed row also times the sequential runs.
+            scaling = i == 0 and algo == "soc-k4" and args.seeds
+            sequential = max(args.seeds) if scaling else 0
+            specs.append(
+                {"setting": setting, "algo": algo, "num_seeds": 1, "sequential": sequential}
+            )
+            if scaling:
+                for n in args.seeds:
+                    if n > 1:
+                        specs.append({"setting": setting, "algo": algo, "num_seeds": n})
+    return specs
+
+
+def spawn(spec: dict[str, Any], cache_dir: str | None) -> dict[str, Any]:
+    env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3")
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    if cache_dir:
+        env["JAX_COMPILATION_CACHE_DIR"] = cache_dir
+    cmd = [sys.executable, __file__, "--worker", json.dumps(spec)]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(
+            f"worker {spec['setting']['env']}/{spec['algo']} failed "
+            f"(exit {done.returncode}):\n{done.stderr[-3000:]}"
+        )
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def ratios(rows: list[dict[str, Any]], peak: float) -> dict[str, dict[str, float]]:
+    """Per env: soc-k4/brax-sac, soc-k1/brax-sac (1 seed each), seedsN-vmap/sequential and the
+    update's achieved FLOP/s as a fraction of the matrix-product `peak`."""
+    out: dict[str, dict[str, float]] = {}
+    for env in dict.fromkeys(r["env"] for r in rows):
+        solo = {r["algo"]: r for r in rows if r["env"] == env and r["num_seeds"] == 1}
+        mine = out.setdefault(env, {})
+        for algo in ("soc-k4", "soc-k1"):
+            if algo in solo and "brax-sac" in solo:
+                mine[f"{algo}/brax-sac"] = (
+                    solo[algo]["steps_per_s"] / solo["brax-sac"]["steps_per_s"]
+                )
+        seq = solo.get("soc-k4", {}).get("sequential")
+        for r in rows:
+            if seq and r["env"] == env and r["algo"] == "soc-k4" and r["num_seeds"] > 1:
+                if r["num_seeds"] == seq["num_seeds"]:
+                    key = f"seeds{r['num_seeds']}-vmap/sequential"
+                    mine[key] = r["steps_per_s"] / seq["steps_per_s"]
+        if "update_gflops_per_s" in solo.get("soc-k4", {}):
+            mine["soc-k4-update/matmul-peak"] = solo["soc-k4"]["update_gflops_per_s"] / peak
+    return out
+
+
+def print_table(rows: list[dict[str, Any]], peak: float, ratio_table: dict[str, Any]) -> None:
+    head = f"{'env':<12}{'algo':<10}{'seeds':>6}{'steps/s':>10}{'compile_s':>11}{'rss_MB':>9}"
+    print(head + f"{'upd/s':>9}{'GFLOP/upd':>11}{'GFLOP/s':>9}")
+    for r in rows:
+        line = (
+            f"{r['env']:<12}{r['algo']:<10}{r['num_seeds']:>6}{r['steps_per_s']:>10.0f}"
+            f"{r['compile_s']:>11.1f}{r['peak_rss_mb']:>9.0f}{r['updates_per_s']:>9.0f}"
+        )
+        if "update_gflop" in r:
+            line += f"{r['update_gflop']:>11.3f}{r['update_gflops_per_s']:>9.1f}"
+        print(line)
+        if "sequential" in r:
+            seq = r["sequential"]
+            print(
+                f"{'':<12}{'  ...':<10}{seq['num_seeds']:>6}{seq['steps_per_s']:>10.0f}"
+                "  (one seed after another)"
+            )
+    print(f"matrix-product peak (f32 2048^3): {peak:.1f} GFLOP/s")
+    for env, rs in ratio_table.items():
+        for name, value in rs.items():
+            print(f"{env}: {name} = {value:.2f}")
+
+
+def write_json(path: pathlib.Path, payload: dict[str, Any]) -> None:
+    """Atomic: a crash never leaves a half-written results file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
+        json.dump(payload, f, indent=2)
+        tmp = f.name
+    os.replace(tmp, path)
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    import envs
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--worker", help=argparse.SUPPRESS)
+    p.add_argument("--envs", nargs="+", default=["hopper", "ant"], choices=envs.ENV_NAMES)
+    p.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
+    p.add_argument("--backend", default="mjx", choices=envs.ENV_INFO["hopper"]["backends"])
+    p.add_argument("--num-envs", type=int, default=16)
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument(
+        "--updates-per-step",
+        type=int,
+        default=8,
+        help="gradient updates per env-batch step (SOC's locomotion preset: 8)",
+    )
+    p.add_argument("--hidden-size", type=int, default=256)
+    p.add_argument("--chunk-steps", type=int, default=1024, help="env steps per chunk per seed")
+    p.add_argument("--chunks", type=int, default=5, help="chunks per row (>= 3; 3.. are timed)")
+    p.add_argument("--buffer-size", type=int, default=1_000_000)
+    p.add_argument(
+        "--seeds",
+        nargs="*",
+        type=int,
+        default=[1, 2, 4],
+        help="vmapped seed counts for the scaling rows (empty: none)",
+    )
+    p.add_argument("--out", default=os.environ.get("BENCH_OUT") or DEFAULT_OUT)
+    p.add_argument(
+        "--compile-cache",
+        default=None,
+        help="persistent compilation cache for the workers (default: off)",
+    )
+    args = p.parse_args(argv)
+    if args.worker is None and args.chunks < 3:
+        p.error(f"--chunks must be >= 3 (chunks 1-2 are not timed), got {args.chunks}")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parse_args(argv)
+    if args.worker is not None:
+        print(json.dumps(run_worker(json.loads(args.worker))), flush=True)
+        return
+    import jax
+
+    peak = matmul_peak_gflops()
+    rows = []
+    for spec in plan(args):
+        print(
+            f"... {spec['setting']['env']} {spec['algo']} x{spec.get('num_seeds', 1)}", flush=True
+        )
+        rows.append(spawn(spec, args.compile_cache))
+    out = {
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
+            "device": jax.devices()[0].device_kind,
+            "jax": jax.__version__,
+        },
+        "settings": {k: v for k, v in vars(args).items() if k not in ("worker", "out")},
+        "matmul_peak_gflops": peak,
+        "rows": rows,
+    }
+    out["ratios"] = ratios(rows, peak)
+    print_table(rows, peak, out["ratios"])
+    write_json(pathlib.Path(args.out), out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+    main()

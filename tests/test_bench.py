@@ -1,0 +1,61 @@
+"""A tiny end-to-end run of `experiments/bench.py` (one worker, probe env): the script keeps working
+and its JSON has the fields `make bench` promises. No timing is asserted."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SCRIPT = ROOT / "experiments" / "bench.py"
+sys.path.insert(0, str(SCRIPT.parent))
+
+import bench  # noqa: E402
+
+
+def test_bench_smoke_writes_rows_and_ratios(tmp_path):
+    out = tmp_path / "bench.json"
+    cmd = [
+        sys.executable, str(SCRIPT), "--envs", "bandit", "--algos", "soc-k1", "--seeds",
+        "--chunk-steps", "32", "--chunks", "3", "--num-envs", "4", "--batch-size", "8",
+        "--hidden-size", "8", "--buffer-size", "200", "--updates-per-step", "1",
+        "--out", str(out), "--compile-cache", str(ROOT / ".jax_cache"),
+    ]  # fmt: skip
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(out.read_text())
+    (row,) = result["rows"]
+    assert {"env", "algo", "num_seeds", "steps_per_s", "compile_s", "peak_rss_mb"} <= set(row)
+    assert (row["env"], row["algo"], row["num_seeds"]) == ("bandit", "soc-k1", 1)
+    assert row["steps_per_s"] > 0 and row["compile_s"] > 0 and row["peak_rss_mb"] > 0
+    assert row["update_gflop"] > 0 and result["matmul_peak_gflops"] > 0
+    assert result["ratios"]["bandit"] == {}  # no Brax row and no seed rows: nothing to divide
+    assert "soc-k1" in done.stdout and f"wrote {out}" in done.stdout
+    assert not list(tmp_path.glob("*.tmp"))  # the atomic write left no temporary behind
+
+
+def test_ratios_divide_matched_rows():
+    rows = [
+        {"env": "hopper", "algo": "soc-k4", "num_seeds": 1, "steps_per_s": 300.0,
+         "update_gflops_per_s": 50.0, "sequential": {"num_seeds": 4, "steps_per_s": 280.0}},
+        {"env": "hopper", "algo": "soc-k4", "num_seeds": 4, "steps_per_s": 420.0},
+        {"env": "hopper", "algo": "soc-k1", "num_seeds": 1, "steps_per_s": 450.0},
+        {"env": "hopper", "algo": "brax-sac", "num_seeds": 1, "steps_per_s": 400.0},
+        {"env": "ant", "algo": "soc-k1", "num_seeds": 1, "steps_per_s": 100.0},
+    ]  # fmt: skip
+    assert bench.ratios(rows, peak=200.0) == {
+        "hopper": {
+            "soc-k4/brax-sac": 0.75,
+            "soc-k1/brax-sac": 1.125,
+            "seeds4-vmap/sequential": 1.5,
+            "soc-k4-update/matmul-peak": 0.25,
+        },
+        "ant": {},
+    }
+
+
+def test_too_few_chunks_is_refused():
+    done = subprocess.run(
+        [sys.executable, str(SCRIPT), "--chunks", "2"], capture_output=True, text=True
+    )
+    assert done.returncode == 2 and "--chunks must be >= 3" in done.stderr
