@@ -1,0 +1,296 @@
+"""experiments/compare.py: the bookkeeping with fake runners (no Brax compile), SOC's curve parser
+and run-directory states, the PPO settings' arithmetic, the reports, and one real SOC unit through
+the training CLI on the bandit probe env."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+import pathlib
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+_spec = importlib.util.spec_from_file_location("compare", ROOT / "experiments" / "compare.py")
+compare = importlib.util.module_from_spec(_spec)
+sys.modules["compare"] = compare  # dataclasses look their module up there
+_spec.loader.exec_module(compare)
+
+STEPS = [0, 10_000, 20_000]
+
+
+class FakeRunner:
+    """Returns a hand-made curve per seed (return = 100 * seed + step / 1000) and logs its calls."""
+
+    def __init__(self, results_path: pathlib.Path | None = None, stop_on_seed: int | None = None):
+        self.calls: list[tuple[str, str, tuple[int, ...]]] = []
+        self.results_path = results_path
+        self.stop_on_seed = stop_on_seed
+        self.seen_on_disk: list[int] = []  # (algo, seed) pairs in the file
+
+    def __call__(self, unit, opts):
+        self.calls.append((unit.env, unit.algo, unit.seeds))
+        if self.results_path is not None and self.results_path.exists():
+            data = json.loads(self.results_path.read_text())
+            self.seen_on_disk.append(sum(len(e["seeds"]) for e in data["algos"].values()))
+        if self.stop_on_seed in unit.seeds:
+            raise KeyboardInterrupt
+        return {
+            "steps": STEPS,
+            "returns": [[100.0 * s + step / 1000 for step in STEPS] for s in unit.seeds],
+            "wall_s": 1.5,
+            "settings": {"fake": True},
+        }
+
+
+def _specs(runner):
+    return {
+        "soc": compare.AlgoSpec(runner, vmapped_seeds=True),
+        "brax-sac": compare.AlgoSpec(runner, vmapped_seeds=False),
+        "brax-ppo": compare.AlgoSpec(runner, vmapped_seeds=False),
+    }
+
+
+def _argv(tmp_path, *extra):
+    return [
+        "--envs",
+        "hopper",
+        "--budget",
+        "20000",
+        "--eval-every",
+        "10000",
+        "--results-dir",
+        str(tmp_path / "results"),
+        "--runs-dir",
+        str(tmp_path / "runs"),
+        *extra,
+    ]
+
+
+def test_fake_units_are_written_after_each_one_with_the_required_keys(tmp_path, monkeypatch):
+    path = tmp_path / "results" / "hopper.json"
+    runner = FakeRunner(results_path=path)
+    replaced = []
+    real_replace = os.replace
+    monkeypatch.setattr(os, "replace", lambda a, b: (replaced.append((a, b)), real_replace(a, b)))
+    assert compare.main(_argv(tmp_path), specs=_specs(runner)) == 0
+    # SOC is one unit of 3 vmapped seeds; the Brax algos one unit per seed.
+    assert runner.calls == [
+        ("hopper", "soc", (0, 1, 2)),
+        *[("hopper", "brax-sac", (s,)) for s in range(3)],
+        *[("hopper", "brax-ppo", (s,)) for s in range(3)],
+    ]
+    # The file was on disk, holding every earlier unit, when each later unit started.
+    assert runner.seen_on_disk == [3, 4, 5, 6, 7, 8]
+    assert (pathlib.Path(str(path) + ".tmp"), path) in [(pathlib.Path(a), b) for a, b in replaced]
+    assert not list(path.parent.glob("*.tmp"))
+    data = json.loads(path.read_text())
+    for key in ("env", "budget", "eval_every", "backend", "machine", "algos"):
+        assert key in data
+    assert (data["env"], data["budget"], data["eval_every"], data["backend"]) == (
+        "hopper",
+        20_000,
+        10_000,
+        "mjx",
+    )
+    assert data["machine"]["cpu_count"] == os.cpu_count() and data["machine"]["platform"]
+    for algo in compare.ALGOS:
+        entry = data["algos"][algo]
+        assert entry["steps"] == STEPS and entry["seeds"] == [0, 1, 2]
+        assert len(entry["returns"]) == 3 and entry["settings"] == {"fake": True}
+        assert entry["wall_s"] == pytest.approx(1.5 if algo == "soc" else 4.5)
+        # Last evaluations 20, 120, 220: mean 120, std sqrt((100^2 + 0 + 100^2) / 3) = 81.65.
+        assert entry["final_return"] == pytest.approx(120.0)
+        assert entry["final_return_std"] == pytest.approx(math.sqrt(20_000 / 3))
+
+
+def test_rerun_skips_completed_units_and_force_redoes_them(tmp_path):
+    first = FakeRunner()
+    assert compare.main(_argv(tmp_path), specs=_specs(first)) == 0
+    again = FakeRunner()
+    assert compare.main(_argv(tmp_path), specs=_specs(again)) == 0
+    assert again.calls == []
+    forced = FakeRunner()
+    assert (
+        compare.main(_argv(tmp_path, "--force", "--algos", "brax-sac"), specs=_specs(forced)) == 0
+    )
+    assert forced.calls == [("hopper", "brax-sac", (s,)) for s in range(3)]
+    data = json.loads((tmp_path / "results" / "hopper.json").read_text())
+    assert set(data["algos"]) == set(compare.ALGOS)  # the other algos were kept
+
+
+def test_a_stopped_run_keeps_finished_units_and_resumes_with_the_rest(tmp_path):
+    stopping = FakeRunner(stop_on_seed=1)
+    argv = _argv(tmp_path, "--algos", "brax-ppo")
+    assert compare.main(argv, specs=_specs(stopping)) == 130
+    data = json.loads((tmp_path / "results" / "hopper.json").read_text())
+    assert data["algos"]["brax-ppo"]["seeds"] == [0]
+    rest = FakeRunner()
+    assert compare.main(argv, specs=_specs(rest)) == 0
+    assert rest.calls == [("hopper", "brax-ppo", (1,)), ("hopper", "brax-ppo", (2,))]
+
+
+def test_a_results_file_with_another_protocol_is_refused_unless_forced(tmp_path, capsys):
+    assert compare.main(_argv(tmp_path, "--algos", "brax-ppo"), specs=_specs(FakeRunner())) == 0
+    argv = [*_argv(tmp_path, "--algos", "brax-ppo"), "--budget", "40000"]
+    assert compare.main(argv, specs=_specs(FakeRunner())) == 2
+    assert "budget=20000, not budget=40000" in capsys.readouterr().err
+    assert compare.main([*argv, "--force"], specs=_specs(FakeRunner())) == 0
+    assert json.loads((tmp_path / "results" / "hopper.json").read_text())["budget"] == 40_000
+
+
+def test_table_and_plot_come_from_the_json(tmp_path, capsys):
+    argv = _argv(tmp_path, "--algos", "soc", "brax-ppo")
+    assert compare.main(argv, specs=_specs(FakeRunner())) == 0
+    results = tmp_path / "results"
+    (results / "curves.png").unlink()
+    capsys.readouterr()
+    assert compare.main(["--table", "--results-dir", str(results)]) == 0
+    table = capsys.readouterr().out
+    assert "| env | soc | brax-sac | brax-ppo |" in table
+    assert "| hopper | 120 ± 82 | — | 120 ± 82 |" in table
+    assert not (results / "curves.png").exists()
+    assert compare.main(["--plot-only", "--results-dir", str(results)]) == 0
+    png = results / "curves.png"
+    assert png.stat().st_size > 1000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_table_marks_missing_seeds():
+    results = {"env": "ant", "budget": 10, "backend": "mjx", "num_seeds": 3, "algos": {}}
+    results["algos"]["soc"] = {"seeds": [0], **compare.final_stats([[1.0, 2.0]])}
+    row = compare.markdown_table([results]).splitlines()[-1]
+    assert row == "| ant | 2.0 ± 0.0 (1/3 seeds) | — | — |"
+
+
+def test_soc_curve_parser_reads_eval_lines_only(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    lines = [
+        {"step": 2000, "kind": "train", "eval/episode_return": [9.0, 9.0], "critic/loss": [1, 2]},
+        {"step": 10000, "kind": "eval", "eval/episode_return": [1.5, 2.5]},
+        {"step": 12000, "kind": "train", "perf/chunk_seconds": 3.0},
+        {"step": 20000, "kind": "eval", "eval/episode_return": [3.0, None]},
+    ]
+    path.write_text("\n".join(json.dumps(x) for x in lines) + "\n\n")
+    steps, returns = compare.read_soc_curve(path)
+    assert steps == [10000, 20000]
+    assert returns == [[1.5, 3.0], [2.5, None]]
+    stats = compare.final_stats(returns)
+    assert stats["final_return"] is None and stats["final_returns"] == [3.0, None]
+
+
+def test_soc_run_dir_states(tmp_path):
+    cfg = compare.soc_config("bandit", "num_seeds=2", "total_steps=400", "eval_every=200")
+    run_dir = tmp_path / "bandit-soc"
+    assert compare.soc_run_state(run_dir, cfg) == "fresh"
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text(json.dumps(compare.config_lib.to_dict(cfg)))
+    assert compare.soc_run_state(run_dir, cfg) == "stale"  # no checkpoint yet
+    (run_dir / "checkpoints" / "200").mkdir(parents=True)
+    eval_line = {"step": 200, "kind": "eval", "eval/episode_return": [0.5, 0.6]}
+    (run_dir / "metrics.jsonl").write_text(json.dumps(eval_line) + "\n")
+    assert compare.soc_run_state(run_dir, cfg) == "resume"
+    with (run_dir / "metrics.jsonl").open("a") as f:
+        f.write(json.dumps({**eval_line, "step": 400}) + "\n")
+    assert compare.soc_run_state(run_dir, cfg) == "done"
+    other = compare.soc_config("bandit", "num_seeds=2", "total_steps=400", "eval_every=100")
+    with pytest.raises(compare.CompareError, match="eval_every=200, not eval_every=100"):
+        compare.soc_run_state(run_dir, other)
+
+
+def test_settings_come_from_soc_config_and_ppo_changes_are_the_documented_scaling():
+    cfg = compare.soc_config("hopper")
+    sac = compare.sac_settings("hopper")
+    assert (sac["num_envs"], sac["batch_size"], sac["grad_updates_per_step"]) == (16, 256, 8)
+    assert sac["grad_updates_per_step"] == cfg.updates_per_step
+    assert sac["min_replay_size"] == cfg.learning_starts == 10_000
+    assert (sac["learning_rate"], sac["discounting"], sac["tau"]) == (3e-4, 0.99, 0.005)
+    assert sac["hidden_layer_sizes"] == [256, 256] and sac["max_replay_size"] == 1_000_000
+    for env in compare.BRAX_ENVS:
+        tuned = compare.PPO_TUNED[compare.PPO_TUNED_FROM[env]]
+        ppo = compare.ppo_settings(env)
+        factor = compare.PPO_SCALE[env]
+        for key, (old, new) in compare.PPO_CHANGES[env].items():
+            assert tuned[key] == old and old == new * factor and ppo[key] == new
+        # Nothing else changed, and Brax's divisibility rule holds.
+        assert {k: v for k, v in ppo.items() if k not in compare.PPO_CHANGES[env]} == {
+            **{k: v for k, v in tuned.items() if k not in compare.PPO_CHANGES[env]},
+            "episode_length": 1000,
+        }
+        assert ppo["batch_size"] * ppo["num_minibatches"] % ppo["num_envs"] == 0
+        assert 5_000 <= compare.ppo_steps_per_iteration(ppo) <= 6_400
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--envs", "pong"], "invalid choice: 'pong'"),
+        (["--algos", "dqn"], "invalid choice: 'dqn'"),
+        (["--backend", "bullet"], "invalid choice: 'bullet'"),
+        (["--envs", "bandit"], "probe envs run with --algos soc only"),
+        (
+            ["--budget", "5000", "--eval-every", "5000"],
+            "Brax SAC needs more than its min_replay_size",
+        ),
+        (["--algos", "soc", "--budget", "21000"], "expected a multiple of chunk_steps=2000"),
+        (["--budget", "-5"], "expected a positive integer"),
+    ],
+)
+def test_bad_choices_are_refused_with_the_valid_ones(extra, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        compare.main([*_argv(tmp_path), *extra], specs=_specs(FakeRunner()))
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_soc_unit_end_to_end_through_the_cli_on_bandit(tmp_path):
+    argv = [
+        "--envs",
+        "bandit",
+        "--algos",
+        "soc",
+        "--seeds",
+        "2",
+        "--budget",
+        "400",
+        "--eval-every",
+        "200",
+        "--results-dir",
+        str(tmp_path / "results"),
+        "--runs-dir",
+        str(tmp_path / "runs"),
+    ]
+    assert compare.main(argv) == 0
+    data = json.loads((tmp_path / "results" / "bandit.json").read_text())
+    soc = data["algos"]["soc"]
+    assert soc["steps"] == [200, 400] and soc["seeds"] == [0, 1]
+    assert all(len(r) == 2 and all(math.isfinite(x) for x in r) for r in soc["returns"])
+    assert soc["final_return"] == pytest.approx((soc["returns"][0][1] + soc["returns"][1][1]) / 2)
+    assert soc["settings"]["num_seeds"] == 2 and soc["settings"]["eval_episodes"] == 10
+    assert soc["units"][0]["action"] == "fresh"
+    # Results gone but the finished run dir kept: the curve is read again without training.
+    (tmp_path / "results" / "bandit.json").unlink()
+    assert compare.main(argv) == 0
+    again = json.loads((tmp_path / "results" / "bandit.json").read_text())["algos"]["soc"]
+    assert again["units"][0]["action"] == "done" and again["returns"] == soc["returns"]
+
+
+@pytest.mark.parametrize(
+    "budget, eval_every, per_iteration, num_evals, final",
+    [
+        (200_000, 20_000, 5_120, 11, 204_800),  # 4 iterations a gap: budget // eval_every + 1
+        (200_000, 20_000, 6_400, 12, 211_200),  # reacher: 3 a gap (11 evals would end at 256,000)
+        (1_000_000, 20_000, 5_120, 50, 1_003_520),
+        (10_240, 5_120, 5_120, 3, 10_240),
+    ],
+)
+def test_ppo_num_evals_ends_within_a_gap_past_the_budget(
+    budget, eval_every, per_iteration, num_evals, final
+):
+    n = compare.ppo_num_evals(budget, eval_every, per_iteration)
+    assert n == num_evals
+    # Brax's schedule (ppo/train.py): ceil(budget / ((num_evals - 1) * per_iteration)) a gap.
+    per_gap = math.ceil(budget / ((n - 1) * per_iteration))
+    assert (n - 1) * per_gap * per_iteration == final
