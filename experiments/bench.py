@@ -367,6 +367,7 @@ def write_json(path: pathlib.Path, payload: dict[str, Any]) -> None:
     with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
         json.dump(payload, f, indent=2)
         tmp = f.name
+    os.chmod(tmp, 0o644)  # NamedTemporaryFile makes it private
     os.replace(tmp, path)
 
 

@@ -70,7 +70,7 @@ class Config:
     option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
     termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")
     option_assignment: str = _field("dec", "which option each tuple trains: dec | executed")
-    critic_heads: str = _field("assigned", "critic heads trained per tuple: assigned | all")
+    critic_heads: str = _field("all", "critic heads trained per tuple: all | assigned")
     # DEC option assigner.
     latent_dim: int = _field(8, "assigner latent size d")
     assigner_hidden: int = _field(128, "assigner encoder/decoder width")
