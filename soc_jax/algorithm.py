@@ -120,7 +120,7 @@ def train_iteration(
     metrics.update({f"update/{k}": v for k, v in m_update.items()})
     metrics["count/update"] = learn.astype(jnp.float32)
 
-    if cfg.option_assignment == "dec":
+    if cfg.option_assignment == "dec" and agent.num_options > 1:  # one cluster: nothing to learn
         start, window = assigner_start(cfg), cfg.assigner_window
         first = (done_before < start) & (done_after >= start)
         state, m_init = _cond_with_zeros(
@@ -193,17 +193,42 @@ def _trace(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Co
     return rollout.eval_trace(state.params, state.stats, key, agent, eval_env, cfg)
 
 
+def over_seeds(fn: Callable, num_seeds: int, in_axes: tuple[int | None, ...]) -> Callable:
+    """`jax.vmap(fn, in_axes)` over the leading seed axis, except that one seed runs unbatched.
+
+    Same interface either way (a leading axis of size 1). Unbatched, XLA sees plain matmuls
+    instead of batch-1 dot_generals, and `lax.cond` on per-seed values stays a real branch
+    (vmap turns it into a select that runs both sides): measured in experiments/PERF.md.
+    """
+    if num_seeds > 1:
+        return jax.vmap(fn, in_axes=in_axes)
+
+    def solo(*args):
+        squeezed = [
+            jax.tree.map(lambda x: x[0], a) if axis == 0 else a
+            for a, axis in zip(args, in_axes, strict=True)
+        ]
+        return jax.tree.map(lambda x: x[None], fn(*squeezed))
+
+    return solo
+
+
 def make_soc(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
     agent = make_agent(cfg, env.observation_size, env.action_size)
-    init = jax.jit(jax.vmap(functools.partial(init_state, agent=agent, env=env, cfg=cfg)))
+    s = cfg.num_seeds
+    init = jax.jit(
+        over_seeds(functools.partial(init_state, agent=agent, env=env, cfg=cfg), s, (0,))
+    )
     chunk = jax.jit(
-        jax.vmap(functools.partial(_chunk, agent=agent, env=env, cfg=cfg), in_axes=(0, None)),
+        over_seeds(functools.partial(_chunk, agent=agent, env=env, cfg=cfg), s, (0, None)),
         donate_argnums=0,
     )
     evaluate = jax.jit(
-        jax.vmap(functools.partial(_evaluate, agent=agent, eval_env=eval_env, cfg=cfg))
+        over_seeds(functools.partial(_evaluate, agent=agent, eval_env=eval_env, cfg=cfg), s, (0, 0))
     )
-    trace = jax.jit(jax.vmap(functools.partial(_trace, agent=agent, eval_env=eval_env, cfg=cfg)))
+    trace = jax.jit(
+        over_seeds(functools.partial(_trace, agent=agent, eval_env=eval_env, cfg=cfg), s, (0, 0))
+    )
     return Algorithm(agent=agent, init=init, train_chunk=chunk, evaluate=evaluate, trace=trace)
 
 

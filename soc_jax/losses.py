@@ -122,6 +122,10 @@ def termination_loss(
 
     Gradient descent lowers beta where the option is still better than V_Omega(s') - xi and raises
     it where it is worse. Args: next_obs [B, O]; option [B]; q_next [B, K]; v_next [B].
+
+    Returns:
+        loss and metrics; metrics["termination/beta_all"] [B, K] is beta(s') of every option
+        (held constant), which the critic target reuses instead of a second forward pass.
     """
     beta = termination_apply(termination_params, next_obs)  # [B, K]
     beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]  # [B]
@@ -132,6 +136,7 @@ def termination_loss(
         "termination/loss": loss,
         "termination/beta": jnp.mean(beta_w),
         "termination/advantage": jnp.mean(advantage),
+        "termination/beta_all": jax.lax.stop_gradient(beta),
     }
 
 

@@ -159,7 +159,8 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
         {
             "policy": optax.adam(cfg.policy_lr),
             "critic": optax.adam(cfg.critic_lr),
-            "termination": optax.adam(cfg.termination_lr),
+            # With one option nothing reads beta: no gradient, no optimizer state, no update.
+            "termination": optax.adam(cfg.termination_lr) if k > 1 else optax.set_to_zero(),
             "log_alpha": optax.adam(cfg.alpha_lr),
         },
         _group_labels,

@@ -33,15 +33,30 @@ def policy_act(
     """
     k_values, k_option, k_action = jax.random.split(key, 3)
     x = _inputs(stats, obs, cfg)
-    q_omega = _online_option_values(agent, params, x, k_values, cfg)
-    fresh = options.choose_options(k_option, q_omega, cfg.option_temperature, cfg.option_epsilon)
-    option = jnp.where(need_option, fresh, prev_option)
+    if agent.num_options == 1:  # nothing to choose: skip the K critic evaluations
+        option = jnp.zeros_like(prev_option)
+    else:
+        q_omega = _online_option_values(agent, params, x, k_values, cfg)
+        fresh = options.choose_options(
+            k_option, q_omega, cfg.option_temperature, cfg.option_epsilon
+        )
+        option = jnp.where(need_option, fresh, prev_option)
     mu, log_std = agent.policy.apply(params.policy, x)  # [N, K, A]
     idx = option[:, None, None]
     mu_w = jnp.take_along_axis(mu, idx, axis=1)[:, 0]
     log_std_w = jnp.take_along_axis(log_std, idx, axis=1)[:, 0]
     action = jnp.tanh(mu_w + jnp.exp(log_std_w) * jax.random.normal(k_action, mu_w.shape))
     return option, action
+
+
+def termination_probs(
+    params: Params, stats: RunningStats, next_obs: jax.Array, agent: Agent, cfg: Config
+) -> jax.Array:
+    """beta(s') [N, K]. With one option the termination head has no effect on anything (the
+    next option is that option again), so it is neither trained nor evaluated: beta = 0."""
+    if agent.num_options == 1:
+        return jnp.zeros(next_obs.shape[:-1] + (1,))
+    return agent.termination.apply(params.termination, _inputs(stats, next_obs, cfg))
 
 
 def random_act(
@@ -83,9 +98,7 @@ def env_step(
         next_obs=next_env.next_obs,
     )
 
-    beta = agent.termination.apply(
-        state.params.termination, _inputs(state.stats, next_env.next_obs, cfg)
-    )
+    beta = termination_probs(state.params, state.stats, next_env.next_obs, agent, cfg)
     terminated_option = options.sample_termination(k_term, beta, option)
     episode_end = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
     option_end = terminated_option | episode_end
@@ -141,12 +154,13 @@ def eval_trace(
     def step(carry, k_env):
         env_state, option, need_option, alive = carry
         x = _inputs(stats, env_state.obs, cfg)
-        q_omega = _online_option_values(agent, params, x, k_env, cfg)
-        option = jnp.where(need_option, options.greedy_options(q_omega), option)
+        if agent.num_options > 1:
+            q_omega = _online_option_values(agent, params, x, k_env, cfg)
+            option = jnp.where(need_option, options.greedy_options(q_omega), option)
         mu, _ = agent.policy.apply(params.policy, x)
         action = jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
         next_env = env.step(env_state, action, k_env)
-        beta = agent.termination.apply(params.termination, _inputs(stats, next_env.next_obs, cfg))
+        beta = termination_probs(params, stats, next_env.next_obs, agent, cfg)
         beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
         done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
         option_end = (beta_w > 0.5) & ~done

@@ -28,6 +28,15 @@ def _select(pred: jax.Array, on_true, on_false):
     return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
 
 
+def _apply_gradients(finite: jax.Array, grads: Params, old, agent: Agent, cfg: Config):
+    """(params, opt, target) after an optimizer step and the Polyak update; `old` if not finite."""
+    p, opt, target = old
+    updates, opt = agent.tx.update(grads, opt, p)
+    params = optax.apply_updates(p, updates)
+    target = optax.incremental_update(params.critic, target, cfg.tau)  # (new, old)
+    return _select(finite, (params, opt, target), old)
+
+
 def net_inputs(state: SOCState, obs: jax.Array, cfg: Config) -> jax.Array:
     """What the policy, critics and termination head see: normalised obs when configured."""
     return normalization.normalize(state.stats, obs) if cfg.normalize_observations else obs
@@ -40,7 +49,7 @@ def assigner_inputs(state: SOCState, obs: jax.Array, action: jax.Array) -> jax.A
 
 def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Config) -> jax.Array:
     """w_t for each tuple: `dec` uses the assigner's cluster once it is ready, `executed` never."""
-    if cfg.option_assignment == "executed":
+    if cfg.option_assignment == "executed" or agent.num_options == 1:
         return batch.option
     x = assigner_inputs(state, batch.obs, batch.action)
     dec = options.dec_options(state.assigner.params, agent.assigner, x, cfg.dec_nu)
@@ -68,13 +77,30 @@ def update_step(
         k_next,
         cfg.option_temperature,
     )
-    beta_next = agent.termination.apply(p.termination, next_obs)  # [B, K]
-    u_next = targets.arrival_value(beta_next, q_next, v_next)
+    grad = jax.value_and_grad
+    if k == 1:
+        # One option: V_Omega = Q_Omega, so U = Q_Omega whatever beta is (SAC's target), and
+        # the termination head, which nothing reads, is not trained (its optimizer is
+        # optax.set_to_zero, see make_agent).
+        l_b, m_b, g_b = jnp.zeros(()), {}, jax.tree.map(jnp.zeros_like, p.termination)
+        u_next = q_next
+    else:
+        (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
+            p.termination,
+            agent.termination.apply,
+            next_obs,
+            option,
+            batch.terminal,
+            q_next,
+            v_next,
+            cfg.termination_reg,
+        )
+        beta_next = m_b.pop("termination/beta_all")  # [B, K], the same forward pass
+        u_next = targets.arrival_value(beta_next, q_next, v_next)
     y = targets.soft_option_target(batch.reward, batch.terminal, cfg.gamma, u_next)  # [B, K]
     head_mask = jnp.ones_like(y) if cfg.critic_heads == "all" else jax.nn.one_hot(option, k)
     alpha = jnp.exp(p.log_alpha)
 
-    grad = jax.value_and_grad
     (l_q, m_q), g_q = grad(losses.critic_loss, has_aux=True)(
         p.critic, agent.critic.apply, obs, batch.action, y, head_mask
     )
@@ -85,30 +111,20 @@ def update_step(
     (l_a, m_a), g_a = grad(losses.alpha_loss, has_aux=True)(
         p.log_alpha, log_prob, option, -cfg.target_entropy_scale * agent.action_size
     )
-    (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
-        p.termination,
-        agent.termination.apply,
-        next_obs,
-        option,
-        batch.terminal,
-        q_next,
-        v_next,
-        cfg.termination_reg,
-    )
 
     grads = Params(policy=g_pi, critic=g_q, termination=g_b, log_alpha=g_a)
+    trained = LOSS_NAMES if k > 1 else LOSS_NAMES[:-1]
     finite_by_loss = {
         name: jnp.isfinite(loss) & _all_finite(g)
         for name, loss, g in zip(
             LOSS_NAMES, (l_q, l_pi, l_a, l_b), (g_q, g_pi, g_a, g_b), strict=True
         )
+        if name in trained
     }
     finite = jnp.all(jnp.stack(list(finite_by_loss.values())))
-    updates, opt = agent.tx.update(grads, state.opt, p)
-    params = optax.apply_updates(p, updates)
-    target = optax.incremental_update(params.critic, state.target_critic, cfg.tau)  # (new, old)
-    old = (p, state.opt, state.target_critic)
-    params, opt, target = _select(finite, (params, opt, target), old)
+    params, opt, target = _apply_gradients(
+        finite, grads, (p, state.opt, state.target_critic), agent, cfg
+    )
 
     c = state.counters
     skipped = (~finite).astype(jnp.int32)
@@ -129,7 +145,7 @@ def update_step(
         "options/value_next": jnp.mean(v_next),
         "options/pi_entropy": -jnp.mean(jnp.sum(pi_next * jnp.log(pi_next + 1e-8), -1)),
         "options/train_usage_min": jnp.min(usage) * k,
-        "termination/beta_next_mean": jnp.mean(beta_next),
+        **({"termination/beta_next_mean": jnp.mean(beta_next)} if k > 1 else {}),
         **{f"alpha/option_{w}": alpha[w] for w in range(k)},
         **{f"nonfinite/{name}": (~ok).astype(jnp.float32) for name, ok in finite_by_loss.items()},
     }

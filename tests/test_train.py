@@ -139,6 +139,19 @@ def test_seeds_differ_and_seed_i_of_a_sweep_equals_a_solo_run(sweep_run, tmp_pat
     np.testing.assert_allclose(solo["eval/episode_return"][0], r1, rtol=1e-4, atol=1e-4)
 
 
+def test_one_option_run_is_sac_without_assigner_or_termination(tmp_path):
+    """K = 1 through the front door: one unbatched seed, no assigner or termination work."""
+    run_dir = tmp_path / "k1"
+    assert train.main([*FAST, "num_options=1", "total_steps=400", f"run_dir={run_dir}"]) == 0
+    lines = _lines(run_dir)
+    trains = [line for line in lines if line["kind"] == "train"]
+    assert {"critic/loss", "policy/loss", "alpha/mean"} <= set(trains[-1])
+    assert not any(k.startswith(("assigner/", "termination/")) for k in trains[-1])
+    evals = [line for line in lines if line["kind"] == "eval"]
+    assert np.isfinite(evals[-1]["eval/episode_return"]).all()
+    np.testing.assert_allclose(np.asarray(evals[-1]["eval/option_usage"])[:, 0], 1.0)
+
+
 def test_existing_run_dir_is_refused(sweep_run, capsys):
     before = (sweep_run / "metrics.jsonl").read_bytes()
     assert train.main([*FAST, f"run_dir={sweep_run}"]) == train.EXIT_BAD_INPUT

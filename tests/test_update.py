@@ -141,6 +141,36 @@ def test_update_step_under_key_reuse_checker(setup, batch, vupdate):
         vupdate(states, batch)
 
 
+def test_one_option_trains_no_termination_head_and_no_assigner():
+    """K = 1: beta changes nothing (V_Omega = Q_Omega), so the termination head is not trained
+    and its optimizer holds no state; the option of every tuple is 0 without the assigner."""
+    one = helpers.bandit_setup(helpers.tiny_config(num_options=1))
+    state = one.init(jax.random.key(0))
+    batch = helpers.bandit_batch(jnp.array([[-0.5], [0.0], [0.5], [1.0]]), jnp.zeros(B, jnp.int32))
+    new, metrics = one.update(state, batch._replace(terminal=jnp.array([0.0, 0.0, 1.0, 1.0])))
+    chex.assert_trees_all_equal(new.params.termination, state.params.termination)
+    assert not any(name.startswith("termination/") for name in metrics)
+    assert "nonfinite/termination" not in metrics and metrics["nonfinite/critic"] == 0.0
+    for name in ("policy", "critic", "log_alpha"):
+        before, after = getattr(state.params, name), getattr(new.params, name)
+        assert not np.array_equal(jax.tree.leaves(before)[0], jax.tree.leaves(after)[0]), name
+    # The assigner's state never enters a K = 1 chunk: a ready assigner changes no update.
+    ready = state.replace(assigner=state.assigner.replace(ready=jnp.ones((), jnp.bool_)))
+    chex.assert_trees_all_equal(
+        one.update(ready, batch)[0].params, one.update(state, batch)[0].params
+    )
+
+
+def test_one_seed_runs_unbatched_with_the_vmapped_interface():
+    """over_seeds(fn, 1, ...) squeezes and restores the seed axis; it equals the vmapped fn."""
+    fn = lambda tree, scale: {"y": tree["x"] * scale + jnp.sum(tree["x"])}  # noqa: E731
+    tree = {"x": jnp.arange(6.0).reshape(1, 2, 3)}
+    solo = algorithm.over_seeds(fn, 1, (0, None))(tree, 2.0)
+    batched = jax.vmap(fn, in_axes=(0, None))(tree, 2.0)
+    chex.assert_trees_all_close(solo, batched)
+    chex.assert_shape(solo["y"], (1, 2, 3))
+
+
 def test_nonfinite_reward_skips_update(setup, state0, batch):
     bad = batch._replace(reward=batch.reward.at[1].set(jnp.nan))
     state, metrics = setup.update(state0, bad)
