@@ -29,10 +29,11 @@ import resource
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from typing import Any
+
+from soc_jax import files
 
 ALGOS = ("soc-k4", "soc-k1", "brax-sac")
 DEFAULT_OUT = "runs/bench.json"
@@ -361,16 +362,6 @@ def print_table(rows: list[dict[str, Any]], peak: float, ratio_table: dict[str, 
             print(f"{env}: {name} = {value:.2f}")
 
 
-def write_json(path: pathlib.Path, payload: dict[str, Any]) -> None:
-    """Atomic: a crash never leaves a half-written results file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
-        json.dump(payload, f, indent=2)
-        tmp = f.name
-    os.chmod(tmp, 0o644)  # NamedTemporaryFile makes it private
-    os.replace(tmp, path)
-
-
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     import envs
 
@@ -437,7 +428,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     }
     out["ratios"] = ratios(rows, peak)
     print_table(rows, peak, out["ratios"])
-    write_json(pathlib.Path(args.out), out)
+    files.write_json_atomic(pathlib.Path(args.out), out, indent=2)
     print(f"wrote {args.out}")
 
 

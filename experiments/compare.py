@@ -79,6 +79,7 @@ import argparse
 import dataclasses
 import datetime
 import functools
+import io
 import json
 import math
 import os
@@ -96,6 +97,7 @@ from typing import Any
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 from soc_jax import config as config_lib  # noqa: E402
+from soc_jax import files  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BRAX_ENVS = ("ant", "hopper", "walker2d", "halfcheetah", "reacher")
@@ -554,17 +556,6 @@ def load_results(path: pathlib.Path, env: str, opts: Options) -> dict[str, Any]:
     )
 
 
-def write_json_atomic(path: pathlib.Path, data: dict[str, Any]) -> None:
-    """Write to a temp file, fsync, then rename over `path`: readers never see half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", encoding="utf-8") as f:
-        f.write(json.dumps(data, indent=1, allow_nan=False) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def final_stats(returns: list[list[float | None]]) -> dict[str, Any]:
     """Mean and std over seeds of each seed's last evaluation (None where not finite)."""
     import numpy as np
@@ -644,7 +635,7 @@ def run_env(
                 results["algos"].pop(algo, None)
                 redone.add(algo)
             add_unit(results, unit, result, machine_info())
-            write_json_atomic(path, results)
+            files.write_json_atomic(path, results)
             print(f"{env} {algo} seeds {list(unit.seeds)}: saved to {path}", flush=True)
 
 
@@ -730,11 +721,10 @@ def plot_curves(all_results: list[dict[str, Any]], path: pathlib.Path) -> None:
         ax.set_visible(False)
     fig.suptitle("line: mean over seeds; band: min to max", fontsize="medium")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png", dpi=110)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
+    files.write_atomic(path, png.getvalue())
 
 
 def report(results_dir: pathlib.Path, plot: bool, table: bool) -> int:

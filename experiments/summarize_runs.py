@@ -14,8 +14,9 @@ import argparse
 import json
 import os
 import pathlib
-import tempfile
 from typing import Any
+
+from soc_jax import files
 
 TRAIN_KEYS = {
     "q": "critic/q",
@@ -70,11 +71,7 @@ def main() -> None:
                 f"{_fmt(r['critic_loss']):>14} {_fmt(r['alpha']):>12} {_fmt(r['beta']):>12}"
             )
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile("w", dir=args.out.parent, delete=False) as f:  # 0600
-            json.dump({"runs": runs, "cpu_count": os.cpu_count()}, f, indent=1)
-        os.chmod(f.name, 0o644)
-        os.replace(f.name, args.out)
+        files.write_json_atomic(args.out, {"runs": runs, "cpu_count": os.cpu_count()})
         print(f"wrote {args.out}")
 
 

@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from soc_jax import files
+
 METRICS_FILE = "metrics.jsonl"
 TB_DIR = "tb"
 
@@ -40,12 +42,7 @@ def truncate_lines(path: pathlib.Path, keep: int) -> None:
         return
     with path.open("rb") as f:
         lines = f.readlines()[:keep]
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("wb") as f:
-        f.writelines(lines)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    files.write_atomic(path, b"".join(lines))
 
 
 class RunLogger:

@@ -10,7 +10,6 @@ import dataclasses
 import datetime
 import importlib.metadata
 import json
-import os
 import pathlib
 import shlex
 import signal
@@ -20,6 +19,7 @@ import time
 from typing import Any
 
 from soc_jax import config as config_lib
+from soc_jax import files
 from soc_jax.config import Config, ConfigError
 
 CONFIG_FILE = "config.json"
@@ -111,21 +111,12 @@ def prepare_run_dir(cfg: Config) -> pathlib.Path:
     return run_dir
 
 
-def write_atomic(path: pathlib.Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def write_run_files(run_dir: pathlib.Path, cfg: Config, argv: list[str]) -> None:
-    write_atomic(run_dir / CONFIG_FILE, json.dumps(config_lib.to_dict(cfg), indent=2) + "\n")
+    files.write_atomic(run_dir / CONFIG_FILE, json.dumps(config_lib.to_dict(cfg), indent=2) + "\n")
     command = "python -m soc_jax.train " + " ".join(shlex.quote(a) for a in argv)
     with (run_dir / COMMAND_FILE).open("a", encoding="utf-8") as f:
         f.write(command + "\n")
-    write_atomic(run_dir / VERSIONS_FILE, json.dumps(package_versions(), indent=2) + "\n")
+    files.write_atomic(run_dir / VERSIONS_FILE, json.dumps(package_versions(), indent=2) + "\n")
 
 
 def package_versions() -> dict[str, Any]:

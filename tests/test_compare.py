@@ -85,7 +85,9 @@ def test_fake_units_are_written_after_each_one_with_the_required_keys(tmp_path, 
     ]
     # The file was on disk, holding every earlier unit, when each later unit started.
     assert runner.seen_on_disk == [3, 4, 5, 6, 7, 8]
-    assert (pathlib.Path(str(path) + ".tmp"), path) in [(pathlib.Path(a), b) for a, b in replaced]
+    # Each save renamed a temp file beside it over the results file (soc_jax.files).
+    renames = [(pathlib.Path(a), pathlib.Path(b)) for a, b in replaced if pathlib.Path(b) == path]
+    assert len(renames) == 7 and all(a.parent == path.parent for a, _ in renames)
     assert not list(path.parent.glob("*.tmp"))
     data = json.loads(path.read_text())
     for key in ("env", "budget", "eval_every", "backend", "machine", "algos"):
