@@ -144,9 +144,13 @@ def soc_worker(s: Setting, num_options: int, num_seeds: int, sequential: int) ->
     return row
 
 
-def update_flops(algo, state, cfg, updates: int = 100) -> dict[str, float]:
-    """XLA's FLOP count of one `update_step`, and its achieved FLOP/s over `updates` updates."""
+def update_flops(algo, state, cfg, updates: int = 200, repeats: int = 5) -> dict[str, float]:
+    """XLA's FLOP count of one `update_step`, and its achieved FLOP/s in isolation: a jitted scan
+    of `updates` updates on minibatches of the row's own buffer, best of `repeats` (the least
+    disturbed run on a shared machine). The scan returns only the parameters and mean metrics, so
+    no copy of the replay buffer is timed."""
     import jax
+    import jax.numpy as jnp
 
     from soc_jax import buffer as buffer_lib
     from soc_jax.update import update_step
@@ -164,16 +168,17 @@ def update_flops(algo, state, cfg, updates: int = 100) -> dict[str, float]:
                 state, buffer_lib.sample(state.buffer, k, cfg.batch_size), algo.agent, cfg
             )
 
-        return jax.lax.scan(body, state, jax.random.split(key, updates))
+        state, metrics = jax.lax.scan(body, state, jax.random.split(key, updates))
+        return state.params, jax.tree.map(jnp.mean, metrics)
 
     run = jax.jit(many).lower(one_seed, jax.random.key(1)).compile()
     jax.block_until_ready(run(one_seed, jax.random.key(1)))  # warm-up
     seconds = []
-    for r in range(3):
+    for r in range(repeats):
         start = time.perf_counter()
         jax.block_until_ready(run(one_seed, jax.random.key(2 + r)))
         seconds.append(time.perf_counter() - start)
-    per_update = statistics.median(seconds) / updates
+    per_update = min(seconds) / updates
     return {
         "update_gflop": flops / 1e9,
         "update_gflops_per_s": flops / per_update / 1e9,
