@@ -196,9 +196,9 @@ def _trace(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Co
 def over_seeds(fn: Callable, num_seeds: int, in_axes: tuple[int | None, ...]) -> Callable:
     """`jax.vmap(fn, in_axes)` over the leading seed axis, except that one seed runs unbatched.
 
-    Same interface either way (a leading axis of size 1). Unbatched, XLA sees plain matmuls
-    instead of batch-1 dot_generals, and `lax.cond` on per-seed values stays a real branch
-    (vmap turns it into a select that runs both sides): measured in experiments/PERF.md.
+    Same interface either way (a leading axis of size 1). Unbatched, XLA sees plain matmuls and
+    gathers instead of batch-1 dot_generals and batched gathers, which its CPU code ran 9-23 %
+    slower (experiments/PERF.md).
     """
     if num_seeds > 1:
         return jax.vmap(fn, in_axes=in_axes)
