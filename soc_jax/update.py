@@ -16,8 +16,6 @@ from soc_jax.config import Config
 from soc_jax.networks import Agent, Assigner, gaussian_sym_kl
 from soc_jax.types import AssignerState, Metrics, Params, SOCState, Transition
 
-LOSS_NAMES = ("critic", "policy", "alpha", "termination")
-
 
 def _all_finite(tree) -> jax.Array:
     leaves = jax.tree.leaves(tree)
@@ -82,7 +80,7 @@ def update_step(
         # One option: V_Omega = Q_Omega, so U = Q_Omega whatever beta is (SAC's target), and
         # the termination head, which nothing reads, is not trained (its optimizer is
         # optax.set_to_zero, see make_agent).
-        l_b, m_b, g_b = jnp.zeros(()), {}, jax.tree.map(jnp.zeros_like, p.termination)
+        m_b, g_b = {}, jax.tree.map(jnp.zeros_like, p.termination)
         u_next = q_next
     else:
         (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
@@ -113,13 +111,11 @@ def update_step(
     )
 
     grads = Params(policy=g_pi, critic=g_q, termination=g_b, log_alpha=g_a)
-    trained = LOSS_NAMES if k > 1 else LOSS_NAMES[:-1]
+    trained = {"critic": (l_q, g_q), "policy": (l_pi, g_pi), "alpha": (l_a, g_a)}
+    if k > 1:
+        trained["termination"] = (l_b, g_b)
     finite_by_loss = {
-        name: jnp.isfinite(loss) & _all_finite(g)
-        for name, loss, g in zip(
-            LOSS_NAMES, (l_q, l_pi, l_a, l_b), (g_q, g_pi, g_a, g_b), strict=True
-        )
-        if name in trained
+        name: jnp.isfinite(loss) & _all_finite(g) for name, (loss, g) in trained.items()
     }
     finite = jnp.all(jnp.stack(list(finite_by_loss.values())))
     params, opt, target = _apply_gradients(
