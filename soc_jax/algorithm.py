@@ -120,7 +120,7 @@ def train_iteration(
     metrics.update({f"update/{k}": v for k, v in m_update.items()})
     metrics["count/update"] = learn.astype(jnp.float32)
 
-    if cfg.option_assignment == "dec" and agent.num_options > 1:  # one cluster: nothing to learn
+    if cfg.option_assignment == "dec" and agent.has_options:  # one cluster: nothing to learn
         start, window = assigner_start(cfg), cfg.assigner_window
         first = (done_before < start) & (done_after >= start)
         state, m_init = _cond_with_zeros(

@@ -33,7 +33,7 @@ def policy_act(
     """
     k_values, k_option, k_action = jax.random.split(key, 3)
     x = _inputs(stats, obs, cfg)
-    if agent.num_options == 1:  # nothing to choose: skip the K critic evaluations
+    if not agent.has_options:  # nothing to choose: skip the K critic evaluations
         option = jnp.zeros_like(prev_option)
     else:
         q_omega = _online_option_values(agent, params, x, k_values, cfg)
@@ -54,7 +54,7 @@ def termination_probs(
 ) -> jax.Array:
     """beta(s') [N, K]. With one option the termination head has no effect on anything (the
     next option is that option again), so it is neither trained nor evaluated: beta = 0."""
-    if agent.num_options == 1:
+    if not agent.has_options:
         return jnp.zeros(next_obs.shape[:-1] + (1,))
     return agent.termination.apply(params.termination, _inputs(stats, next_obs, cfg))
 
@@ -154,7 +154,7 @@ def eval_trace(
     def step(carry, k_env):
         env_state, option, need_option, alive = carry
         x = _inputs(stats, env_state.obs, cfg)
-        if agent.num_options > 1:
+        if agent.has_options:
             q_omega = _online_option_values(agent, params, x, k_env, cfg)
             option = jnp.where(need_option, options.greedy_options(q_omega), option)
         mu, _ = agent.policy.apply(params.policy, x)

@@ -47,7 +47,7 @@ def assigner_inputs(state: SOCState, obs: jax.Array, action: jax.Array) -> jax.A
 
 def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Config) -> jax.Array:
     """w_t for each tuple: `dec` uses the assigner's cluster once it is ready, `executed` never."""
-    if cfg.option_assignment == "executed" or agent.num_options == 1:
+    if cfg.option_assignment == "executed" or not agent.has_options:
         return batch.option
     x = assigner_inputs(state, batch.obs, batch.action)
     dec = options.dec_options(state.assigner.params, agent.assigner, x, cfg.dec_nu)
@@ -76,7 +76,7 @@ def update_step(
         cfg.option_temperature,
     )
     grad = jax.value_and_grad
-    if k == 1:
+    if not agent.has_options:
         # One option: V_Omega = Q_Omega, so U = Q_Omega whatever beta is (SAC's target), and
         # the termination head, which nothing reads, is not trained (its optimizer is
         # optax.set_to_zero, see make_agent).
@@ -112,7 +112,7 @@ def update_step(
 
     grads = Params(policy=g_pi, critic=g_q, termination=g_b, log_alpha=g_a)
     trained = {"critic": (l_q, g_q), "policy": (l_pi, g_pi), "alpha": (l_a, g_a)}
-    if k > 1:
+    if agent.has_options:
         trained["termination"] = (l_b, g_b)
     finite_by_loss = {
         name: jnp.isfinite(loss) & _all_finite(g) for name, (loss, g) in trained.items()
@@ -141,7 +141,7 @@ def update_step(
         "options/value_next": jnp.mean(v_next),
         "options/pi_entropy": -jnp.mean(jnp.sum(pi_next * jnp.log(pi_next + 1e-8), -1)),
         "options/train_usage_min": jnp.min(usage) * k,
-        **({"termination/beta_next_mean": jnp.mean(beta_next)} if k > 1 else {}),
+        **({"termination/beta_next_mean": jnp.mean(beta_next)} if agent.has_options else {}),
         **{f"alpha/option_{w}": alpha[w] for w in range(k)},
         **{f"nonfinite/{name}": (~ok).astype(jnp.float32) for name, ok in finite_by_loss.items()},
     }
