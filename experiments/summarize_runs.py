@@ -1,9 +1,10 @@
-"""Per-evaluation summaries of training runs, side by side: returns and the critic's health.
+"""Per-evaluation summaries of training runs side by side: returns, options, critic health.
 
 Reads each run directory's `config.json`, `command.txt` and `metrics.jsonl` and prints, at every
-evaluation step, the eval return per seed with the training metrics of the chunk that ended there
-(mean Q, critic loss, mean temperature, mean beta of the trained option). With `--out`, writes
-the same as JSON (atomically). Used for the critic-heads ablation in the README:
+evaluation step, the eval return and mean option duration per seed with the training metrics of
+the chunk that ended there (mean Q, critic loss, mean temperature, mean beta of the trained
+option, mean termination advantage, option duration while training). With `--out`, writes the same
+as JSON (atomically). Used for the critic-heads and termination-regulariser ablations in the README:
 
     python experiments/summarize_runs.py runs/ablate/hopper-* --out experiments/results/x.json
 """
@@ -23,8 +24,28 @@ TRAIN_KEYS = {
     "critic_loss": "critic/loss",
     "alpha": "alpha/mean",
     "beta": "termination/beta",
+    "advantage": "termination/advantage",
+    "train_duration": "options/duration",
     "train_return": "train/episode_return",
 }
+EVAL_KEYS = {"eval_return": "eval/episode_return", "eval_duration": "eval/option_duration"}
+CONFIG_KEYS = (
+    "env",
+    "num_seeds",
+    "num_options",
+    "critic_heads",
+    "option_assignment",
+    "termination_reg",
+)
+COLUMNS = (  # (row key, heading, width) of the printed table
+    ("eval_return", "eval return", 16),
+    ("eval_duration", "option duration", 16),
+    ("q", "Q", 12),
+    ("critic_loss", "critic loss", 12),
+    ("alpha", "alpha", 15),
+    ("beta", "beta", 15),
+    ("advantage", "advantage", 18),
+)
 
 
 def summarize(run_dir: pathlib.Path) -> dict[str, Any]:
@@ -34,7 +55,7 @@ def summarize(run_dir: pathlib.Path) -> dict[str, Any]:
     for r in lines:
         if r.get("kind") != "eval":
             continue
-        row = {"step": r["step"], "eval_return": r["eval/episode_return"]}
+        row = {"step": r["step"], **{name: r.get(key) for name, key in EVAL_KEYS.items()}}
         chunk = train.get(r["step"], {})
         row.update({name: chunk.get(key) for name, key in TRAIN_KEYS.items()})
         rows.append(row)
@@ -42,7 +63,7 @@ def summarize(run_dir: pathlib.Path) -> dict[str, Any]:
     return {
         "run_dir": str(run_dir),
         "command": (run_dir / "command.txt").read_text().strip(),
-        "config": {k: config[k] for k in ("env", "num_seeds", "num_options", "critic_heads")},
+        "config": {k: config.get(k) for k in CONFIG_KEYS},
         "evaluations": rows,
     }
 
@@ -63,13 +84,10 @@ def main() -> None:
     runs = [summarize(d) for d in args.run_dirs]
     for run in runs:
         print(f"== {run['command']}")
-        head = f"{'step':>8} {'eval return':>16} {'Q':>12} {'critic loss':>14}"
-        print(f"{head} {'alpha':>12} {'beta':>12}")
+        print(f"{'step':>8}" + "".join(f" {head:>{w}}" for _, head, w in COLUMNS))
         for r in run["evaluations"]:
-            print(
-                f"{r['step']:>8} {_fmt(r['eval_return']):>16} {_fmt(r['q']):>12} "
-                f"{_fmt(r['critic_loss']):>14} {_fmt(r['alpha']):>12} {_fmt(r['beta']):>12}"
-            )
+            cells = "".join(f" {_fmt(r[key]):>{w}}" for key, _, w in COLUMNS)
+            print(f"{r['step']:>8}{cells}")
     if args.out:
         files.write_json_atomic(args.out, {"runs": runs, "cpu_count": os.cpu_count()})
         print(f"wrote {args.out}")
