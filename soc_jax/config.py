@@ -22,6 +22,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "backend": ("mjx", "generalized", "positional", "spring"),
     "option_assignment": ("dec", "executed"),
     "critic_heads": ("assigned", "all"),
+    "termination_reg_mode": ("absolute", "relative"),
     "vat_mode": ("gaussian", "adversarial"),
 }
 
@@ -69,6 +70,9 @@ class Config:
     option_temperature: float = _field(1.0, "temperature of the softmax policy over options")
     option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
     termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")
+    termination_reg_mode: str = _field(
+        "absolute", "xi as is, or relative: times the batch mean |V_Omega(s')|"
+    )
     option_assignment: str = _field("dec", "which option each tuple trains: dec | executed")
     critic_heads: str = _field("all", "critic heads trained per tuple: all | assigned")
     # DEC option assigner.

@@ -115,6 +115,7 @@ def termination_loss(
     q_next: jax.Array,
     v_next: jax.Array,
     termination_reg: float,
+    relative: bool = False,
 ) -> tuple[jax.Array, Metrics]:
     """Option-critic termination loss (paper 4.7, eq 20, with the regulariser xi):
 
@@ -122,6 +123,9 @@ def termination_loss(
 
     Gradient descent lowers beta where the option is still better than V_Omega(s') - xi and raises
     it where it is worse. Args: next_obs [B, O]; option [B]; q_next [B, K]; v_next [B].
+    `relative`: xi = termination_reg * mean_B |V_Omega(s')|, a deliberation cost in units of the
+    return scale. Adam makes beta follow the sign of the mean advantage, not its size, so an
+    absolute xi that is tiny next to the gaps between option values has no effect.
 
     Returns:
         loss and metrics; metrics["termination/beta_all"] [B, K] is beta(s') of every option
@@ -130,10 +134,12 @@ def termination_loss(
     beta = termination_apply(termination_params, next_obs)  # [B, K]
     beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]  # [B]
     q_w = jnp.take_along_axis(q_next, option[:, None], axis=1)[:, 0]
-    advantage = jax.lax.stop_gradient(q_w - v_next + termination_reg)  # [B], a constant
+    xi = termination_reg * jnp.mean(jnp.abs(v_next)) if relative else termination_reg
+    advantage = jax.lax.stop_gradient(q_w - v_next + xi)  # [B], a constant
     loss = jnp.mean((1.0 - terminal) * beta_w * advantage)
     return loss, {
         "termination/loss": loss,
+        "termination/xi": jax.lax.stop_gradient(jnp.asarray(xi, jnp.float32)),
         "termination/beta": jnp.mean(beta_w),
         "termination/advantage": jnp.mean(advantage),
         "termination/beta_all": jax.lax.stop_gradient(beta),

@@ -92,6 +92,7 @@ def update_step(
             q_next,
             v_next,
             cfg.termination_reg,
+            cfg.termination_reg_mode == "relative",
         )
         beta_next = m_b.pop("termination/beta_all")  # [B, K], the same forward pass
         u_next = targets.arrival_value(beta_next, q_next, v_next)

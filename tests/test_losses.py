@@ -217,10 +217,18 @@ class TerminationLossTest(chex.TestCase):
     V_NEXT = jnp.array([1.0, 1.0, 0.0, 0.0])  # [B]
     # Q_Omega(s', w_t) - V + xi: [3 - 1, -1 - 1, 0.5 - 0, 2 - 0] + 0.01 = [2.01, -1.99, 0.51, 2.01]
 
-    def _loss_fn(self, xi=0.01):
+    def _loss_fn(self, xi=0.01, relative=False):
         return self.variant(
             lambda beta, q, v: losses.termination_loss(
-                beta, lambda p, s: p, jnp.zeros((B, 3)), self.OPTION, self.TERMINAL, q, v, xi
+                beta,
+                lambda p, s: p,
+                jnp.zeros((B, 3)),
+                self.OPTION,
+                self.TERMINAL,
+                q,
+                v,
+                xi,
+                relative,
             )
         )
 
@@ -260,6 +268,37 @@ class TerminationLossTest(chex.TestCase):
             self.Q_NEXT, self.V_NEXT
         )
         chex.assert_trees_all_equal((g_q, g_v), (jnp.zeros((B, 2)), jnp.zeros(B)))
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_relative_regulariser_is_xi_times_mean_abs_value(self):
+        # mean |V| = mean(|-1|, 1, 0, 0) = 0.5, so relative xi = 0.02 is absolute xi = 0.01.
+        v_next = jnp.array([-1.0, 1.0, 0.0, 0.0])
+        beta = jnp.full((B, 2), 0.5)
+        rel, abs_ = self._loss_fn(0.02, relative=True), self._loss_fn(0.01)
+        (l_rel, m_rel), (l_abs, m_abs) = (
+            rel(beta, self.Q_NEXT, v_next),
+            abs_(beta, self.Q_NEXT, v_next),
+        )
+        np.testing.assert_allclose(l_rel, l_abs, rtol=1e-6)
+        np.testing.assert_allclose(m_rel["termination/xi"], 0.01, rtol=1e-6)
+        np.testing.assert_allclose(m_abs["termination/xi"], 0.01, rtol=1e-6)
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_relative_regulariser_is_invariant_to_the_return_scale(self):
+        # Rewards x c scale Q and V by c: the relative loss's gradient scales by c, so its
+        # direction (what Adam follows) is unchanged; the absolute one's is not.
+        beta, c = jnp.full((B, 2), 0.5), 1024.0  # a power of 2: scaling is exact
+        v_next = jnp.array([1.0, 1.0, 0.0, 0.1])
+        q_next = self.Q_NEXT.at[1, 1].set(0.995)  # advantage -0.005 before xi
+
+        def grads(relative, scale):
+            loss_fn = self._loss_fn(0.01, relative)
+            return jax.grad(lambda b: loss_fn(b, scale * q_next, scale * v_next)[0])(beta)
+
+        np.testing.assert_allclose(grads(True, c), c * grads(True, 1.0), rtol=1e-5)
+        # Absolute xi = 0.01 outweighs -0.005 at scale 1 (beta pushed down) but not at scale c.
+        self.assertGreater(float(grads(False, 1.0)[1, 1]), 0.0)
+        self.assertLess(float(grads(False, c)[1, 1]), 0.0)
 
 
 class SacReductionTest(chex.TestCase):
