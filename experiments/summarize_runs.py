@@ -18,6 +18,7 @@ import pathlib
 from typing import Any
 
 from soc_jax import files
+from soc_jax.config import FIELDS
 
 TRAIN_KEYS = {
     "q": "critic/q",
@@ -36,6 +37,7 @@ CONFIG_KEYS = (
     "critic_heads",
     "option_assignment",
     "termination_reg",
+    "termination_reg_mode",
 )
 COLUMNS = (  # (row key, heading, width) of the printed table
     ("eval_return", "eval return", 16),
@@ -63,7 +65,8 @@ def summarize(run_dir: pathlib.Path) -> dict[str, Any]:
     return {
         "run_dir": str(run_dir),
         "command": (run_dir / "command.txt").read_text().strip(),
-        "config": {k: config.get(k) for k in CONFIG_KEYS},
+        # A key newer than the run took its default then, as config.from_dict reads it.
+        "config": {k: config.get(k, FIELDS[k].default) for k in CONFIG_KEYS},
         "evaluations": rows,
     }
 
