@@ -154,17 +154,22 @@ class Agent:
 
     @property
     def has_options(self) -> bool:
-        """False at K = 1, where the option machinery is inert and SOC is SAC: the next option is
-        always option 0, so V_Omega = Q_Omega, beta has no effect, and one cluster takes every
-        tuple. Every K = 1 shortcut (no termination head, option choice or assigner) reads this."""
-        return self.num_options > 1
+        return has_options(self.num_options)
+
+
+def has_options(num_options: int) -> bool:
+    """False at K = 1, where the option machinery is inert and SOC is SAC: the next option is
+    always option 0, so V_Omega = Q_Omega, beta has no effect, and one cluster takes every tuple.
+    Every K = 1 shortcut (no termination head, option choice or assigner) reads this, through
+    `Agent.has_options` once the agent exists."""
+    return num_options > 1
 
 
 def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
     k, h = cfg.num_options, cfg.hidden_size
-    # With one option nothing reads beta (Agent.has_options): no gradient, no optimizer state,
-    # no update; the params stay so that the checkpoint layout does not depend on K.
-    beta_tx = optax.adam(cfg.termination_lr) if k > 1 else optax.set_to_zero()
+    # With one option nothing reads beta: no gradient, no optimizer state, no update; the params
+    # stay so that the checkpoint layout does not depend on K.
+    beta_tx = optax.adam(cfg.termination_lr) if has_options(k) else optax.set_to_zero()
     tx = optax.multi_transform(
         {
             "policy": optax.adam(cfg.policy_lr),
