@@ -38,6 +38,7 @@ CONFIG_KEYS = (
     "option_assignment",
     "termination_reg",
     "termination_reg_mode",
+    "target_entropy_scale",
 )
 COLUMNS = (  # (row key, heading, width) of the printed table
     ("eval_return", "eval return", 16),
