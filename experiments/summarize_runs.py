@@ -39,6 +39,7 @@ CONFIG_KEYS = (
     "termination_reg",
     "termination_reg_mode",
     "target_entropy_scale",
+    "warmup_actions",
 )
 COLUMNS = (  # (row key, heading, width) of the printed table
     ("eval_return", "eval return", 16),

@@ -24,6 +24,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "critic_heads": ("assigned", "all"),
     "termination_reg_mode": ("absolute", "relative"),
     "vat_mode": ("gaussian", "adversarial"),
+    "warmup_actions": ("uniform", "policy"),
 }
 
 
@@ -46,7 +47,10 @@ class Config:
     # Budget and schedule (env transitions per seed).
     total_steps: int = _field(200_000, "env transitions per seed to train for")
     chunk_steps: int = _field(2_000, "env transitions per jitted chunk (host syncs once per chunk)")
-    learning_starts: int = _field(10_000, "transitions of uniform random warm-up before learning")
+    learning_starts: int = _field(10_000, "transitions of warm-up (no updates) before learning")
+    warmup_actions: str = _field(
+        "uniform", "warm-up acts with uniform options and actions, or the untrained policy (Brax)"
+    )
     updates_per_step: int = _field(1, "gradient updates after each env-batch step")
     eval_every: int = _field(10_000, "transitions between evaluations")
     eval_episodes: int = _field(10, "evaluation episodes per seed (mean actions, greedy options)")

@@ -80,13 +80,18 @@ def env_step(
     k_act, k_env, k_term = jax.random.split(key, 3)
     env_state = state.env
     need_option = state.option_steps == 0
-    option, action = jax.lax.cond(
-        learning,
-        lambda: policy_act(
+
+    def act_with_policy():
+        return policy_act(
             state.params, state.stats, env_state.obs, state.option, need_option, k_act, agent, cfg
-        ),
-        lambda: random_act(state.option, need_option, k_act, agent),
-    )
+        )
+
+    if cfg.warmup_actions == "policy":  # Brax's prefill: the (untrained) policy acts throughout
+        option, action = act_with_policy()
+    else:
+        option, action = jax.lax.cond(
+            learning, act_with_policy, lambda: random_act(state.option, need_option, k_act, agent)
+        )
     next_env = env.step(env_state, action, k_env)
     transition = Transition(
         obs=env_state.obs,
