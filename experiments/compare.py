@@ -687,6 +687,8 @@ def markdown_table(all_results: list[dict[str, Any]]) -> str:
 def _plot_env(ax: Any, results: dict[str, Any]) -> None:
     import numpy as np
 
+    trained = []  # band values after step 0, where the y-axis is scaled
+    untrained = []  # Brax's evaluations of the untrained policy at step 0
     for algo in ALGOS:
         entry = results["algos"].get(algo)
         if not entry or not entry["returns"]:
@@ -698,11 +700,41 @@ def _plot_env(ax: Any, results: dict[str, Any]) -> None:
         ax.plot(steps, mean, color=COLORS[algo], label=label, marker="o", markersize=2.5)
         low, high = np.nanmin(returns, axis=0), np.nanmax(returns, axis=0)
         ax.fill_between(steps, low, high, color=COLORS[algo], alpha=0.2, linewidth=0)
-    ax.set_title(f"{results['env']} ({results['backend']})")
+        trained += [low[steps > 0], high[steps > 0]]
+        untrained += [low[steps == 0], high[steps == 0]]
+    off_scale = ""
+    if trained:
+        off_scale = _scale_to_training(ax, np.concatenate(trained), np.concatenate(untrained))
+    title = f"{results['env']} ({results['backend']})"
+    ax.set_title(f"{title}\n{off_scale}" if off_scale else title)
     ax.set_xlabel("env steps")
     ax.set_ylabel("eval return")
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small", title="algo (seeds)", title_fontsize="small")
+
+
+def _scale_to_training(ax: Any, trained: Any, untrained: Any) -> str:
+    """Fit the y-axis to the curves after step 0. An untrained policy can score far outside
+    what training reaches (Brax SAC on reacher: -916 at step 0, above -100 from 20k on), and
+    would squash every learning curve into a sliver. Returns a note naming the points left off
+    the axis, or ""."""
+    import numpy as np
+
+    trained = trained[np.isfinite(trained)]
+    if trained.size == 0:
+        return ""
+    lo, hi = float(trained.min()), float(trained.max())
+    pad = 0.05 * max(hi - lo, 1e-6)
+    lo, hi = lo - pad, hi + pad
+    untrained = untrained[np.isfinite(untrained)]
+    below, above = untrained[untrained < lo], untrained[untrained > hi]
+    if below.size or above.size:
+        ax.set_ylim(lo, hi)
+        off = ([f"min {below.min():.0f}"] if below.size else []) + (
+            [f"max {above.max():.0f}"] if above.size else []
+        )
+        return f"step 0 off scale ({', '.join(off)})"
+    return ""
 
 
 def plot_curves(all_results: list[dict[str, Any]], path: pathlib.Path) -> None:

@@ -11,6 +11,7 @@ import os
 import pathlib
 import sys
 
+import numpy as np
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -296,3 +297,20 @@ def test_ppo_num_evals_ends_within_a_gap_past_the_budget(
     # Brax's schedule (ppo/train.py): ceil(budget / ((num_evals - 1) * per_iteration)) a gap.
     per_gap = math.ceil(budget / ((n - 1) * per_iteration))
     assert (n - 1) * per_gap * per_iteration == final
+
+
+def test_plot_scales_to_the_trained_curves_and_marks_step_zero_off_scale():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (clipped, kept) = plt.subplots(1, 2)
+    for ax in (clipped, kept):
+        ax.plot([0, 1, 2], [-916.0, -100.0, -20.0])
+    note = compare._scale_to_training(clipped, np.array([-100.0, -20.0]), np.array([-916.0]))
+    np.testing.assert_allclose(clipped.get_ylim(), (-104.0, -16.0))
+    assert note == "step 0 off scale (min -916)"
+    note = compare._scale_to_training(kept, np.array([-100.0, -20.0]), np.array([-60.0]))
+    assert kept.get_ylim()[0] < -900 and note == ""  # nothing off scale: autoscaled as is
+    plt.close(fig)
