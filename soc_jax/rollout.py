@@ -75,7 +75,8 @@ def env_step(
 ) -> tuple[SOCState, Transition, Metrics]:
     """Act, step the envs, sample terminations (DESIGN.md section 1, acting steps 1-4).
 
-    `learning` is shared by all seeds (a real branch under vmap): False during the random warm-up.
+    `learning` is shared by all seeds (a real branch under vmap): False during the warm-up, which
+    acts uniformly at random unless `warmup_actions=policy`.
     """
     k_act, k_env, k_term = jax.random.split(key, 3)
     env_state = state.env
