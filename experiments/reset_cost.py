@@ -2,9 +2,9 @@
 
 `envs.Env.step` draws a reset of the whole batch every step and keeps it where an episode ended
 (Brax's `AutoResetWrapper` copies a cached first state instead). This times, in one process and
-round-robin, a jitted scan of `--steps` batched steps (zero actions, auto-reset included) and a
-scan of as many batch resets alone, each reset's every floating-point leaf consumed so that XLA
-cannot drop the physics behind it. Run from the repo root:
+round-robin, `env_speed.py`'s jitted scan of `--steps` batched steps (uniform random actions,
+auto-reset included) and a scan of as many batch resets alone, each reset's every floating-point
+leaf consumed so that XLA cannot drop the physics behind it. Run from the repo root:
 
     python experiments/reset_cost.py --env hopper --num-envs 16
 """
@@ -17,6 +17,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+from env_speed import make_rollout  # this script's folder is first on sys.path
 
 import envs
 
@@ -35,12 +36,7 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=5)
     args = p.parse_args()
     env = envs.make_env(args.env, backend=args.backend, num_envs=args.num_envs)
-    action = jnp.zeros((env.num_envs, env.action_size))
-
-    @jax.jit
-    def steps(state, key):
-        body = lambda s, k: (env.step(s, action, k), None)
-        return jax.lax.scan(body, state, jax.random.split(key, args.steps))[0]
+    steps = jax.jit(make_rollout(env, args.steps))
 
     @jax.jit
     def resets(key):
