@@ -14,10 +14,17 @@ import jax
 import jax.numpy as jnp
 
 from soc_jax import buffer as buffer_lib
-from soc_jax import normalization, rollout
+from soc_jax import clustering, normalization, rollout
 from soc_jax.config import Config
 from soc_jax.networks import Agent, init_params, make_agent
-from soc_jax.types import AssignerState, Counters, Metrics, SOCState, Transition
+from soc_jax.types import (
+    AssignerState,
+    Counters,
+    DeliberationState,
+    Metrics,
+    SOCState,
+    Transition,
+)
 from soc_jax.update import assigner_init, assigner_step, update_step
 
 
@@ -50,6 +57,11 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
         next_obs=jnp.zeros(o),
     )
     zero = jnp.zeros((), jnp.int32)
+    deliberation = None
+    if cfg.target_option_duration > 0 and agent.has_options:
+        deliberation = DeliberationState(
+            xi=jnp.zeros(()), adv_sq=jnp.zeros(()), adv_weight=jnp.zeros(())
+        )
     return SOCState(
         params=params,
         target_critic=jax.tree.map(jnp.copy, params.critic),  # no aliasing: safe to donate
@@ -74,6 +86,10 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
             consecutive_nonfinite=zero,
             nonfinite_env_resets=zero,
         ),
+        target_option_value=None
+        if params.option_value is None
+        else jax.tree.map(jnp.copy, params.option_value),
+        deliberation=deliberation,
     )
 
 
@@ -184,13 +200,37 @@ def _chunk(state: SOCState, t0: jax.Array, agent: Agent, env: Any, cfg: Config):
     return state, summary
 
 
+SILHOUETTE_POINTS = 512  # visited (s, a) pairs the silhouette is computed on: O(M^2) distances
+
+
 def _evaluate(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
-    trace = rollout.eval_trace(state.params, state.stats, key, agent, eval_env, cfg)
-    return rollout.summarize_trace(trace, agent.num_options)
+    k_trace, k_sample = jax.random.split(key)
+    trace = _trace(state, k_trace, agent, eval_env, cfg)
+    summary = rollout.summarize_trace(trace, agent.num_options)
+    if "latent" in trace:
+        summary["silhouette"] = latent_silhouette(trace, k_sample, agent.num_options)
+    return summary
+
+
+def latent_silhouette(trace: Metrics, key: jax.Array, num_options: int) -> jax.Array:
+    """Silhouette of the assigner's hard clusters in its latent space, on visited (s, a) pairs
+    drawn without replacement from the alive steps of a trace. []"""
+    alive = trace["alive"].reshape(-1)
+    z = trace["latent"].reshape(alive.shape[0], -1)
+    cluster = trace["cluster"].reshape(-1)
+    m = min(SILHOUETTE_POINTS, alive.shape[0])
+    # Gumbel top-m on log(alive): the dead steps come last, so they are picked only when fewer
+    # than m steps are alive, and are then masked out.
+    noise = jax.random.gumbel(key, alive.shape)
+    idx = jax.lax.top_k(jnp.where(alive, noise, -jnp.inf), m)[1]
+    valid = alive[idx] & (cluster[idx] >= 0)
+    return clustering.silhouette(z[idx], jnp.maximum(cluster[idx], 0), valid, num_options)
 
 
 def _trace(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
-    return rollout.eval_trace(state.params, state.stats, key, agent, eval_env, cfg)
+    return rollout.eval_trace(
+        state.params, state.stats, key, agent, eval_env, cfg, assigner=state.assigner
+    )
 
 
 def over_seeds(fn: Callable, num_seeds: int, in_axes: tuple[int | None, ...]) -> Callable:

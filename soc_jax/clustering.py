@@ -63,3 +63,27 @@ def kmeans(key: jax.Array, x: jax.Array, k: int, iterations: int) -> jax.Array:
 def inertia(x: jax.Array, centres: jax.Array) -> jax.Array:
     """Mean squared distance to the nearest centre."""
     return jnp.mean(jnp.min(squared_distances(x, centres), axis=1))
+
+
+def silhouette(z: jax.Array, labels: jax.Array, valid: jax.Array, k: int) -> jax.Array:
+    """Mean silhouette (b - a) / max(a, b) of the valid points of a hard clustering. []
+
+    a: mean distance to the other points of its own cluster; b: the smallest mean distance to
+    the points of another non-empty cluster. A point alone in its cluster scores 0 (as in
+    scikit-learn); with fewer than two non-empty clusters the score is undefined: NaN.
+    z [M, d], labels [M] int, valid [M] bool.
+    """
+    dist = jnp.sqrt(jnp.maximum(squared_distances(z, z), 0.0))  # [M, M]
+    members = jax.nn.one_hot(labels, k) * valid[:, None]  # [M, K]
+    counts = jnp.sum(members, axis=0)  # [K]
+    sums = dist @ members  # [M, K]: distance from each point to all members of each cluster
+    own = jax.nn.one_hot(labels, k).astype(bool)
+    own_count = jnp.sum(jnp.where(own, counts, 0.0), axis=-1)
+    a = jnp.sum(jnp.where(own, sums, 0.0), axis=-1) / jnp.maximum(own_count - 1.0, 1.0)
+    other_means = jnp.where(own | (counts == 0), jnp.inf, sums / jnp.maximum(counts, 1.0))
+    b = jnp.min(other_means, axis=-1)
+    score = jnp.where(
+        (own_count > 1) & jnp.isfinite(b), (b - a) / jnp.maximum(jnp.maximum(a, b), 1e-12), 0.0
+    )
+    mean = jnp.sum(valid * score) / jnp.maximum(jnp.sum(valid), 1.0)
+    return jnp.where(jnp.sum(counts > 0) >= 2, mean, jnp.nan)

@@ -23,6 +23,8 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "option_assignment": ("dec", "executed"),
     "critic_heads": ("assigned", "all"),
     "termination_reg_mode": ("absolute", "relative"),
+    "termination_option": ("assigned", "executed", "all"),
+    "option_value_estimator": ("single", "double", "learned"),
     "vat_mode": ("gaussian", "adversarial"),
     "warmup_actions": ("uniform", "policy"),
 }
@@ -77,6 +79,22 @@ class Config:
     termination_reg_mode: str = _field(
         "absolute", "xi as is, or relative: times the batch mean |V_Omega(s')|"
     )
+    termination_option: str = _field(
+        "assigned",
+        "whose beta(s') the termination loss trains: the tuple's assigned option, the executed "
+        "one, or all options weighted by pi_Omega(w | s')",
+    )
+    option_value_estimator: str = _field(
+        "single",
+        "Q_Omega(s, w): one sampled action per option, two independent draws (softmax weights "
+        "from one, values from the other), or a learned state-only network",
+    )
+    target_option_duration: float = _field(
+        0.0,
+        "D > 0 learns the deliberation cost xi by dual ascent until the executed option's mean "
+        "beta(s') is 1/D, on std-normalised advantages (termination_reg is then unused); 0 = off",
+    )
+    deliberation_lr: float = _field(1e-3, "dual-ascent rate of the learned deliberation cost xi")
     option_assignment: str = _field("dec", "which option each tuple trains: dec | executed")
     critic_heads: str = _field("all", "critic heads trained per tuple: all | assigned")
     # DEC option assigner.
@@ -290,6 +308,8 @@ def validate(cfg: Config) -> None:
         "alpha_lr",
         "termination_lr",
         "assigner_lr",
+        "target_option_duration",
+        "deliberation_lr",
     ]
     for key in non_negative:
         value = getattr(cfg, key)
@@ -301,6 +321,11 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"{key}={getattr(cfg, key)}: expected a value in [{low}, {high}]")
     if cfg.init_alpha <= 0 or cfg.option_temperature <= 0 or cfg.dec_nu <= 0:
         raise ConfigError("init_alpha, option_temperature and dec_nu must be > 0")
+    if 0 < cfg.target_option_duration < 1:
+        raise ConfigError(
+            f"target_option_duration={cfg.target_option_duration}: expected 0 (off) or a "
+            "duration of at least 1 step"
+        )
     if cfg.log_std_min >= cfg.log_std_max:
         raise ConfigError(f"log_std_min={cfg.log_std_min} must be < log_std_max={cfg.log_std_max}")
     if cfg.chunk_steps % cfg.num_envs:

@@ -70,7 +70,9 @@ def policy_loss(
         obs [B, O]; option [B] int32 the option each tuple trains; alpha [K] (held constant).
 
     Returns:
-        loss and metrics; metrics["policy/log_prob"] [B] feeds the temperature loss.
+        loss and metrics; metrics["policy/log_prob"] [B] feeds the temperature loss and
+        metrics["policy/soft_value"] [B], min_i Q_i(s, a~)[w] - alpha_w log pi(a~ | s, w), the
+        learned option value's target.
     """
     k = alpha.shape[0]
     mu, log_std = policy_apply(policy_params, obs)  # [B, K, A]
@@ -86,6 +88,7 @@ def policy_loss(
         "policy/loss": loss,
         "policy/entropy": -jnp.mean(log_prob),
         "policy/log_prob": jax.lax.stop_gradient(log_prob),
+        "policy/soft_value": jax.lax.stop_gradient(q_w - alpha_w * log_prob),
     }
 
 
@@ -106,44 +109,85 @@ def alpha_loss(
     return loss, {"alpha/loss": loss, "alpha/mean": jnp.mean(jnp.exp(log_alpha))}
 
 
+def _masked_mean(values: jax.Array, mask: jax.Array) -> jax.Array:
+    return jnp.sum(mask * values) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
 def termination_loss(
     termination_params: Any,
     termination_apply: Callable,
     next_obs: jax.Array,
-    option: jax.Array,
+    option: jax.Array | None,
     terminal: jax.Array,
     q_next: jax.Array,
     v_next: jax.Array,
-    termination_reg: float,
+    termination_reg: float | jax.Array,
     relative: bool = False,
+    pi_next: jax.Array | None = None,
+    advantage_scale: float | jax.Array = 1.0,
 ) -> tuple[jax.Array, Metrics]:
     """Option-critic termination loss (paper 4.7, eq 20, with the regulariser xi):
 
-    L_beta = mean((1 - terminal) beta_w(s') const(Q_Omega(s', w) - V_Omega(s') + xi)).
+    L_beta = mean((1 - terminal) beta_w(s') const(A_w(s') + xi)),
+    A_w(s') = (Q_Omega(s', w) - V_Omega(s')) / advantage_scale.
 
     Gradient descent lowers beta where the option is still better than V_Omega(s') - xi and raises
-    it where it is worse. Args: next_obs [B, O]; option [B]; q_next [B, K]; v_next [B].
+    it where it is worse. Args: next_obs [B, O]; q_next [B, K]; v_next [B].
+    `option` [B]: the option whose beta each tuple trains. `option=None` with `pi_next` [B, K]:
+    every option's beta, weighted by pi_Omega(w | s'); since sum_w pi_w A_w = 0 for every tuple,
+    the pi-weighted gradient is then exactly xi, so neither estimation noise nor a mismatch
+    between the trained and the running option can raise beta on average.
     `relative`: xi = termination_reg * mean_B |V_Omega(s')|, a deliberation cost in units of the
     return scale. Adam makes beta follow the sign of the mean advantage, not its size, so an
     absolute xi that is tiny next to the gaps between option values has no effect.
+    `advantage_scale`: a running std of the advantage, so that a learned xi is scale-free.
 
     Returns:
-        loss and metrics; metrics["termination/beta_all"] [B, K] is beta(s') of every option
-        (held constant), which the critic target reuses instead of a second forward pass.
+        loss and metrics (means over non-terminal tuples); metrics["termination/beta_all"] [B, K]
+        is beta(s') of every option and metrics["termination/advantage_sq"] the mean squared
+        unscaled advantage (both held constant).
     """
     beta = termination_apply(termination_params, next_obs)  # [B, K]
-    beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]  # [B]
-    q_w = jnp.take_along_axis(q_next, option[:, None], axis=1)[:, 0]
     xi = termination_reg * jnp.mean(jnp.abs(v_next)) if relative else termination_reg
-    advantage = jax.lax.stop_gradient(q_w - v_next + xi)  # [B], a constant
-    loss = jnp.mean((1.0 - terminal) * beta_w * advantage)
+    raw = q_next - v_next[:, None]  # [B, K]
+    advantage = jax.lax.stop_gradient(raw / advantage_scale + xi)  # [B, K], a constant
+    if option is None:
+        weights = jax.lax.stop_gradient(pi_next)
+    else:
+        weights = jax.nn.one_hot(option, q_next.shape[-1])
+    alive = 1.0 - terminal
+    loss = jnp.mean(alive * jnp.sum(weights * beta * advantage, axis=-1))
     return loss, {
         "termination/loss": loss,
         "termination/xi": jax.lax.stop_gradient(jnp.asarray(xi, jnp.float32)),
-        "termination/beta": jnp.mean(beta_w),
-        "termination/advantage": jnp.mean(advantage),
+        "termination/beta": jax.lax.stop_gradient(
+            _masked_mean(jnp.sum(weights * beta, axis=-1), alive)
+        ),
+        "termination/advantage": _masked_mean(jnp.sum(weights * advantage, axis=-1), alive),
+        "termination/advantage_sq": jax.lax.stop_gradient(
+            _masked_mean(jnp.sum(weights * raw**2, axis=-1), alive)
+        ),
         "termination/beta_all": jax.lax.stop_gradient(beta),
     }
+
+
+def option_value_loss(
+    option_value_params: Any,
+    option_value_apply: Callable,
+    obs: jax.Array,
+    option: jax.Array,
+    target: jax.Array,
+) -> tuple[jax.Array, Metrics]:
+    """Regression of the learned Q_Omega(s, w_t) on a one-sample soft value of option w_t:
+
+    L = 0.5 mean (Q_Omega(s)[w_t] - y)^2, y = min_i Q_i(s, a~)[w_t] - alpha_w log pi(a~ | s, w_t),
+    with the action a~ that the policy loss samples. Averaging over samples removes the noise
+    that a one-sample Q_Omega carries. Args: obs [B, O]; option [B]; target y [B] (held constant).
+    """
+    q = option_value_apply(option_value_params, obs)  # [B, K]
+    q_w = jnp.take_along_axis(q, option[:, None], axis=1)[:, 0]
+    loss = 0.5 * jnp.mean((q_w - jax.lax.stop_gradient(target)) ** 2)
+    return loss, {"option_value/loss": loss, "option_value/q": jnp.mean(q_w)}
 
 
 class AssignerWeights(NamedTuple):

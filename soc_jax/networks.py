@@ -86,6 +86,17 @@ class Termination(nn.Module):
         return jax.nn.sigmoid(MLP(self.hidden_size, self.num_options)(obs))
 
 
+class OptionValue(nn.Module):
+    """Q_Omega(s) -> R^K, the soft value of each option at s (the paper's inter-option value)."""
+
+    num_options: int
+    hidden_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return MLP(self.hidden_size, self.num_options)(obs)
+
+
 class Assigner(nn.Module):
     """Deep Embedded Clustering: encoder x -> z, decoder z -> xhat, trainable centres u [K, d]."""
 
@@ -146,6 +157,7 @@ class Agent:
     critic: CriticEnsemble
     termination: Termination
     assigner: Assigner
+    option_value: OptionValue | None  # only with option_value_estimator=learned
     tx: optax.GradientTransformation
     assigner_tx: optax.GradientTransformation
     observation_size: int
@@ -170,20 +182,22 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
     # With one option nothing reads beta: no gradient, no optimizer state, no update; the params
     # stay so that the checkpoint layout does not depend on K.
     beta_tx = optax.adam(cfg.termination_lr) if has_options(k) else optax.set_to_zero()
-    tx = optax.multi_transform(
-        {
-            "policy": optax.adam(cfg.policy_lr),
-            "critic": optax.adam(cfg.critic_lr),
-            "termination": beta_tx,
-            "log_alpha": optax.adam(cfg.alpha_lr),
-        },
-        _group_labels,
-    )
+    learned = cfg.option_value_estimator == "learned" and has_options(k)
+    groups = {
+        "policy": optax.adam(cfg.policy_lr),
+        "critic": optax.adam(cfg.critic_lr),
+        "termination": beta_tx,
+        "log_alpha": optax.adam(cfg.alpha_lr),
+        # Only where it exists: an empty group would still add optimizer leaves to every checkpoint.
+        **({"option_value": optax.adam(cfg.critic_lr)} if learned else {}),
+    }
+    tx = optax.multi_transform(groups, _group_labels)
     return Agent(
         policy=OptionPolicy(k, action_size, h, cfg.log_std_min, cfg.log_std_max),
         critic=CriticEnsemble(k, h),
         termination=Termination(k, h),
         assigner=Assigner(observation_size + action_size, cfg.latent_dim, cfg.assigner_hidden, k),
+        option_value=OptionValue(k, h) if learned else None,
         tx=tx,
         assigner_tx=optax.adam(cfg.assigner_lr),
         observation_size=observation_size,
@@ -197,7 +211,7 @@ def _group_labels(params: Params) -> Params:
     return Params(
         **{
             name: jax.tree.map(lambda _, n=name: n, getattr(params, name))
-            for name in ("policy", "critic", "termination", "log_alpha")
+            for name in ("policy", "critic", "termination", "log_alpha", "option_value")
         }
     )
 
@@ -205,6 +219,7 @@ def _group_labels(params: Params) -> Params:
 def init_params(agent: Agent, key: jax.Array, init_alpha: float) -> tuple[Params, dict]:
     """Fresh main params and assigner params."""
     k_pi, k_q, k_beta, k_dec = jax.random.split(key, 4)
+    k_omega = jax.random.fold_in(key, 5)  # a fifth key without changing the other four
     obs = jnp.zeros((1, agent.observation_size))
     act = jnp.zeros((1, agent.action_size))
     params = Params(
@@ -212,6 +227,7 @@ def init_params(agent: Agent, key: jax.Array, init_alpha: float) -> tuple[Params
         critic=agent.critic.init(k_q, obs, act),
         termination=agent.termination.init(k_beta, obs),
         log_alpha=jnp.full((agent.num_options,), math.log(init_alpha), jnp.float32),
+        option_value=None if agent.option_value is None else agent.option_value.init(k_omega, obs),
     )
     sa_size = agent.observation_size + agent.action_size
     assigner = agent.assigner.init(k_dec, jnp.zeros((1, sa_size)))

@@ -14,15 +14,20 @@ def init_stats(size: int) -> RunningStats:
     return RunningStats(count=jnp.zeros(()), mean=jnp.zeros(size), m2=jnp.zeros(size))
 
 
-def update_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
-    """Merge a batch x [N, D] (Chan et al.'s parallel variance update)."""
-    n = x.shape[0]
-    batch_mean = jnp.mean(x, axis=0)
-    batch_m2 = jnp.sum((x - batch_mean) ** 2, axis=0)
+def update_stats(
+    stats: RunningStats, x: jax.Array, weights: jax.Array | None = None
+) -> RunningStats:
+    """Merge a batch x [N, D] (Chan et al.'s parallel variance update); rows with weight 0 count
+    as absent (weights [N] of 0 or 1, default all 1)."""
+    w = jnp.ones(x.shape[0], x.dtype) if weights is None else weights.astype(x.dtype)
+    n = jnp.sum(w)
+    batch_mean = jnp.sum(w[:, None] * x, axis=0) / jnp.maximum(n, 1.0)
+    batch_m2 = jnp.sum(w[:, None] * (x - batch_mean) ** 2, axis=0)
     count = stats.count + n
     delta = batch_mean - stats.mean
-    mean = stats.mean + delta * n / count
-    m2 = stats.m2 + batch_m2 + delta**2 * stats.count * n / count
+    safe_count = jnp.maximum(count, 1.0)
+    mean = stats.mean + delta * n / safe_count
+    m2 = stats.m2 + batch_m2 + delta**2 * stats.count * n / safe_count
     return RunningStats(count=count, mean=mean, m2=m2)
 
 

@@ -7,10 +7,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import normalization, options, targets
+from soc_jax import clustering, normalization, options, targets
 from soc_jax.config import Config
-from soc_jax.networks import Agent
-from soc_jax.types import Metrics, Params, RunningStats, SOCState, Transition
+from soc_jax.networks import Agent, Assigner, gaussian_sym_kl
+from soc_jax.types import AssignerState, Metrics, Params, RunningStats, SOCState, Transition
 
 
 def _inputs(stats: RunningStats, obs: jax.Array, cfg: Config) -> jax.Array:
@@ -111,8 +111,16 @@ def env_step(
     option_steps = jnp.where(option_end, 0, state.option_steps + 1)
     episode_return = state.episode_return + next_env.reward
 
-    stats = normalization.update_stats(state.stats, jnp.concatenate([env_state.obs, action], -1))
     ends = episode_end.astype(jnp.float32)
+    # s' of an ended episode is never an s_t (the env resets), but the critic target reads it: its
+    # rows join the statistics, paired with the action that led there, so that a terminal state
+    # does not normalise to tens of stds.
+    rows = jnp.concatenate([env_state.obs, next_env.next_obs], axis=0)
+    stats = normalization.update_stats(
+        state.stats,
+        jnp.concatenate([rows, jnp.concatenate([action, action], axis=0)], axis=-1),
+        jnp.concatenate([jnp.ones_like(ends), ends]),
+    )
     counters = state.counters.replace(
         env_steps=state.counters.env_steps + env_state.obs.shape[0],
         nonfinite_env_resets=state.counters.nonfinite_env_resets
@@ -143,27 +151,38 @@ def env_step(
 
 
 def eval_trace(
-    params: Params, stats: RunningStats, key: jax.Array, agent: Agent, env: Any, cfg: Config
+    params: Params,
+    stats: RunningStats,
+    key: jax.Array,
+    agent: Agent,
+    env: Any,
+    cfg: Config,
+    assigner: AssignerState | None = None,
 ) -> Metrics:
-    """`env.num_envs` deterministic episodes in parallel: mean actions, greedy option choice.
+    """`env.num_envs` deterministic episodes in parallel: mean actions, greedy option choice on a
+    deterministic Q_Omega (`targets.mean_action_values`).
 
     An option ends where beta_w(s') > 0.5 (the deterministic counterpart of sampling). Each env
     runs its first episode only; `alive` marks the steps that belong to it.
 
     Returns:
         Per-step arrays [T, N]: option, beta (of the active option at s'), reward, alive,
-        option_end (the active option terminated at s', the episode going on).
+        option_end (the active option terminated at s', the episode going on), distinctness (mean
+        pairwise symmetric KL between the options' action distributions at s), obs [T, N, O] and
+        action [T, N, A]; with a ready `assigner`, also cluster (the DEC cluster of (s, a), -1
+        before the assigner is ready) and latent [T, N, d].
     """
     k_reset, k_steps = jax.random.split(key)
     n = env.num_envs
+    use_dec = assigner is not None and agent.has_options and cfg.option_assignment == "dec"
 
     def step(carry, k_env):
         env_state, option, need_option, alive = carry
         x = _inputs(stats, env_state.obs, cfg)
         if agent.has_options:
-            q_omega = _online_option_values(agent, params, x, k_env, cfg)
-            option = jnp.where(need_option, options.greedy_options(q_omega), option)
-        mu, _ = agent.policy.apply(params.policy, x)
+            greedy = options.greedy_options(targets.mean_action_values(agent, params, x))
+            option = jnp.where(need_option, greedy, option)
+        mu, log_std = agent.policy.apply(params.policy, x)
         action = jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
         next_env = env.step(env_state, action, k_env)
         beta = termination_probs(params, stats, next_env.next_obs, agent, cfg)
@@ -176,7 +195,16 @@ def eval_trace(
             "reward": next_env.reward,
             "alive": alive,
             "option_end": option_end & alive,
+            "distinctness": pairwise_distinctness(mu, log_std),
+            "obs": env_state.obs,
+            "action": action,
         }
+        if use_dec:
+            sa = normalization.normalize(stats, jnp.concatenate([env_state.obs, action], -1))
+            z, centres = agent.assigner.apply(assigner.params, sa, method=Assigner.encode)
+            cluster = jnp.argmax(clustering.soft_assignment(z, centres, cfg.dec_nu), axis=-1)
+            out["cluster"] = jnp.where(assigner.ready, cluster, -1).astype(jnp.int32)
+            out["latent"] = z
         return (next_env, option, option_end | done, alive & ~done), out
 
     init = (env.reset(k_reset), jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.ones(n, bool))
@@ -184,32 +212,51 @@ def eval_trace(
     return trace
 
 
+def pairwise_distinctness(mu: jax.Array, log_std: jax.Array) -> jax.Array:
+    """Mean over option pairs w < v of the symmetric KL between their pre-tanh Gaussians at each
+    state (tanh is a bijection, so it leaves the KL unchanged). [N, K, A] -> [N]; 0 at K = 1."""
+    k = mu.shape[-2]
+    if k < 2:
+        return jnp.zeros(mu.shape[:-2])
+    first, second = jnp.triu_indices(k, 1)
+    kl = gaussian_sym_kl(
+        mu[..., first, :], log_std[..., first, :], mu[..., second, :], log_std[..., second, :]
+    )
+    return jnp.mean(kl, axis=-1)
+
+
 def summarize_trace(trace: Metrics, num_options: int) -> Metrics:
-    """Per-episode figures of an `eval_trace`: return, length, option usage counts, switches."""
+    """Per-episode figures of an `eval_trace`: return, length, option usage counts, terminations
+    (beta > 0.5), option changes (the option differs from the step before), and the sums behind
+    distinctness and agreement with the DEC cluster."""
     alive = trace["alive"].astype(jnp.float32)  # [T, N]
     length = jnp.sum(alive, axis=0)
-    return {
+    changed = (trace["option"][1:] != trace["option"][:-1]).astype(jnp.float32) * alive[1:]
+    out = {
         "episode_return": jnp.sum(alive * trace["reward"], axis=0),
         "episode_length": length,
         "option_usage": jnp.sum(
             alive[..., None] * jax.nn.one_hot(trace["option"], num_options), axis=0
         ),
         "option_switches": jnp.sum(trace["option_end"].astype(jnp.float32), axis=0),
+        "option_changes": jnp.sum(changed, axis=0),
         "beta_mean": jnp.sum(alive * trace["beta"], axis=0) / jnp.maximum(length, 1.0),
+        "distinctness_sum": jnp.sum(alive * trace["distinctness"], axis=0),
     }
+    if "cluster" in trace:
+        known = alive * (trace["cluster"] >= 0)
+        out["cluster_steps"] = jnp.sum(known, axis=0)
+        out["cluster_agreement_sum"] = jnp.sum(
+            known * (trace["cluster"] == trace["option"]), axis=0
+        )
+    return out
 
 
 def _online_option_values(
     agent: Agent, params: Params, x: jax.Array, key: jax.Array, cfg: Config
 ) -> jax.Array:
-    """Q_Omega(s, .) [N, K] from the online networks: what the agent acts on."""
-    return targets.option_values(
-        agent.policy.apply,
-        agent.critic.apply,
-        params.policy,
-        params.critic,
-        params.log_alpha,
-        x,
-        key,
-        cfg.option_temperature,
+    """Q_Omega(s, .) [N, K] from the online networks: what the agent acts on. Sampling an option
+    from a softmax needs no unbiased V_Omega, so acting uses one draw even with `double`."""
+    return targets.agent_option_values(
+        agent, params, params.critic, params.option_value, x, key, cfg.option_temperature, "single"
     )[0]

@@ -24,6 +24,35 @@ def per_option_q(
     return jnp.diagonal(q_all, axis1=-2, axis2=-1)  # entry w: head w at option w's own action
 
 
+def sampled_option_values(
+    policy_apply: Callable,
+    critic_apply: Callable,
+    policy_params: Any,
+    critic_params: Any,
+    log_alpha: jax.Array,
+    obs: jax.Array,
+    key: jax.Array,
+) -> jax.Array:
+    """One-draw estimate of Q_Omega(s, w) = min_i Q_i(s, a_w)[w] - alpha_w log pi(a_w | s, w),
+    a_w ~ pi(. | s, w). [B, K]."""
+    mu, log_std = policy_apply(policy_params, obs)  # [B, K, A]
+    actions, log_prob = sample_tanh_gaussian(key, mu, log_std)  # [B, K, A], [B, K]
+    q = jnp.min(per_option_q(critic_apply, critic_params, obs, actions), axis=0)  # [B, K]
+    return q - jnp.exp(log_alpha)[None, :] * log_prob
+
+
+def option_distribution(
+    weight_q: jax.Array, value_q: jax.Array, option_temperature: float
+) -> tuple[jax.Array, jax.Array]:
+    """pi_Omega = softmax(weight_q / T) and V_Omega = sum_w pi_Omega value_q. [B, K], [B].
+
+    With weight_q = value_q this is paper eqs 11-12. Passing two independent estimates removes
+    the optimism of the single one, whose softmax weights correlate with their own noise.
+    """
+    pi_omega = jax.nn.softmax(weight_q / option_temperature, axis=-1)
+    return pi_omega, jnp.sum(pi_omega * value_q, axis=-1)
+
+
 def option_values(
     policy_apply: Callable,
     critic_apply: Callable,
@@ -33,22 +62,80 @@ def option_values(
     obs: jax.Array,
     key: jax.Array,
     option_temperature: float,
+    estimator: str = "single",
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Q_Omega(s, w), pi_Omega(w | s) and V_Omega(s) (paper eqs 10-12, DESIGN.md section 1).
+    """Q_Omega(s, w), pi_Omega(w | s) and V_Omega(s) from sampled actions (paper eqs 10-12).
 
-    Q_Omega(s, w) = min_i Q_i(s, a_w)[w] - alpha_w log pi(a_w | s, w), a_w ~ pi(. | s, w);
-    pi_Omega = softmax(Q_Omega / option_temperature); V_Omega = sum_w pi_Omega Q_Omega.
+    `single`: one action per option for everything; V_Omega is then biased upward by about
+    (1 - 1/K) sigma^2 / T for per-option noise sigma. `double`: a second, independent draw gives
+    the values, the first only the softmax weights (the first draw is `single`'s, same key).
 
     Returns:
-        q_omega [B, K], pi_omega [B, K], v_omega [B].
+        q_omega [B, K] (the values), pi_omega [B, K], v_omega [B].
     """
-    mu, log_std = policy_apply(policy_params, obs)  # [B, K, A]
-    actions, log_prob = sample_tanh_gaussian(key, mu, log_std)  # [B, K, A], [B, K]
-    q = jnp.min(per_option_q(critic_apply, critic_params, obs, actions), axis=0)  # [B, K]
-    q_omega = q - jnp.exp(log_alpha)[None, :] * log_prob
-    pi_omega = jax.nn.softmax(q_omega / option_temperature, axis=-1)
-    v_omega = jnp.sum(pi_omega * q_omega, axis=-1)
+    args = (policy_apply, critic_apply, policy_params, critic_params, log_alpha, obs)
+    weight_q = sampled_option_values(*args, key)
+    value_q = weight_q if estimator == "single" else sampled_option_values(*args, _second(key))
+    pi_omega, v_omega = option_distribution(weight_q, value_q, option_temperature)
+    return value_q, pi_omega, v_omega
+
+
+def _second(key: jax.Array) -> jax.Array:
+    return jax.random.fold_in(key, 1)
+
+
+def learned_option_values(
+    option_value_apply: Callable,
+    option_value_params: Any,
+    obs: jax.Array,
+    option_temperature: float,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Q_Omega, pi_Omega and V_Omega from the learned inter-option value network. Deterministic."""
+    q_omega = option_value_apply(option_value_params, obs)  # [B, K]
+    pi_omega, v_omega = option_distribution(q_omega, q_omega, option_temperature)
     return q_omega, pi_omega, v_omega
+
+
+def agent_option_values(
+    agent: Any,
+    params: Any,
+    critic_params: Any,
+    option_value_params: Any,
+    obs: jax.Array,
+    key: jax.Array,
+    option_temperature: float,
+    estimator: str,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(Q_Omega, pi_Omega, V_Omega) of an `Agent` by `option_value_estimator`.
+
+    `learned` reads the option-value network (`option_value_params`, online or target); the
+    sampled estimators read `critic_params`. At K = 1 there is no learned network (nothing to
+    choose), and one draw is exact for V_Omega = Q_Omega.
+    """
+    if agent.option_value is not None:
+        return learned_option_values(
+            agent.option_value.apply, option_value_params, obs, option_temperature
+        )
+    return option_values(
+        agent.policy.apply,
+        agent.critic.apply,
+        params.policy,
+        critic_params,
+        params.log_alpha,
+        obs,
+        key,
+        option_temperature,
+        "double" if estimator == "double" else "single",
+    )
+
+
+def mean_action_values(agent: Any, params: Any, obs: jax.Array) -> jax.Array:
+    """A deterministic Q_Omega for greedy evaluation: the learned one where it exists, else
+    min_i Q_i(s, tanh(mu_w))[w], the value of the mean action that evaluation executes. [B, K]."""
+    if agent.option_value is not None:
+        return agent.option_value.apply(params.option_value, obs)
+    mu, _ = agent.policy.apply(params.policy, obs)
+    return jnp.min(per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(mu)), axis=0)
 
 
 def arrival_value(beta: jax.Array, q_omega: jax.Array, v_omega: jax.Array) -> jax.Array:

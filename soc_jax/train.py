@@ -187,28 +187,14 @@ def _per_seed(metrics: dict[str, Any]) -> dict[str, Any]:
 
 def _evaluate(algo, state, cfg: Config, steps: int) -> dict[str, Any]:
     import jax
-    import numpy as np
 
     from soc_jax.algorithm import seed_keys
+    from soc_jax.option_quality import evaluation_metrics
 
     keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_KEY_TAG), steps))(
         seed_keys(cfg)
     )
-    ev = jax.device_get(algo.evaluate(state, keys))
-    returns = np.asarray(ev["episode_return"])  # [S, E]
-    lengths = np.asarray(ev["episode_length"])
-    usage = np.asarray(ev["option_usage"]).sum(axis=1)  # [S, K]
-    switches = np.asarray(ev["option_switches"]).sum(axis=1)
-    total = lengths.sum(axis=1)
-    return {
-        "eval/episode_return": returns.mean(axis=1),
-        "eval/episode_return_std": returns.std(axis=1),
-        "eval/episode_length": lengths.mean(axis=1),
-        "eval/option_usage": usage / np.maximum(total, 1)[:, None],
-        "eval/option_duration": total / (switches + 1.0 * returns.shape[1]),
-        "eval/termination_rate": switches / np.maximum(total, 1),
-        "eval/beta_mean": np.asarray(ev["beta_mean"]).mean(axis=1),
-    }
+    return evaluation_metrics(jax.device_get(algo.evaluate(state, keys)))
 
 
 def _failed_losses(metrics: dict[str, Any]) -> list[str]:

@@ -49,6 +49,9 @@ class Params:
     critic: Any  # Q_i(s, a) -> R^K, two-member ensemble (leading axis 2)
     termination: Any  # beta(s) in (0, 1)^K
     log_alpha: jax.Array  # [K], one temperature per option
+    # Q_Omega(s) -> R^K, the learned inter-option value (`option_value_estimator=learned`); None
+    # otherwise, so that runs without it keep the checkpoint layout they had before it existed.
+    option_value: Any = None
 
 
 @flax.struct.dataclass
@@ -59,6 +62,15 @@ class AssignerState:
     opt: optax.OptState
     updates: jax.Array  # [] int32, assigner minibatch updates so far
     ready: jax.Array  # [] bool, pre-trained and centres seeded by k-means
+
+
+@flax.struct.dataclass
+class DeliberationState:
+    """The learned deliberation cost (`target_option_duration` > 0) and its advantage scale."""
+
+    xi: jax.Array  # [] >= 0, in units of the advantage's running std
+    adv_sq: jax.Array  # [] running (EMA) mean of the squared termination advantage
+    adv_weight: jax.Array  # [] the EMA's total weight, so adv_sq / adv_weight is unbiased
 
 
 @flax.struct.dataclass
@@ -86,3 +98,6 @@ class SOCState:
     episode_return: jax.Array  # [num_envs], return of the running episode
     key: jax.Array  # typed key; the only stored key
     counters: Counters
+    # Present only with the features that need them (None keeps older checkpoints restorable).
+    target_option_value: Any = None  # Polyak copy of params.option_value
+    deliberation: DeliberationState | None = None

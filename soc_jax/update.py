@@ -14,7 +14,9 @@ from soc_jax import buffer as buffer_lib
 from soc_jax import clustering, losses, normalization, options, targets
 from soc_jax.config import Config
 from soc_jax.networks import Agent, Assigner, gaussian_sym_kl
-from soc_jax.types import AssignerState, Metrics, Params, SOCState, Transition
+from soc_jax.types import AssignerState, DeliberationState, Metrics, Params, SOCState, Transition
+
+ADVANTAGE_EMA = 0.01  # rate of the running advantage scale: about the last 100 updates
 
 
 def _all_finite(tree) -> jax.Array:
@@ -27,12 +29,15 @@ def _select(pred: jax.Array, on_true, on_false):
 
 
 def _apply_gradients(finite: jax.Array, grads: Params, old, agent: Agent, cfg: Config):
-    """(params, opt, target) after an optimizer step and the Polyak update; `old` if not finite."""
-    p, opt, target = old
+    """(params, opt, target critic, target option value) after an optimizer step and the Polyak
+    updates; `old` if not finite."""
+    p, opt, target, target_omega = old
     updates, opt = agent.tx.update(grads, opt, p)
     params = optax.apply_updates(p, updates)
     target = optax.incremental_update(params.critic, target, cfg.tau)  # (new, old)
-    return _select(finite, (params, opt, target), old)
+    if target_omega is not None:
+        target_omega = optax.incremental_update(params.option_value, target_omega, cfg.tau)
+    return _select(finite, (params, opt, target, target_omega), old)
 
 
 def net_inputs(state: SOCState, obs: jax.Array, cfg: Config) -> jax.Array:
@@ -54,6 +59,47 @@ def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Conf
     return options.training_options(batch.option, dec, state.assigner.ready)
 
 
+def _termination_targets(batch: Transition, option: jax.Array, cfg: Config):
+    """The `option` argument of the termination loss: whose beta(s') each tuple trains."""
+    if cfg.termination_option == "all":
+        return None
+    return batch.option if cfg.termination_option == "executed" else option
+
+
+def _advantage_scale(d: DeliberationState) -> jax.Array:
+    """Running RMS of the termination advantage; 1 until the first update has been seen."""
+    return jnp.where(
+        d.adv_weight > 0, jnp.sqrt(d.adv_sq / jnp.maximum(d.adv_weight, 1e-12)) + 1e-6, 1.0
+    )
+
+
+def deliberation_step(
+    d: DeliberationState,
+    beta_all: jax.Array,
+    executed: jax.Array,
+    terminal: jax.Array,
+    advantage_sq: jax.Array,
+    cfg: Config,
+) -> DeliberationState:
+    """Dual ascent on xi for the duration target: xi <- max(0, xi + lr (mean beta - 1/D)).
+
+    The mean is the executed option's beta(s') over non-terminal tuples: the probability that the
+    running option ends at s', which makes the mean duration D when it equals 1/D. The advantage
+    scale's EMA takes the batch's mean squared advantage.
+    """
+    beta_w = jnp.take_along_axis(beta_all, executed[:, None], axis=1)[:, 0]
+    alive = 1.0 - terminal
+    mean_beta = jnp.sum(alive * beta_w) / jnp.maximum(jnp.sum(alive), 1.0)
+    xi = jnp.maximum(
+        0.0, d.xi + cfg.deliberation_lr * (mean_beta - 1.0 / cfg.target_option_duration)
+    )
+    return DeliberationState(
+        xi=xi,
+        adv_sq=(1.0 - ADVANTAGE_EMA) * d.adv_sq + ADVANTAGE_EMA * advantage_sq,
+        adv_weight=(1.0 - ADVANTAGE_EMA) * d.adv_weight + ADVANTAGE_EMA,
+    )
+
+
 def update_step(
     state: SOCState, batch: Transition, agent: Agent, cfg: Config
 ) -> tuple[SOCState, Metrics]:
@@ -65,17 +111,18 @@ def update_step(
     k = agent.num_options
 
     # Targets: computed once, shared by the critic and termination losses.
-    q_next, pi_next, v_next = targets.option_values(
-        agent.policy.apply,
-        agent.critic.apply,
-        p.policy,
+    q_next, pi_next, v_next = targets.agent_option_values(
+        agent,
+        p,
         state.target_critic,
-        p.log_alpha,
+        state.target_option_value,
         next_obs,
         k_next,
         cfg.option_temperature,
+        cfg.option_value_estimator,
     )
     grad = jax.value_and_grad
+    deliberation = state.deliberation
     if not agent.has_options:
         # One option: V_Omega = Q_Omega, so U = Q_Omega whatever beta is (SAC's target), and
         # the termination head, which nothing reads, is not trained (its optimizer is
@@ -83,19 +130,31 @@ def update_step(
         m_b, g_b = {}, jax.tree.map(jnp.zeros_like, p.termination)
         u_next = q_next
     else:
+        if deliberation is None:
+            xi, relative, scale = cfg.termination_reg, cfg.termination_reg_mode == "relative", 1.0
+        else:
+            xi, relative, scale = deliberation.xi, False, _advantage_scale(deliberation)
         (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
             p.termination,
             agent.termination.apply,
             next_obs,
-            option,
+            _termination_targets(batch, option, cfg),
             batch.terminal,
             q_next,
             v_next,
-            cfg.termination_reg,
-            cfg.termination_reg_mode == "relative",
+            xi,
+            relative,
+            pi_next,
+            scale,
         )
         beta_next = m_b.pop("termination/beta_all")  # [B, K], the same forward pass
+        advantage_sq = m_b.pop("termination/advantage_sq")
         u_next = targets.arrival_value(beta_next, q_next, v_next)
+        if deliberation is not None:
+            deliberation = deliberation_step(
+                deliberation, beta_next, batch.option, batch.terminal, advantage_sq, cfg
+            )
+            m_b["termination/advantage_scale"] = scale
     y = targets.soft_option_target(batch.reward, batch.terminal, cfg.gamma, u_next)  # [B, K]
     head_mask = jnp.ones_like(y) if cfg.critic_heads == "all" else jax.nn.one_hot(option, k)
     alpha = jnp.exp(p.log_alpha)
@@ -107,21 +166,30 @@ def update_step(
         p.policy, agent.policy.apply, agent.critic.apply, p.critic, obs, option, alpha, k_pi
     )
     log_prob = m_pi.pop("policy/log_prob")
+    soft_value = m_pi.pop("policy/soft_value")
     (l_a, m_a), g_a = grad(losses.alpha_loss, has_aux=True)(
         p.log_alpha, log_prob, option, -cfg.target_entropy_scale * agent.action_size
     )
-
-    grads = Params(policy=g_pi, critic=g_q, termination=g_b, log_alpha=g_a)
     trained = {"critic": (l_q, g_q), "policy": (l_pi, g_pi), "alpha": (l_a, g_a)}
+    g_omega, m_omega = None, {}
+    if agent.option_value is not None:
+        (l_omega, m_omega), g_omega = grad(losses.option_value_loss, has_aux=True)(
+            p.option_value, agent.option_value.apply, obs, option, soft_value
+        )
+        trained["option_value"] = (l_omega, g_omega)
+
+    grads = Params(policy=g_pi, critic=g_q, termination=g_b, log_alpha=g_a, option_value=g_omega)
     if agent.has_options:
         trained["termination"] = (l_b, g_b)
     finite_by_loss = {
         name: jnp.isfinite(loss) & _all_finite(g) for name, (loss, g) in trained.items()
     }
     finite = jnp.all(jnp.stack(list(finite_by_loss.values())))
-    params, opt, target = _apply_gradients(
-        finite, grads, (p, state.opt, state.target_critic), agent, cfg
+    params, opt, target, target_omega = _apply_gradients(
+        finite, grads, (p, state.opt, state.target_critic, state.target_option_value), agent, cfg
     )
+    if deliberation is not None:
+        deliberation = _select(finite, deliberation, state.deliberation)
 
     c = state.counters
     skipped = (~finite).astype(jnp.int32)
@@ -131,7 +199,13 @@ def update_step(
         consecutive_nonfinite=(c.consecutive_nonfinite + 1) * skipped,
     )
     new_state = state.replace(
-        params=params, target_critic=target, opt=opt, key=key, counters=counters
+        params=params,
+        target_critic=target,
+        target_option_value=target_omega,
+        deliberation=deliberation,
+        opt=opt,
+        key=key,
+        counters=counters,
     )
     usage = jnp.mean(jax.nn.one_hot(option, k), axis=0)
     metrics = {
@@ -139,6 +213,7 @@ def update_step(
         **m_pi,
         **m_a,
         **m_b,
+        **m_omega,
         "options/value_next": jnp.mean(v_next),
         "options/pi_entropy": -jnp.mean(jnp.sum(pi_next * jnp.log(pi_next + 1e-8), -1)),
         "options/train_usage_min": jnp.min(usage) * k,
