@@ -35,7 +35,10 @@ from typing import Any
 
 from soc_jax import files
 
-ALGOS = ("soc-k4", "soc-k1", "brax-sac")
+# soc-k4-learned: K = 4 with the learned inter-option value network (option_value_estimator=
+# learned), which replaces the B x K critic pass of the sampled Q_Omega.
+ALGOS = ("soc-k4", "soc-k4-learned", "soc-k1", "brax-sac")
+LEARNED_SUFFIX = "-learned"
 DEFAULT_OUT = "runs/bench.json"
 
 
@@ -62,7 +65,7 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
-def _soc_config(s: Setting, num_options: int, num_seeds: int):
+def _soc_config(s: Setting, num_options: int, num_seeds: int, estimator: str = "single"):
     from soc_jax.config import Config, validate
 
     # The assigner is pre-trained at max(learning_starts, window) = the end of chunk 2, so the
@@ -73,6 +76,7 @@ def _soc_config(s: Setting, num_options: int, num_seeds: int):
         num_envs=s.num_envs,
         num_seeds=num_seeds,
         num_options=num_options,
+        option_value_estimator=estimator,
         batch_size=s.batch_size,
         updates_per_step=s.updates_per_step,
         hidden_size=s.hidden_size,
@@ -102,14 +106,16 @@ def _time_chunks(compiled, state, cfg, first_chunk: int, count: int):
     return state, time.perf_counter() - start
 
 
-def soc_worker(s: Setting, num_options: int, num_seeds: int, sequential: int) -> dict[str, Any]:
+def soc_worker(
+    s: Setting, num_options: int, num_seeds: int, sequential: int, estimator: str = "single"
+) -> dict[str, Any]:
     """Steady env steps/s of `num_seeds` vmapped seeds; with `sequential` > 0, also that many
     1-seed runs one after another (the same program, one seed each)."""
     import jax.numpy as jnp
 
     from soc_jax import algorithm
 
-    cfg = _soc_config(s, num_options, num_seeds)
+    cfg = _soc_config(s, num_options, num_seeds, estimator)
     algo = algorithm.make_from_config(cfg, eval_episodes=1)
     state = algo.init(algorithm.seed_keys(cfg))
     start = time.perf_counter()
@@ -119,7 +125,7 @@ def soc_worker(s: Setting, num_options: int, num_seeds: int, sequential: int) ->
     state, seconds = _time_chunks(compiled, state, cfg, 2, s.chunks - 2)
     timed_steps = cfg.chunk_steps * (s.chunks - 2) * num_seeds
     row = {
-        "algo": f"soc-k{num_options}",
+        "algo": f"soc-k{num_options}" + (LEARNED_SUFFIX if estimator == "learned" else ""),
         "num_seeds": num_seeds,
         "steps_per_s": timed_steps / seconds,
         "compile_s": compile_s,
@@ -250,8 +256,10 @@ def run_worker(spec: dict[str, Any]) -> dict[str, Any]:
     if spec["algo"] == "brax-sac":
         row = brax_sac_worker(s)
     else:
-        k = int(spec["algo"].removeprefix("soc-k"))
-        row = soc_worker(s, k, spec.get("num_seeds", 1), spec.get("sequential", 0))
+        name = spec["algo"].removeprefix("soc-k")
+        estimator = "learned" if name.endswith(LEARNED_SUFFIX) else "single"
+        k = int(name.removesuffix(LEARNED_SUFFIX))
+        row = soc_worker(s, k, spec.get("num_seeds", 1), spec.get("sequential", 0), estimator)
     return {"env": s.env, "backend": s.backend, **row}
 
 
@@ -328,11 +336,15 @@ def ratios(rows: list[dict[str, Any]], peak: float) -> dict[str, dict[str, float
     for env in dict.fromkeys(r["env"] for r in rows):
         solo = {r["algo"]: r for r in rows if r["env"] == env and r["num_seeds"] == 1}
         mine = out.setdefault(env, {})
-        for algo in ("soc-k4", "soc-k1"):
+        for algo in ("soc-k4", "soc-k4-learned", "soc-k1"):
             if algo in solo and "brax-sac" in solo:
                 mine[f"{algo}/brax-sac"] = (
                     solo[algo]["steps_per_s"] / solo["brax-sac"]["steps_per_s"]
                 )
+        if "soc-k4-learned" in solo and "soc-k4" in solo:
+            mine["soc-k4-learned/soc-k4"] = (
+                solo["soc-k4-learned"]["steps_per_s"] / solo["soc-k4"]["steps_per_s"]
+            )
         seq = solo.get("soc-k4", {}).get("sequential")
         for r in rows:
             if seq and r["env"] == env and r["algo"] == "soc-k4" and r["num_seeds"] > 1:

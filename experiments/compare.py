@@ -305,8 +305,30 @@ def soc_overrides(env: str, opts: Options, run_dir: pathlib.Path) -> list[str]:
     ]
 
 
+OPTION_CURVES = {
+    "option_duration": "eval/option_duration",
+    "option_usage_min": "eval/option_usage_min",
+}
+
+
 def read_soc_curve(path: pathlib.Path) -> tuple[list[int], list[list[float | None]]]:
     """A metrics.jsonl -> (eval steps [T], returns [seeds][T]); train lines are skipped."""
+    return read_eval_curves(path, "eval/episode_return")
+
+
+def read_option_curves(path: pathlib.Path) -> dict[str, list[list[float | None]]]:
+    """Option duration and smallest option usage per seed at every evaluation ([seeds][T] each),
+    for the metrics that the run's evaluations record (older runs have neither)."""
+    curves = {}
+    for name, metric in OPTION_CURVES.items():
+        _, values = read_eval_curves(path, metric)
+        if values:
+            curves[name] = values
+    return curves
+
+
+def read_eval_curves(path: pathlib.Path, metric: str) -> tuple[list[int], list[list[float | None]]]:
+    """A metrics.jsonl -> (eval steps [T], per-seed `metric` [seeds][T]); [] where it is absent."""
     steps, rows = [], []
     for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
         if not line.strip():
@@ -315,10 +337,10 @@ def read_soc_curve(path: pathlib.Path) -> tuple[list[int], list[list[float | Non
             record = json.loads(line)
         except json.JSONDecodeError:
             raise CompareError(f"{path}:{number}: not a JSON line") from None
-        if record.get("kind") != "eval":
+        if record.get("kind") != "eval" or metric not in record:
             continue
         steps.append(int(record["step"]))
-        rows.append([None if r is None else float(r) for r in record["eval/episode_return"]])
+        rows.append([None if r is None else float(r) for r in record[metric]])
     return steps, [list(seed) for seed in zip(*rows, strict=True)]
 
 
@@ -396,6 +418,7 @@ def run_soc(unit: Unit, opts: Options) -> dict[str, Any]:
     return {
         "steps": steps,
         "returns": returns,
+        "options": read_option_curves(run_dir / "metrics.jsonl"),
         "wall_s": wall_s,
         "settings": json.loads((run_dir / "config.json").read_text(encoding="utf-8")),
         "info": {"run_dir": str(run_dir), "action": state, "train_s": _train_seconds(run_dir)},
@@ -403,7 +426,7 @@ def run_soc(unit: Unit, opts: Options) -> dict[str, Any]:
 
 
 def _train_seconds(run_dir: pathlib.Path) -> float:
-    """Seconds spent in training chunks over all sessions of a run (compile included)."""
+    """Seconds spent in training chunks over every start and resume of a run (compile included)."""
     lines = (run_dir / "metrics.jsonl").read_text(encoding="utf-8").splitlines()
     records = (json.loads(line) for line in lines if line.strip())
     return sum(r.get("perf/chunk_seconds", 0.0) for r in records if r.get("kind") == "train")
@@ -556,6 +579,15 @@ def load_results(path: pathlib.Path, env: str, opts: Options) -> dict[str, Any]:
     )
 
 
+def final_mean(curves: list[list[float | None]]) -> float | None:
+    """Mean over seeds of each seed's last value (None where none is finite)."""
+    import numpy as np
+
+    finals = np.array([np.nan if c[-1] is None else c[-1] for c in curves], dtype=np.float64)
+    mean = float(np.nanmean(finals)) if np.isfinite(finals).any() else math.nan
+    return mean if math.isfinite(mean) else None
+
+
 def final_stats(returns: list[list[float | None]]) -> dict[str, Any]:
     """Mean and std over seeds of each seed's last evaluation (None where not finite)."""
     import numpy as np
@@ -603,6 +635,10 @@ def add_unit(
     entry["wall_s"] = sum(u["wall_s"] for u in entry["units"])
     entry["settings"] = result["settings"]
     entry.update(final_stats(entry["returns"]))
+    # Algorithms with options train all their seeds in one unit: its curves are the entry's.
+    for name, curves in result.get("options", {}).items():
+        entry[name] = curves
+        entry[f"final_{name}"] = final_mean(curves)
     results["machine"] = machine
 
 
@@ -668,19 +704,43 @@ def _cell(results: dict[str, Any], algo: str) -> str:
     return text
 
 
+def _option_cell(results: dict[str, Any], algo: str, name: str) -> str:
+    value = results["algos"].get(algo, {}).get(f"final_{name}")
+    return "—" if value is None else f"{value:.1f}" if name == "option_duration" else f"{value:.2f}"
+
+
 def markdown_table(all_results: list[dict[str, Any]]) -> str:
-    """env | soc | brax-sac | brax-ppo: final returns, mean ± std over seeds."""
+    """env | soc | brax-sac | brax-ppo: final returns, mean ± std over seeds; then, for each
+    algorithm with options, its final option duration and smallest option usage."""
     budgets = ", ".join(sorted({f"{r['budget']:,}" for r in all_results}))
     backends = ", ".join(sorted({r["backend"] for r in all_results}))
+    with_options = [
+        a
+        for a in ALGOS
+        if any("final_option_duration" in r["algos"].get(a, {}) for r in all_results)
+    ]
+    option_heads = [f"{a} {h}" for a in with_options for h in ("duration", "min usage")]
     lines = [
         f"Final evaluation return after {budgets} env steps per seed ({backends}; mean ± std over "
-        f"seeds of the last evaluation, {EVAL_EPISODES} deterministic episodes each):",
+        f"seeds of the last evaluation, {EVAL_EPISODES} deterministic episodes each"
+        + (
+            "; option duration in steps between option changes and the smallest option's share "
+            "of steps, means over seeds"
+            if with_options
+            else ""
+        )
+        + "):",
         "",
-        "| env | " + " | ".join(ALGOS) + " |",
-        "| --- |" + " ---: |" * len(ALGOS),
+        "| env | " + " | ".join([*ALGOS, *option_heads]) + " |",
+        "| --- |" + " ---: |" * (len(ALGOS) + len(option_heads)),
     ]
     for results in all_results:
-        lines.append(f"| {results['env']} | " + " | ".join(_cell(results, a) for a in ALGOS) + " |")
+        cells = [_cell(results, a) for a in ALGOS] + [
+            _option_cell(results, a, name)
+            for a in with_options
+            for name in ("option_duration", "option_usage_min")
+        ]
+        lines.append(f"| {results['env']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -26,10 +26,18 @@ TRAIN_KEYS = {
     "alpha": "alpha/mean",
     "beta": "termination/beta",
     "advantage": "termination/advantage",
+    "xi": "termination/xi",
     "train_duration": "options/duration",
     "train_return": "train/episode_return",
 }
-EVAL_KEYS = {"eval_return": "eval/episode_return", "eval_duration": "eval/option_duration"}
+EVAL_KEYS = {
+    "eval_return": "eval/episode_return",
+    "eval_duration": "eval/option_duration",  # between option changes (older runs: terminations)
+    "eval_usage_min": "eval/option_usage_min",
+    "eval_distinctness": "eval/distinctness",
+    "eval_agreement": "eval/cluster_agreement",
+    "eval_silhouette": "eval/silhouette",
+}
 CONFIG_KEYS = (
     "env",
     "num_seeds",
@@ -40,10 +48,15 @@ CONFIG_KEYS = (
     "termination_reg_mode",
     "target_entropy_scale",
     "warmup_actions",
+    "termination_option",
+    "option_value_estimator",
+    "target_option_duration",
 )
 COLUMNS = (  # (row key, heading, width) of the printed table
     ("eval_return", "eval return", 16),
     ("eval_duration", "option duration", 16),
+    ("eval_usage_min", "min usage", 15),
+    ("eval_distinctness", "distinct", 15),
     ("q", "Q", 12),
     ("critic_loss", "critic loss", 12),
     ("alpha", "alpha", 15),

@@ -205,10 +205,16 @@ SILHOUETTE_POINTS = 512  # visited (s, a) pairs the silhouette is computed on: O
 
 def _evaluate(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
     k_trace, k_sample = jax.random.split(key)
-    trace = _trace(state, k_trace, agent, eval_env, cfg)
-    summary = rollout.summarize_trace(trace, agent.num_options)
+    return summarize_evaluation(
+        _trace(state, k_trace, agent, eval_env, cfg), k_sample, agent.num_options
+    )
+
+
+def summarize_evaluation(trace: Metrics, key: jax.Array, num_options: int) -> Metrics:
+    """Per-episode figures of one seed's trace, with the assigner's silhouette where it has one."""
+    summary = rollout.summarize_trace(trace, num_options)
     if "latent" in trace:
-        summary["silhouette"] = latent_silhouette(trace, k_sample, agent.num_options)
+        summary["silhouette"] = latent_silhouette(trace, key, num_options)
     return summary
 
 

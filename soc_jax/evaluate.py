@@ -17,6 +17,7 @@ from soc_jax import config as config_lib
 
 TRACE_FILE = "option_trace.json"
 TIMELINE_FILE = "option_timeline.png"
+EMBEDDING_FILE = "option_embedding.png"
 EVAL_KEYS = {"run_dir": str, "episodes": int, "step": int, "out": str}
 TRACE_KEY_TAG = 0x7_4ACE
 
@@ -129,6 +130,69 @@ def plot_timeline(
     tmp.replace(path)
 
 
+def _pca(x, dims: int = 2):
+    """The first `dims` principal components of the standardised rows of x [M, D]."""
+    import numpy as np
+
+    x = (x - x.mean(axis=0)) / np.maximum(x.std(axis=0), 1e-6)
+    _, _, vt = np.linalg.svd(x, full_matrices=False)
+    return x @ vt[:dims].T
+
+
+def plot_embedding(trace: dict[str, Any], num_options: int, path: pathlib.Path, title: str) -> None:
+    """Visited (s, a) pairs of one seed, coloured by the executed option: PCA of [s, a], and,
+    where the run has a DEC assigner, PCA of its latent embedding z (the paper's Figure 4)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    alive = np.asarray(trace["alive"]).astype(bool)  # [T, N]
+    option = np.asarray(trace["option"])[alive]
+    panels = [
+        ("[s, a]", np.concatenate([trace["obs"], trace["action"]], axis=-1)[alive]),
+    ]
+    if "latent" in trace:
+        panels.append(("assigner latent z", np.asarray(trace["latent"])[alive]))
+    colours = plt.get_cmap("tab10").colors
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.4), squeeze=False)
+    for ax, (name, x) in zip(axes[0], panels, strict=True):
+        xy = _pca(np.asarray(x, np.float64))
+        for w in range(num_options):
+            mine = option == w
+            ax.scatter(*xy[mine].T, s=3, alpha=0.5, color=colours[w % 10], label=f"option {w}")
+        ax.set_title(f"PCA of {name}")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    axes[0][0].legend(markerscale=4, loc="best", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def option_quality(algo, trace, keys, num_options: int) -> list[dict[str, Any]]:
+    """Per seed: the evaluation's option figures (option_quality.py) of this very trace."""
+    import functools
+
+    import jax
+
+    from soc_jax.algorithm import summarize_evaluation
+    from soc_jax.metrics import to_json_value
+    from soc_jax.option_quality import evaluation_metrics
+
+    summarize = jax.jit(jax.vmap(functools.partial(summarize_evaluation, num_options=num_options)))
+    figures = evaluation_metrics(jax.device_get(summarize(trace, keys)))
+    seeds = next(iter(figures.values())).shape[0]
+    return [
+        {k.removeprefix("eval/"): to_json_value(v[s]) for k, v in figures.items()}
+        for s in range(seeds)
+    ]
+
+
 def evaluate_run(
     run_dir: pathlib.Path, episodes: int, step: int, out: pathlib.Path
 ) -> dict[str, Any]:
@@ -138,14 +202,21 @@ def evaluate_run(
 
     cfg, algo, state, restored = load_run(run_dir, episodes, step)
     keys = jax.vmap(lambda k: jax.random.fold_in(k, TRACE_KEY_TAG))(seed_keys(cfg))
-    records = episode_records(jax.device_get(algo.trace(state, keys)))
+    trace = jax.device_get(algo.trace(state, keys))
+    quality = option_quality(
+        algo, trace, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), cfg.num_options
+    )
+    records = episode_records(trace)
     out.mkdir(parents=True, exist_ok=True)
     result = {
         "run_dir": str(run_dir),
         "checkpoint_step": restored,
         "env": cfg.env,
         "num_options": cfg.num_options,
-        "seeds": [{"seed": cfg.seed + s, "episodes": eps} for s, eps in enumerate(records)],
+        "seeds": [
+            {"seed": cfg.seed + s, "option_quality": quality[s], "episodes": eps}
+            for s, eps in enumerate(records)
+        ],
     }
     tmp = out / (TRACE_FILE + ".tmp")
     tmp.write_text(json.dumps(result))
@@ -156,7 +227,29 @@ def evaluate_run(
         out / TIMELINE_FILE,
         f"{cfg.env}, seed {cfg.seed}, {restored:,} steps: active option per step",
     )
+    plot_embedding(
+        jax.tree.map(lambda x: x[0], trace),
+        cfg.num_options,
+        out / EMBEDDING_FILE,
+        f"{cfg.env}, seed {cfg.seed}, {restored:,} steps: visited (s, a) by option",
+    )
     return result
+
+
+QUALITY_SHOWN = (
+    ("option_duration", "duration {:.1f} steps"),
+    ("switches_per_1000", "{:.0f} switches/1000 steps"),
+    ("option_usage_min", "smallest usage {:.2f}"),
+    ("distinctness", "distinctness {:.2f}"),
+    ("cluster_agreement", "DEC agreement {:.2f}"),
+    ("silhouette", "silhouette {:.2f}"),
+)
+
+
+def format_quality(quality: dict[str, Any]) -> str:
+    """One line of the option figures that exist (None, e.g. no assigner yet, is left out)."""
+    shown = [fmt.format(quality[k]) for k, fmt in QUALITY_SHOWN if quality.get(k) is not None]
+    return ", ".join(shown)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -178,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
             f"seed {seed['seed']}: mean return {sum(returns) / len(returns):.2f} over "
             f"{len(returns)} episodes: " + " ".join(f"{r:.1f}" for r in returns)
         )
-    print(f"wrote {out / TRACE_FILE} and {out / TIMELINE_FILE}")
+        print("  options: " + format_quality(seed["option_quality"]))
+    print(f"wrote {out / TRACE_FILE}, {out / TIMELINE_FILE} and {out / EMBEDDING_FILE}")
     return 0
 
 

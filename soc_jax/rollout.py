@@ -73,7 +73,7 @@ def random_act(
 def env_step(
     state: SOCState, key: jax.Array, learning: jax.Array, agent: Agent, env: Any, cfg: Config
 ) -> tuple[SOCState, Transition, Metrics]:
-    """Act, step the envs, sample terminations (DESIGN.md section 1, acting steps 1-4).
+    """Act, step the envs, sample terminations (docs/design.md: acting).
 
     `learning` is shared by all seeds (a real branch under vmap): False during the warm-up, which
     acts uniformly at random unless `warmup_actions=policy`.

@@ -146,7 +146,7 @@ def arrival_value(beta: jax.Array, q_omega: jax.Array, v_omega: jax.Array) -> ja
 def soft_option_target(
     reward: jax.Array, terminal: jax.Array, gamma: float, u_next: jax.Array
 ) -> jax.Array:
-    """y_w = r + gamma (1 - terminal) U(s', w) for every head w (paper eq 9, DESIGN 4.5). [B, K].
+    """y_w = r + gamma (1 - terminal) U(s', w) for every head w (paper eq 9). [B, K].
 
     `terminal` is a true termination only: a time-limit truncation still bootstraps.
     """

@@ -46,7 +46,7 @@ def net_inputs(state: SOCState, obs: jax.Array, cfg: Config) -> jax.Array:
 
 
 def assigner_inputs(state: SOCState, obs: jax.Array, action: jax.Array) -> jax.Array:
-    """x = normalise([s, a]) with the running statistics (DESIGN.md section 1)."""
+    """x = normalise([s, a]) with the running statistics."""
     return normalization.normalize(state.stats, jnp.concatenate([obs, action], axis=-1))
 
 

@@ -16,7 +16,7 @@ import bench  # noqa: E402
 def test_bench_smoke_writes_rows_and_ratios(tmp_path):
     out = tmp_path / "bench.json"
     cmd = [
-        sys.executable, str(SCRIPT), "--envs", "bandit", "--algos", "soc-k1", "--seeds",
+        sys.executable, str(SCRIPT), "--envs", "bandit", "--algos", "soc-k4-learned", "--seeds",
         "--chunk-steps", "32", "--chunks", "3", "--num-envs", "4", "--batch-size", "8",
         "--hidden-size", "8", "--buffer-size", "200", "--updates-per-step", "1",
         "--out", str(out), "--compile-cache", str(ROOT / ".jax_cache"),
@@ -26,11 +26,11 @@ def test_bench_smoke_writes_rows_and_ratios(tmp_path):
     result = json.loads(out.read_text())
     (row,) = result["rows"]
     assert {"env", "algo", "num_seeds", "steps_per_s", "compile_s", "peak_rss_mb"} <= set(row)
-    assert (row["env"], row["algo"], row["num_seeds"]) == ("bandit", "soc-k1", 1)
+    assert (row["env"], row["algo"], row["num_seeds"]) == ("bandit", "soc-k4-learned", 1)
     assert row["steps_per_s"] > 0 and row["compile_s"] > 0 and row["peak_rss_mb"] > 0
     assert row["update_gflop"] > 0 and result["matmul_peak_gflops"] > 0
     assert result["ratios"]["bandit"] == {}  # no Brax row and no seed rows: nothing to divide
-    assert "soc-k1" in done.stdout and f"wrote {out}" in done.stdout
+    assert "soc-k4-learned" in done.stdout and f"wrote {out}" in done.stdout
     assert not list(tmp_path.glob("*.tmp"))  # the atomic write left no temporary behind
 
 
@@ -40,6 +40,7 @@ def test_ratios_divide_matched_rows():
          "update_gflops_per_s": 50.0, "sequential": {"num_seeds": 4, "steps_per_s": 280.0}},
         {"env": "hopper", "algo": "soc-k4", "num_seeds": 4, "steps_per_s": 420.0},
         {"env": "hopper", "algo": "soc-k1", "num_seeds": 1, "steps_per_s": 450.0},
+        {"env": "hopper", "algo": "soc-k4-learned", "num_seeds": 1, "steps_per_s": 360.0},
         {"env": "hopper", "algo": "brax-sac", "num_seeds": 1, "steps_per_s": 400.0},
         {"env": "ant", "algo": "soc-k1", "num_seeds": 1, "steps_per_s": 100.0},
     ]  # fmt: skip
@@ -47,6 +48,8 @@ def test_ratios_divide_matched_rows():
         "hopper": {
             "soc-k4/brax-sac": 0.75,
             "soc-k1/brax-sac": 1.125,
+            "soc-k4-learned/brax-sac": 0.9,
+            "soc-k4-learned/soc-k4": 1.2,
             "seeds4-vmap/sequential": 1.5,
             "soc-k4-update/matmul-peak": 0.25,
         },

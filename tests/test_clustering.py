@@ -105,7 +105,7 @@ class KMeansTest(chex.TestCase):
         np.testing.assert_allclose(centres, jnp.array([[0.5], [10.5], [100.0]]))
 
     def test_kmeans_runs_under_the_key_reuse_checker(self):
-        # STYLE.md: tests run under jax.debug_key_reuse(True). Fails while kmeans_plus_plus
+        # Tests run under jax.debug_key_reuse(True). Fails while kmeans_plus_plus
         # indexes a closed-over key array inside its fori_loop (keys[i]), which the checker
         # reports as a key consumed on every iteration of the loop.
         x = self._blobs()

@@ -168,6 +168,32 @@ def test_table_marks_missing_seeds():
     assert row == "| ant | 2.0 ± 0.0 (1/3 seeds) | — | — |"
 
 
+def test_table_has_option_columns_for_algorithms_with_options():
+    results = {"env": "ant", "budget": 10, "backend": "mjx", "num_seeds": 2, "algos": {}}
+    results["algos"]["soc"] = {
+        "seeds": [0, 1],
+        **compare.final_stats([[1.0, 2.0], [3.0, 4.0]]),
+        "final_option_duration": 12.25,
+        "final_option_usage_min": 0.125,
+    }
+    results["algos"]["brax-sac"] = {"seeds": [0, 1], **compare.final_stats([[5.0], [7.0]])}
+    table = compare.markdown_table([results]).splitlines()
+    assert table[-3] == "| env | soc | brax-sac | brax-ppo | soc duration | soc min usage |"
+    assert table[-1] == "| ant | 3.0 ± 1.0 | 6.0 ± 1.0 | — | 12.2 | 0.12 |"
+
+
+def test_option_curves_are_read_where_the_run_records_them(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    lines = [
+        {"step": 10, "kind": "eval", "eval/episode_return": [1.0], "eval/option_duration": [2.0]},
+        {"step": 20, "kind": "eval", "eval/episode_return": [2.0], "eval/option_duration": [6.0]},
+    ]
+    path.write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    curves = compare.read_option_curves(path)
+    assert curves == {"option_duration": [[2.0, 6.0]]}  # no usage metric in this (older) run
+    assert compare.final_mean(curves["option_duration"]) == 6.0
+
+
 def test_soc_curve_parser_reads_eval_lines_only(tmp_path):
     path = tmp_path / "metrics.jsonl"
     lines = [
@@ -273,6 +299,11 @@ def test_soc_unit_end_to_end_through_the_cli_on_bandit(tmp_path):
     assert soc["final_return"] == pytest.approx((soc["returns"][0][1] + soc["returns"][1][1]) / 2)
     assert soc["settings"]["num_seeds"] == 2 and soc["settings"]["eval_episodes"] == 10
     assert soc["units"][0]["action"] == "fresh"
+    # One-step bandit episodes: each option lasts one step, whatever was learned.
+    assert soc["option_duration"] == [[1.0, 1.0], [1.0, 1.0]] and soc["final_option_duration"] == 1
+    usage_min = [curve[-1] for curve in soc["option_usage_min"]]
+    assert soc["final_option_usage_min"] == pytest.approx(np.mean(usage_min))
+    assert all(0.0 <= u <= 0.5 for u in usage_min)  # K = 2: the smaller share is at most half
     # Results gone but the finished run dir kept: the curve is read again without training.
     (tmp_path / "results" / "bandit.json").unlink()
     assert compare.main(argv) == 0

@@ -178,9 +178,13 @@ def test_evaluate_writes_trace_and_timeline(sweep_run, capsys):
     episode = trace["seeds"][0]["episodes"][0]
     assert episode["length"] == 1 == len(episode["option"]) == len(episode["beta"])
     assert episode["return"] == pytest.approx(sum(episode["reward"]))
-    png = (out / evaluate.TIMELINE_FILE).read_bytes()
-    assert png.startswith(b"\x89PNG")
-    assert "seed 0: mean return" in capsys.readouterr().out
+    for picture in (evaluate.TIMELINE_FILE, evaluate.EMBEDDING_FILE):
+        assert (out / picture).read_bytes().startswith(b"\x89PNG")
+    # One-step bandit episodes: one option each, so options last exactly one step.
+    quality = trace["seeds"][0]["option_quality"]
+    assert quality["option_duration"] == 1.0 and quality["switches_per_1000"] == 0.0
+    printed = capsys.readouterr().out
+    assert "seed 0: mean return" in printed and "options: duration 1.0 steps" in printed
 
 
 def test_evaluate_rejects_a_non_run_directory(tmp_path, capsys):

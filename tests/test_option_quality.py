@@ -1,0 +1,139 @@
+"""What the evaluation says about options (option_quality.py, rollout.summarize_trace), the
+silhouette and distinctness measures, and the evaluation's determinism and key hygiene."""
+
+import dataclasses
+import functools
+
+import helpers
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from soc_jax import algorithm, clustering, rollout, targets
+from soc_jax.networks import gaussian_sym_kl
+from soc_jax.option_quality import evaluation_metrics
+
+K = 3
+
+
+def _hand_made_trace():
+    """Two envs, six steps. Env 0 runs 0, 0, 0, 1, 1, 1 with beta > 0.5 at steps 1 and 2 (the
+    first re-draws option 0); env 1 runs option 2 for four steps, then its episode is over (the
+    option it shows afterwards must not count)."""
+    option = jnp.array([[0, 2], [0, 2], [0, 2], [1, 2], [1, 0], [1, 0]])
+    alive = jnp.array([[1, 1]] * 4 + [[1, 0]] * 2, bool)
+    option_end = jnp.zeros((6, 2), bool).at[1, 0].set(True).at[2, 0].set(True)
+    cluster = jnp.array([[0, -1], [0, -1], [1, 2], [1, 2], [1, 2], [2, 2]])
+    return {
+        "option": option,
+        "alive": alive,
+        "option_end": option_end,
+        "beta": jnp.zeros((6, 2)),
+        "reward": jnp.ones((6, 2)),
+        "distinctness": jnp.arange(12.0).reshape(6, 2),
+        "cluster": cluster,
+    }
+
+
+def test_evaluation_metrics_of_a_hand_made_trace():
+    summary = rollout.summarize_trace(_hand_made_trace(), K)
+    ev = evaluation_metrics(jax.tree.map(lambda x: np.asarray(x)[None], summary))  # 1 seed
+    # 10 alive steps, 2 episodes, 1 change: 10 / (1 + 2) steps per option. Counting every
+    # termination as an end (the old measure): 10 / (2 + 2).
+    np.testing.assert_allclose(ev["eval/option_duration"], [10 / 3])
+    np.testing.assert_allclose(ev["eval/termination_duration"], [2.5])
+    np.testing.assert_allclose(ev["eval/switches_per_1000"], [100.0])
+    np.testing.assert_allclose(ev["eval/option_usage"], [[0.3, 0.3, 0.4]])
+    np.testing.assert_allclose(ev["eval/option_usage_min"], [0.3])
+    # Distinctness: mean over the alive steps, env 0's 0, 2, .., 10 and env 1's 1, 3, 5, 7.
+    np.testing.assert_allclose(ev["eval/distinctness"], [(30 + 16) / 10])
+    # Agreement: of the alive steps with a cluster (env 0's six, env 1's two), the executed
+    # option is its cluster at env 0 steps 0, 1, 3, 4 and env 1 steps 2, 3: 6 of 8.
+    np.testing.assert_allclose(ev["eval/cluster_agreement"], [6 / 8])
+    np.testing.assert_allclose(ev["eval/episode_length"], [5.0])
+
+
+def test_silhouette_hand_computed():
+    # Clusters {0, 1} and {4, 6} on a line; the point at 100 is not valid and must not count.
+    z = jnp.array([[0.0], [1.0], [4.0], [6.0], [100.0]])
+    labels = jnp.array([0, 0, 1, 1, 1])
+    valid = jnp.array([True, True, True, True, False])
+    # s(0) = (5 - 1) / 5; s(1) = (4 - 1) / 4; s(4) = (3.5 - 2) / 3.5; s(6) = (5.5 - 2) / 5.5.
+    expected = np.mean([0.8, 0.75, 1.5 / 3.5, 3.5 / 5.5])
+    np.testing.assert_allclose(clustering.silhouette(z, labels, valid, 3), expected, rtol=1e-5)
+
+
+def test_silhouette_of_one_cluster_is_undefined_and_a_singleton_scores_zero():
+    z = jnp.array([[0.0], [1.0], [5.0]])
+    assert np.isnan(clustering.silhouette(z, jnp.zeros(3, jnp.int32), jnp.ones(3, bool), 2))
+    # {0, 1} and the singleton {5}: s(0) = (5 - 1) / 5, s(1) = (4 - 1) / 4, s(5) = 0.
+    got = clustering.silhouette(z, jnp.array([0, 0, 1]), jnp.ones(3, bool), 2)
+    np.testing.assert_allclose(got, (0.8 + 0.75 + 0.0) / 3, rtol=1e-5)
+
+
+def test_pairwise_distinctness_is_the_mean_pairwise_symmetric_kl():
+    key = jax.random.key(0)
+    mu = jax.random.normal(key, (5, K, 2))
+    log_std = 0.3 * jax.random.normal(jax.random.fold_in(key, 1), (5, K, 2))
+    pair = lambda i, j: gaussian_sym_kl(mu[:, i], log_std[:, i], mu[:, j], log_std[:, j])  # noqa: E731
+    expected = (pair(0, 1) + pair(0, 2) + pair(1, 2)) / 3
+    np.testing.assert_allclose(rollout.pairwise_distinctness(mu, log_std), expected, rtol=1e-5)
+    same = jnp.broadcast_to(mu[:, :1], mu.shape)
+    np.testing.assert_allclose(
+        rollout.pairwise_distinctness(same, jnp.zeros_like(mu)), jnp.zeros(5), atol=1e-6
+    )
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return helpers.bandit_setup(helpers.tiny_config())
+
+
+def test_greedy_evaluation_values_are_the_mean_actions_q(setup):
+    state = setup.init(jax.random.key(0))
+    obs = jnp.array([[1.0], [0.5]])
+    got = targets.mean_action_values(setup.agent, state.params, obs)
+    mu, _ = setup.agent.policy.apply(state.params.policy, obs)  # [2, K, A]
+    for w in range(setup.cfg.num_options):
+        q = setup.agent.critic.apply(state.params.critic, obs, jnp.tanh(mu[:, w]))  # [2, N, K]
+        np.testing.assert_allclose(got[:, w], jnp.min(q[:, :, w], axis=0), rtol=1e-5)
+
+
+def test_terminal_states_join_the_running_statistics(setup):
+    state = setup.init(jax.random.key(0))
+    step = jax.jit(
+        functools.partial(rollout.env_step, agent=setup.agent, env=setup.env, cfg=setup.cfg)
+    )
+    new, transition, _ = step(state, jax.random.key(1), np.bool_(True))
+    # Every bandit step ends its episode: each env adds its s and its terminal s'.
+    assert float(new.stats.count) == 2 * setup.cfg.num_envs
+    rows = jnp.concatenate([transition.obs, transition.next_obs])
+    np.testing.assert_allclose(new.stats.mean[:1], jnp.mean(rows, axis=0), rtol=1e-6)
+
+
+def test_training_chunk_and_evaluation_pass_the_key_reuse_checker():
+    # One seed, which runs unbatched (algorithm.over_seeds): under vmap, jax 0.9.2's checker
+    # reports any lax.scan over split keys as a reuse, even
+    # jax.vmap(lambda k: lax.scan(lambda c, x: (c, jax.random.normal(x)), 0, split(k, 3))).
+    cfg = dataclasses.replace(helpers.tiny_config(), num_seeds=1, termination_option="all")
+    env = helpers.bandit_setup(helpers.tiny_config()).env
+    with jax.debug_key_reuse(True):
+        algo = algorithm.make_soc(cfg, env, env)
+        state = algo.init(algorithm.seed_keys(cfg))
+        for t0 in (0, 4, 8):  # through the warm-up, the assigner's start and its first window
+            state, metrics = algo.train_chunk(state, jnp.int32(t0 * cfg.iterations_per_chunk))
+        ev = algo.evaluate(state, algorithm.seed_keys(cfg))
+    assert np.all(np.isfinite(np.asarray(metrics["critic/loss"])))
+    assert "silhouette" in ev and np.asarray(ev["episode_return"]).shape == (1, env.num_envs)
+
+
+def test_evaluation_is_deterministic_given_the_state(setup):
+    cfg = dataclasses.replace(setup.cfg, num_seeds=1)
+    algo = algorithm.make_soc(cfg, setup.env, setup.env)
+    state = algo.init(algorithm.seed_keys(cfg))
+    first = algo.evaluate(state, jnp.stack([jax.random.key(1)]))
+    second = algo.evaluate(state, jnp.stack([jax.random.key(2)]))
+    # The bandit's reset and reward do not depend on the key, and nothing else may.
+    np.testing.assert_array_equal(first["option_usage"], second["option_usage"])
+    np.testing.assert_array_equal(first["episode_return"], second["episode_return"])

@@ -1,0 +1,279 @@
+"""The termination-signal variants: whose beta is trained, how Q_Omega is estimated, and the
+deliberation cost learned for a target option duration."""
+
+import dataclasses
+
+import chex
+import helpers
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from soc_jax import losses, targets, update
+from soc_jax.config import ConfigError, parse_overrides
+from soc_jax.types import DeliberationState
+
+B, K = 4, 3
+TABLE = lambda p, s: p  # noqa: E731  beta itself is the parameter: termination_apply(p, s') = p
+
+
+# --- termination_option=all: every option's beta, weighted by pi_Omega(w | s'). ---
+
+
+def _all_options_loss(beta, q_next, pi_next, v_next, terminal, xi):
+    return losses.termination_loss(
+        beta, TABLE, jnp.zeros((B, 2)), None, terminal, q_next, v_next, xi, pi_next=pi_next
+    )
+
+
+def _random_option_values(key):
+    q_next = 3.0 * jax.random.normal(key, (B, K))
+    pi_next, v_next = targets.option_distribution(q_next, q_next, 0.7)
+    return q_next, pi_next, v_next
+
+
+def test_all_options_weighted_advantages_sum_to_zero_at_xi_zero():
+    q_next, pi_next, v_next = _random_option_values(jax.random.key(0))
+    terminal = jnp.zeros(B)
+    beta = jnp.full((B, K), 0.5)
+    g = jax.grad(lambda b: _all_options_loss(b, q_next, pi_next, v_next, terminal, 0.0)[0])(beta)
+    # dL/dbeta[b, w] = pi_bw A_bw / B, and sum_w pi_bw A_bw = 0 for every tuple.
+    np.testing.assert_allclose(jnp.sum(g, axis=-1), jnp.zeros(B), atol=1e-6)
+    assert float(jnp.max(jnp.abs(g))) > 1e-3  # the single advantages are not all zero
+
+
+def test_all_options_gradient_lowers_the_expected_beta_for_every_tuple_at_xi_positive():
+    q_next, pi_next, v_next = _random_option_values(jax.random.key(1))
+    terminal = jnp.array([0.0, 0.0, 0.0, 1.0])
+    xi = 0.05
+    beta = jnp.full((B, K), 0.5)
+    g = jax.grad(lambda b: _all_options_loss(b, q_next, pi_next, v_next, terminal, xi)[0])(beta)
+    # Descent along -g lowers sum_w beta_w by sum_w g_w = (1 - d) xi / B > 0: whatever the noise,
+    # each non-terminal tuple pushes its pi-weighted termination down; a terminal one does not.
+    np.testing.assert_allclose(jnp.sum(g, axis=-1), (1.0 - terminal) * xi / B, rtol=1e-4)
+    chex.assert_trees_all_equal(g[3], jnp.zeros(K))
+
+
+def test_termination_option_picks_whose_beta_is_trained():
+    batch = helpers.bandit_batch(jnp.zeros((B, 1)), jnp.array([0, 1, 0, 1]))
+    assigned = jnp.array([1, 1, 0, 0])
+
+    def targets_of(mode):
+        cfg = dataclasses.replace(helpers.tiny_config(), termination_option=mode)
+        return update._termination_targets(batch, assigned, cfg)
+
+    np.testing.assert_array_equal(targets_of("assigned"), assigned)
+    np.testing.assert_array_equal(targets_of("executed"), batch.option)
+    assert targets_of("all") is None
+
+
+def test_termination_metrics_skip_terminal_tuples():
+    q_next = jnp.array([[1.0, 0.0, 0.0]] * B)
+    v_next = jnp.zeros(B)
+    terminal = jnp.array([0.0, 0.0, 0.0, 1.0])
+    beta = jnp.array([[0.2, 0, 0], [0.4, 0, 0], [0.6, 0, 0], [0.99, 0, 0]])
+    option = jnp.zeros(B, jnp.int32)
+    q_next = q_next.at[3, 0].set(-100.0)  # a terminal tuple's advantage must not count
+    _, m = losses.termination_loss(
+        beta, TABLE, jnp.zeros((B, 2)), option, terminal, q_next, v_next, 0.0
+    )
+    np.testing.assert_allclose(m["termination/beta"], 0.4, rtol=1e-6)
+    np.testing.assert_allclose(m["termination/advantage"], 1.0, rtol=1e-6)
+
+
+# --- option_value_estimator: the single estimator's optimism and the double one's absence. ---
+
+
+def _noisy_table_estimates(estimator, sigma, temperature, n, key):
+    """V_Omega estimates on a table whose true option values are all 0, with per-draw noise sigma.
+
+    The policy is N(0, s^2) with s small, so a = tanh(s eps) ~ s eps; the critic returns
+    (sigma / s) a[0] for each option's own action: Q_Omega(s, w) = sigma eps_w + O(s^2)."""
+    s = 1e-3
+
+    def policy_apply(_, obs):
+        shape = obs.shape[:-1] + (K, 1)
+        return jnp.zeros(shape), jnp.full(shape, np.log(s))
+
+    def critic_apply(_, obs, actions):  # obs [B, K, O], actions [B, K, 1] -> [2, B, K, K]
+        q = jnp.broadcast_to(sigma / s * actions, actions.shape[:-1] + (K,))
+        return jnp.stack([q, q])
+
+    no_alpha = jnp.full((K,), -80.0)  # alpha = e^-80: the entropy term vanishes
+    _, _, v = targets.option_values(
+        policy_apply,
+        critic_apply,
+        None,
+        None,
+        no_alpha,
+        jnp.zeros((n, 1)),
+        key,
+        temperature,
+        estimator,
+    )
+    return v
+
+
+@pytest.mark.parametrize("sigma,temperature", [(0.1, 1.0), (0.2, 2.0)])
+def test_single_estimator_bias_matches_theory_and_double_is_unbiased(sigma, temperature):
+    n = 200_000
+    v_single = _noisy_table_estimates("single", sigma, temperature, n, jax.random.key(2))
+    v_double = _noisy_table_estimates("double", sigma, temperature, n, jax.random.key(3))
+    theory = (1.0 - 1.0 / K) * sigma**2 / temperature
+    stderr = float(jnp.std(v_double)) / np.sqrt(n)
+    np.testing.assert_allclose(float(jnp.mean(v_single)), theory, rtol=0.1)
+    assert abs(float(jnp.mean(v_double))) < 4 * stderr < 0.2 * theory
+
+
+def test_double_estimator_weights_from_one_draw_values_from_another():
+    def policy_apply(_, obs):
+        return jnp.zeros(obs.shape[:-1] + (K, 1)), jnp.zeros(obs.shape[:-1] + (K, 1))
+
+    def critic_apply(_, obs, actions):
+        q = jnp.broadcast_to(actions, actions.shape[:-1] + (K,))
+        return jnp.stack([q, q])
+
+    args = (policy_apply, critic_apply, None, None, jnp.full((K,), -80.0), jnp.zeros((B, 1)))
+    key = jax.random.key(4)
+    first = targets.sampled_option_values(*args, key)
+    second = targets.sampled_option_values(*args, jax.random.fold_in(key, 1))
+    q, pi, v = targets.option_values(*args, key, 0.5, "double")
+    np.testing.assert_allclose(q, second, rtol=1e-6)
+    np.testing.assert_allclose(pi, jax.nn.softmax(first / 0.5, axis=-1), rtol=1e-6)
+    np.testing.assert_allclose(v, jnp.sum(pi * second, axis=-1), rtol=1e-5)
+    q_single, pi_single, _ = targets.option_values(*args, key, 0.5, "single")
+    np.testing.assert_allclose(q_single, first, rtol=1e-6)  # single is double's first draw
+
+
+# --- option_value_estimator=learned. ---
+
+
+def test_option_value_loss_hand_computed():
+    q = jnp.array([[1.0, 2.0, 3.0], [0.0, -1.0, 4.0]])
+    option = jnp.array([2, 1])
+    target = jnp.array([2.0, 1.0])
+    loss, _ = losses.option_value_loss(q, TABLE, jnp.zeros((2, 1)), option, target)
+    # 0.5 * mean((3 - 2)^2, (-1 - 1)^2) = 0.5 * 2.5
+    np.testing.assert_allclose(loss, 1.25, rtol=1e-6)
+    g = jax.grad(lambda p: losses.option_value_loss(p, TABLE, None, option, target)[0])(q)
+    np.testing.assert_allclose(g, jnp.array([[0, 0, 0.5], [0, -1.0, 0]]), rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def learned():
+    return helpers.bandit_setup(
+        helpers.tiny_config(option_value_estimator="learned", termination_option="all")
+    )
+
+
+def test_learned_option_values_are_trained_and_tracked_by_their_target(learned):
+    state = learned.init(jax.random.key(0))
+    batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
+    new, metrics = learned.update(state, batch._replace(terminal=jnp.zeros(4)))
+    assert "option_value/loss" in metrics and float(metrics["nonfinite/option_value"]) == 0.0
+    moved = jax.tree.map(
+        lambda a, b: float(jnp.max(jnp.abs(a - b))),
+        new.params.option_value,
+        state.params.option_value,
+    )
+    assert max(jax.tree.leaves(moved)) > 0.0
+    # Polyak: target' = (1 - tau) target + tau online', leaf by leaf.
+    tau = learned.cfg.tau
+    expected = jax.tree.map(
+        lambda t, o: (1 - tau) * t + tau * o, state.target_option_value, new.params.option_value
+    )
+    chex.assert_trees_all_close(new.target_option_value, expected, rtol=1e-5, atol=1e-7)
+
+
+def test_learned_option_values_are_deterministic_and_feed_acting(learned):
+    state = learned.init(jax.random.key(0))
+    obs = jnp.ones((3, 1))
+    args = (learned.agent, state.params, state.params.critic, state.params.option_value, obs)
+    q1, pi1, v1 = targets.agent_option_values(*args, jax.random.key(1), 1.0, "learned")
+    q2, _, _ = targets.agent_option_values(*args, jax.random.key(2), 1.0, "learned")
+    chex.assert_trees_all_equal(q1, q2)
+    np.testing.assert_allclose(q1, learned.agent.option_value.apply(state.params.option_value, obs))
+    np.testing.assert_allclose(v1, jnp.sum(pi1 * q1, -1), rtol=1e-6)
+
+
+def test_runs_without_the_new_features_keep_their_checkpoint_layout():
+    plain = helpers.bandit_setup(helpers.tiny_config()).init(jax.random.key(0))
+    assert plain.params.option_value is None and plain.target_option_value is None
+    assert plain.deliberation is None
+
+
+# --- target_option_duration: xi learned by dual ascent. ---
+
+
+def test_learned_xi_settles_where_mean_beta_is_one_over_d():
+    n, d = 64, 4.0
+    cfg = dataclasses.replace(helpers.tiny_config(), target_option_duration=d, deliberation_lr=0.01)
+    # A fixed advantage table: option 0 runs everywhere, its advantages spread over [-1, 1].
+    q_next = jnp.stack([jnp.linspace(-1.0, 1.0, n), jnp.zeros(n)], axis=-1)
+    v_next = jnp.zeros(n)
+    executed = jnp.zeros(n, jnp.int32)
+    terminal = jnp.zeros(n)
+    apply = lambda logits, s: jax.nn.sigmoid(logits)  # noqa: E731
+    tx = optax.adam(0.05)
+
+    def step(carry, _):
+        logits, opt, delib = carry
+        scale = update._advantage_scale(delib)
+        (_, m), g = jax.value_and_grad(losses.termination_loss, has_aux=True)(
+            logits, apply, None, executed, terminal, q_next, v_next, delib.xi, False, None, scale
+        )
+        updates, opt = tx.update(g, opt)
+        delib = update.deliberation_step(
+            delib, m["termination/beta_all"], executed, terminal, m["termination/advantage_sq"], cfg
+        )
+        return (optax.apply_updates(logits, updates), opt, delib), jnp.mean(
+            jax.nn.sigmoid(logits[:, 0])
+        )
+
+    logits = jnp.zeros((n, 2))
+    delib = DeliberationState(xi=jnp.zeros(()), adv_sq=jnp.zeros(()), adv_weight=jnp.zeros(()))
+    (_, _, delib), mean_beta = jax.lax.scan(step, (logits, tx.init(logits), delib), None, 6000)
+    np.testing.assert_allclose(float(jnp.mean(mean_beta[-1000:])), 1.0 / d, atol=0.03)
+    # The advantage scale is the table's RMS, sqrt(mean(linspace^2)) ~ 0.59; xi, in units of it,
+    # sits where a quarter of the table's normalised advantages lie below -xi.
+    rms = float(jnp.sqrt(jnp.mean(q_next[:, 0] ** 2)))
+    np.testing.assert_allclose(float(update._advantage_scale(delib)), rms, rtol=0.02)
+    boundary = float(jnp.quantile(q_next[:, 0], 1.0 / d)) / rms
+    np.testing.assert_allclose(-float(delib.xi), boundary, atol=0.15)
+
+
+def test_xi_never_goes_negative():
+    cfg = dataclasses.replace(helpers.tiny_config(), target_option_duration=2.0)
+    delib = DeliberationState(xi=jnp.asarray(1e-4), adv_sq=jnp.ones(()), adv_weight=jnp.ones(()))
+    # Options never end: xi falls by lr * 1/D = 5e-4 > 1e-4, and stops at 0.
+    beta = jnp.zeros((B, 2))
+    out = update.deliberation_step(delib, beta, jnp.zeros(B, jnp.int32), jnp.zeros(B), 1.0, cfg)
+    assert float(out.xi) == 0.0
+
+
+def test_learned_xi_lives_in_the_state_and_the_metrics():
+    setup = helpers.bandit_setup(helpers.tiny_config(target_option_duration=5.0))
+    state = setup.init(jax.random.key(0))
+    assert float(state.deliberation.xi) == 0.0
+    batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
+    new, metrics = setup.update(state, batch._replace(terminal=jnp.zeros(4)))
+    # beta starts near 0.5 > 1/5: xi rises by lr * (mean beta - 0.2).
+    assert float(new.deliberation.xi) > 0.0
+    np.testing.assert_allclose(metrics["termination/xi"], state.deliberation.xi)
+    assert float(new.deliberation.adv_weight) > 0.0
+
+
+@pytest.mark.parametrize(
+    "arg,message",
+    [
+        ("termination_option=some", "termination_option='some'.*assigned, executed, all"),
+        ("option_value_estimator=triple", "option_value_estimator='triple'.*single, double"),
+        ("target_option_duration=0.5", "target_option_duration=0.5"),
+        ("target_option_duration=-3", "target_option_duration=-3"),
+    ],
+)
+def test_bad_variant_values_are_named(arg, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_overrides([arg])
