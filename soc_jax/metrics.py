@@ -64,13 +64,20 @@ class RunLogger:
         self.lines += 1
         for name, value in record.items():
             array = np.asarray(value, dtype=np.float64) if _numeric(value) else None
-            if array is None or array.ndim > 1:
+            if array is None or array.ndim > 2:
                 continue
             if array.ndim == 0:
                 array = array[None]
                 tags = [name]
-            else:
+            elif array.ndim == 1:
                 tags = [f"{name}/seed{seed}" for seed in range(array.shape[0])]
+            else:  # per seed and option, e.g. eval/option_usage [S, K]: one scalar per option
+                tags = [
+                    f"{name}/option{w}/seed{seed}"
+                    for seed in range(array.shape[0])
+                    for w in range(array.shape[1])
+                ]
+                array = array.reshape(-1)
             for tag, v in zip(tags, array, strict=True):
                 if math.isfinite(v):  # NaN marks "nothing happened yet" (e.g. warm-up losses)
                     self._tb.add_scalar(tag, float(v), step)

@@ -137,3 +137,29 @@ def test_evaluation_is_deterministic_given_the_state(setup):
     # The bandit's reset and reward do not depend on the key, and nothing else may.
     np.testing.assert_array_equal(first["option_usage"], second["option_usage"])
     np.testing.assert_array_equal(first["episode_return"], second["episode_return"])
+
+
+def test_per_option_metrics_reach_tensorboard_one_scalar_per_option(tmp_path):
+    from soc_jax.metrics import RunLogger
+
+    class Recorder:
+        def __init__(self):
+            self.scalars = {}
+
+        def add_scalar(self, tag, value, step):
+            self.scalars[tag] = (value, step)
+
+    logger = RunLogger(tmp_path)
+    logger._tb.close()
+    logger._tb = Recorder()
+    usage = np.array([[0.25, 0.75], [1.0, 0.0]])  # [S = 2, K = 2]
+    logger.write(7, {"eval/option_usage": usage, "eval/option_usage_min": usage.min(axis=1)})
+    assert logger._tb.scalars == {
+        "eval/option_usage/option0/seed0": (0.25, 7),
+        "eval/option_usage/option1/seed0": (0.75, 7),
+        "eval/option_usage/option0/seed1": (1.0, 7),
+        "eval/option_usage/option1/seed1": (0.0, 7),
+        "eval/option_usage_min/seed0": (0.25, 7),
+        "eval/option_usage_min/seed1": (0.0, 7),
+    }
+    logger._file.close()
