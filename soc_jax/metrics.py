@@ -92,10 +92,19 @@ def _numeric(value: Any) -> bool:
 class Progress:
     """One updating line on a terminal; plain lines (one per `every` calls) when piped."""
 
-    def __init__(self, total_steps: int, start_steps: int = 0, stream=sys.stdout):
-        self.total, self.stream = total_steps, stream
-        self.tty = stream.isatty()
+    def __init__(self, total_steps: int, start_steps: int = 0, stream=None):
+        self.total, self._stream = total_steps, stream
         self._t0, self._s0 = time.time(), start_steps
+
+    @property
+    def stream(self):
+        # sys.stdout is looked up at each write, not bound once: a caller (pytest's capture, a
+        # notebook) may swap it after this module is imported and close the old one.
+        return self._stream if self._stream is not None else sys.stdout
+
+    @property
+    def tty(self) -> bool:
+        return self.stream.isatty()
 
     def update(
         self,
