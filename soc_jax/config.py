@@ -185,7 +185,10 @@ def _coerce(key: str, text: str) -> Any:
                 raise ValueError
             return lowered in ("1", "true", "yes")
         if kind is int:
-            value = float(text)  # "1e6" is a valid int
+            try:
+                return int(text)  # exact, however large (the range is validate's job)
+            except ValueError:
+                value = float(text)  # "1e6" is a valid int
             if not value.is_integer():
                 raise ValueError
             return int(value)
@@ -225,6 +228,13 @@ def parse_overrides(argv: Sequence[str], check: bool = True) -> tuple[Config, di
             close = difflib.get_close_matches(key, FIELDS, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise ConfigError(f"unknown key {key!r}{hint} (see --help for all keys)")
+        if key in pairs:
+            raise ConfigError(
+                f"{key} is given twice ({key}={pairs[key]} and {key}={value}); give it once"
+            )
+        if not value and key not in CHOICES and _base_type(FIELDS[key]) is str:
+            # An unset shell variable (`resume=$RUN`) must not quietly mean "the default".
+            raise ConfigError(f"{key}='': expected a value; leave the key out for its default")
         pairs[key] = value
     overrides = {k: _coerce(k, v) for k, v in pairs.items()}
     env = overrides.get("env", Config.env)
@@ -245,6 +255,18 @@ def validate(cfg: Config) -> None:
     """Raise ConfigError naming the first bad key and what it expects."""
     for key in CHOICES:
         _check_choice(key, getattr(cfg, key))
+    # Every float key, including ones added later: NaN or inf only surfaces much later as a
+    # non-finite loss that no longer names the value.
+    for key, field in FIELDS.items():
+        if _base_type(field) is float and not math.isfinite(getattr(cfg, key)):
+            raise ConfigError(f"{key}={getattr(cfg, key)}: expected a finite number")
+    seed_max = 2**32 - 1  # jax.random.key keeps 32 bits: larger seeds collide or overflow
+    if not 0 <= cfg.seed <= seed_max - (cfg.num_seeds - 1):
+        raise ConfigError(
+            f"seed={cfg.seed}: expected an integer in [0, {seed_max - cfg.num_seeds + 1}] so "
+            f"that every seed of the sweep (seed .. seed+num_seeds-1) fits jax.random.key's "
+            "32 bits"
+        )
     positive = [
         "episode_length",
         "num_seeds",
@@ -290,17 +312,18 @@ def validate(cfg: Config) -> None:
         "alpha_lr",
         "termination_lr",
         "assigner_lr",
+        "termination_reg",
     ]
     for key in non_negative:
-        value = getattr(cfg, key)
-        if not (math.isfinite(value) and value >= 0):
-            raise ConfigError(f"{key}={value}: expected a finite number >= 0")
+        if getattr(cfg, key) < 0:
+            raise ConfigError(f"{key}={getattr(cfg, key)}: expected a finite number >= 0")
+    for key in ("init_alpha", "option_temperature", "dec_nu"):
+        if getattr(cfg, key) <= 0:
+            raise ConfigError(f"{key}={getattr(cfg, key)}: expected a finite number > 0")
     ranges = {"gamma": (0.0, 1.0), "tau": (0.0, 1.0), "option_epsilon": (0.0, 1.0)}
     for key, (low, high) in ranges.items():
         if not low <= getattr(cfg, key) <= high:
             raise ConfigError(f"{key}={getattr(cfg, key)}: expected a value in [{low}, {high}]")
-    if cfg.init_alpha <= 0 or cfg.option_temperature <= 0 or cfg.dec_nu <= 0:
-        raise ConfigError("init_alpha, option_temperature and dec_nu must be > 0")
     if cfg.log_std_min >= cfg.log_std_max:
         raise ConfigError(f"log_std_min={cfg.log_std_min} must be < log_std_max={cfg.log_std_max}")
     if cfg.chunk_steps % cfg.num_envs:

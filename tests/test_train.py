@@ -8,6 +8,7 @@ import os
 import pathlib
 import subprocess
 import sys
+import typing
 
 import numpy as np
 import pytest
@@ -52,6 +53,21 @@ def no_compile(monkeypatch):
         (["option_assignment=random"], "option_assignment='random': expected one of dec, executed"),
         (["total_steps"], "is not key=value"),
         (["normalize_observations=maybe"], "normalize_observations='maybe': expected bool"),
+        (["option_temperature=nan"], "option_temperature=nan: expected a finite number"),
+        (["option_temperature=inf"], "option_temperature=inf: expected a finite number"),
+        (["option_temperature=0"], "option_temperature=0.0: expected a finite number > 0"),
+        (["dec_nu=nan"], "dec_nu=nan: expected a finite number"),
+        (["dec_nu=-1"], "dec_nu=-1.0: expected a finite number > 0"),
+        (["log_std_min=nan"], "log_std_min=nan: expected a finite number"),
+        (["termination_reg=nan"], "termination_reg=nan: expected a finite number"),
+        (["termination_reg=-5"], "termination_reg=-5.0: expected a finite number >= 0"),
+        (["target_entropy_scale=nan"], "target_entropy_scale=nan: expected a finite number"),
+        (["seed=99999999999999999999"], "seed=99999999999999999999: expected an integer in"),
+        (["seed=-1"], "seed=-1: expected an integer in [0, 4294967295]"),
+        (["seed=4294967295", "num_seeds=2"], "expected an integer in [0, 4294967294]"),
+        (["num_envs=8", "num_envs=0"], "num_envs is given twice (num_envs=8 and num_envs=0)"),
+        (["resume="], "resume='': expected a value; leave the key out"),
+        (["run_dir="], "run_dir='': expected a value"),
     ],
 )
 def test_bad_input_is_refused_before_compiling(argv, expected, no_compile, capsys, tmp_path):
@@ -59,6 +75,16 @@ def test_bad_input_is_refused_before_compiling(argv, expected, no_compile, capsy
     assert code == train.EXIT_BAD_INPUT
     assert expected in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_every_float_key_refuses_non_finite_values(value):
+    hints = typing.get_type_hints(config.Config)
+    floats = [key for key in config.FIELDS if hints[key] is float]
+    assert {"gamma", "option_temperature", "dec_nu", "termination_reg"} <= set(floats)
+    for key in floats:
+        with pytest.raises(config.ConfigError, match=f"^{key}={value}: expected a finite number"):
+            config.parse_overrides([f"{key}={value}"])
 
 
 def test_help_lists_every_key_with_type_and_default(capsys):
