@@ -2,12 +2,19 @@
 
 Orbax writes each step into a temporary directory and renames it only once complete, so a crash
 mid-save leaves the previous checkpoints usable and the half-written one invisible to `all_steps`.
+A save that fails (a full disk) removes its temporary directory and raises one CheckpointError.
 Typed PRNG keys are stored as their raw key data and re-wrapped on restore.
 """
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import os
 import pathlib
+import shutil
+import sys
+from collections.abc import Iterator
 from typing import Any
 
 import jax
@@ -15,7 +22,10 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from soc_jax import errors
+
 CHECKPOINT_DIR = "checkpoints"
+UNRESTORABLE_DIR = "checkpoints_unrestorable"  # beside CHECKPOINT_DIR, out of orbax's sight
 
 
 class CheckpointError(RuntimeError):
@@ -67,10 +77,76 @@ def nonfinite_leaves(state: Any) -> list[str]:
     ]
 
 
-class Checkpointer:
-    """Saves (state, metadata) as `<run_dir>/checkpoints/<env_steps>`; keeps the newest `keep`."""
+def _closed_loop(error: BaseException | None) -> bool:
+    return isinstance(error, RuntimeError) and str(error) == "Event loop is closed"
 
-    def __init__(self, run_dir: str | pathlib.Path, keep: int, create: bool = True):
+
+def _drop_closed_loop_noise() -> None:
+    """After a failed save or restore, tensorstore's abandoned callbacks fire into an event loop
+    that orbax has closed, and each prints a traceback (dozens for one full disk: through
+    sys.excepthook from tensorstore's threads, or sys.unraisablehook). The CheckpointError
+    raised already says what failed; every other exception still reaches the previous hook."""
+    if getattr(sys.excepthook, "drops_closed_loop", False):
+        return
+    previous_except, previous_unraisable = sys.excepthook, sys.unraisablehook
+
+    def excepthook(kind, error, traceback) -> None:
+        if not _closed_loop(error):
+            previous_except(kind, error, traceback)
+
+    def unraisablehook(unraisable) -> None:
+        if not _closed_loop(unraisable.exc_value):
+            previous_unraisable(unraisable)
+
+    excepthook.drops_closed_loop = True
+    sys.excepthook, sys.unraisablehook = excepthook, unraisablehook
+
+
+class _HoldErrors(logging.Filter):
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.ERROR:
+            return True
+        self.records.append(record)
+        return False
+
+
+@contextlib.contextmanager
+def _orbax_quiet() -> Iterator[None]:
+    """Orbax logs a failing save's traceback (hundreds of lines) before it raises; hold those
+    records back: replayed if the call still succeeds, dropped when its CheckpointError (one
+    line) replaces them."""
+    _drop_closed_loop_noise()
+    logger = logging.getLogger("absl")
+    held = _HoldErrors()
+    logger.addFilter(held)
+    try:
+        yield
+    finally:
+        logger.removeFilter(held)
+    for record in held.records:
+        logger.handle(record)
+
+
+def complete_steps(run_dir: str | pathlib.Path) -> list[int]:
+    """The steps of a run's complete checkpoints (none when it has no checkpoint directory)."""
+    if not (pathlib.Path(run_dir) / CHECKPOINT_DIR).is_dir():
+        return []
+    checkpointer = Checkpointer(run_dir, keep=None, create=False)
+    try:
+        return checkpointer.steps()
+    finally:
+        checkpointer.close()
+
+
+class Checkpointer:
+    """Saves (state, metadata) as `<run_dir>/checkpoints/<env_steps>`; keeps the newest `keep`
+    (all with None)."""
+
+    def __init__(self, run_dir: str | pathlib.Path, keep: int | None, create: bool = True):
         self.directory = pathlib.Path(run_dir).resolve() / CHECKPOINT_DIR
         options = ocp.CheckpointManagerOptions(
             max_to_keep=keep, create=create, enable_async_checkpointing=False
@@ -85,40 +161,87 @@ class Checkpointer:
         bad = nonfinite_leaves(state)
         if bad:
             raise CheckpointError(f"refusing to checkpoint a non-finite state: {bad[:5]}")
-        self._manager.save(
-            step,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardSave(to_storable(state)), meta=ocp.args.JsonSave(meta)
-            ),
-            force=True,
-        )
-        self._manager.wait_until_finished()
+        try:
+            with _orbax_quiet():
+                self._manager.save(
+                    step,
+                    args=ocp.args.Composite(
+                        state=ocp.args.StandardSave(to_storable(state)),
+                        meta=ocp.args.JsonSave(meta),
+                    ),
+                    force=True,
+                )
+                self._manager.wait_until_finished()
+        except Exception as err:  # orbax and tensorstore raise many types (ValueError for ENOSPC)
+            for partial in self.directory.glob(f"{step}.orbax-checkpoint-tmp*"):
+                shutil.rmtree(partial, ignore_errors=True)  # frees the space the save took
+            raise CheckpointError(
+                f"saving checkpoint {step} failed ({errors.reason(err)})"
+            ) from err
 
     def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict[str, Any], int]:
-        """Restore into the structure of `like` (e.g. a freshly initialised state)."""
+        """Restore into the structure of `like` (e.g. a freshly initialised state): the given
+        step, or the newest."""
         steps = self.steps()
         if not steps:
             raise CheckpointError(f"no complete checkpoint in {self.directory}")
-        step = steps[-1] if step is None else step
+        if step is None:
+            step = steps[-1]
+        elif step not in steps:
+            raise CheckpointError(
+                f"no checkpoint at step {step} in {self.directory}; available steps: "
+                + ", ".join(str(s) for s in steps)
+            )
         storable = to_storable(like)
         abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), storable)
         try:
-            restored = self._manager.restore(
-                step,
-                args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
-                ),
-            )
+            with _orbax_quiet():
+                restored = self._manager.restore(
+                    step,
+                    args=ocp.args.Composite(
+                        state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
+                    ),
+                )
         except Exception as err:  # orbax raises many types for corrupt or mismatched files
             raise CheckpointError(
-                f"checkpoint {self.directory / str(step)} cannot be restored into this config's "
-                f"state ({type(err).__name__}: {err})"
+                f"checkpoint {self.directory / str(step)} cannot be restored ({errors.reason(err)})"
             ) from err
         _check_structure(restored.state, abstract, self.directory / str(step))
         return from_storable(restored.state, like), dict(restored.meta), step
 
+    def restore_newest(self, like: Any) -> tuple[Any, dict[str, Any], int, list[tuple[int, str]]]:
+        """Like `restore`, from the newest checkpoint that restores; also returns the newer
+        (step, reason) pairs it skipped. Raises if none restores, naming each one's reason."""
+        skipped: list[tuple[int, str]] = []
+        for step in reversed(self.steps()):
+            try:
+                state, meta, _ = self.restore(like, step)
+            except CheckpointError as err:
+                skipped.append((step, str(err)))
+                continue
+            return state, meta, step, skipped
+        if not skipped:
+            raise CheckpointError(f"no complete checkpoint in {self.directory}")
+        raise CheckpointError(
+            "no checkpoint restores into this config's state: "
+            + "; ".join(reason for _, reason in skipped)
+        )
+
+    def set_aside(self, step: int) -> pathlib.Path:
+        """Move an unrestorable checkpoint out of the way, so the resumed run can save that step
+        again (orbax skips saving a step that exists); nothing is deleted."""
+        aside = self.directory.parent / UNRESTORABLE_DIR
+        aside.mkdir(exist_ok=True)
+        target, n = aside / str(step), 1
+        while target.exists():
+            target, n = aside / f"{step}.{n}", n + 1
+        os.replace(self.directory / str(step), target)
+        self._manager.reload()
+        return target
+
     def close(self) -> None:
-        self._manager.close()
+        with contextlib.suppress(Exception):  # after a failed save orbax may raise it again here
+            self._manager.close()
 
 
 def _check_structure(restored: Any, abstract: Any, where: pathlib.Path) -> None:
