@@ -8,12 +8,14 @@ the paper's Figure 3).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 import sys
 from typing import Any
 
 from soc_jax import config as config_lib
+from soc_jax import errors, rundir
 
 TRACE_FILE = "option_trace.json"
 TIMELINE_FILE = "option_timeline.png"
@@ -45,25 +47,41 @@ def parse_args(argv: list[str]) -> dict[str, Any]:
 
 
 def load_run(run_dir: pathlib.Path, episodes: int, step: int = -1):
-    """(config, algorithm with `episodes` parallel eval envs, restored state, checkpoint step)."""
+    """(config, algorithm with `episodes` parallel eval envs, restored state, checkpoint step).
+
+    Without `step`, the newest checkpoint that restores (a newer one that does not is named).
+    Only reads the run directory.
+    """
     from soc_jax import checkpoint as ckpt_lib
     from soc_jax.algorithm import make_from_config, seed_keys
 
-    config_path = run_dir / "config.json"
-    if not config_path.is_file():
-        raise EvaluateError(f"run_dir={run_dir}: not a run directory (no config.json)")
-    cfg = config_lib.from_dict(json.loads(config_path.read_text()))
+    cfg = rundir.read_config(run_dir, f"run_dir={run_dir}")
     algo = make_from_config(cfg, eval_episodes=episodes)
-    checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)
+    checkpointer = ckpt_lib.Checkpointer(run_dir, None, create=False)
     try:
-        state, _, restored_step = checkpointer.restore(
-            algo.init(seed_keys(cfg)), None if step < 0 else step
-        )
+        like = algo.init(seed_keys(cfg))
+        if step >= 0:
+            state, _, restored_step = checkpointer.restore(like, step)
+        else:
+            state, _, restored_step, skipped = checkpointer.restore_newest(like)
+            for _, reason in skipped:
+                print(f"warning: skipped: {reason}", file=sys.stderr)
     except ckpt_lib.CheckpointError as err:
         raise EvaluateError(str(err)) from None
     finally:
         checkpointer.close()
     return cfg, algo, state, restored_step
+
+
+def writing_inside(run_dir: pathlib.Path, out: pathlib.Path) -> contextlib.AbstractContextManager:
+    """The run directory's lock when `out` lies inside it (a trainer may be writing there too);
+    evaluating into another directory only reads the run, so it needs no lock."""
+    if not out.resolve().is_relative_to(run_dir.resolve()):
+        return contextlib.nullcontext()
+    elsewhere = "pass out=DIR to write the trace elsewhere"
+    return rundir.RunLock(
+        run_dir, "soc_jax.evaluate", hint=elsewhere, busy_hint=f"wait for it to end, or {elsewhere}"
+    )
 
 
 def episode_records(trace: dict[str, Any]) -> list[list[dict[str, Any]]]:
@@ -168,9 +186,18 @@ def main(argv: list[str] | None = None) -> int:
         args = parse_args(argv)
         run_dir = pathlib.Path(args["run_dir"])
         out = pathlib.Path(args["out"]) if args["out"] else run_dir / "eval"
-        result = evaluate_run(run_dir, args["episodes"], args["step"], out)
-    except (EvaluateError, config_lib.ConfigError) as err:
+        rundir.read_config(run_dir, f"run_dir={run_dir}")  # a bad run_dir is named before the lock
+        with writing_inside(run_dir, out):
+            result = evaluate_run(run_dir, args["episodes"], args["step"], out)
+    except (EvaluateError, config_lib.ConfigError, rundir.RunDirError) as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(
+            f"error: writing {err.filename or out} failed ({errors.reason(err)}); "
+            "pass out=DIR to write the trace elsewhere",
+            file=sys.stderr,
+        )
         return 2
     for seed in result["seeds"]:
         returns = [ep["return"] for ep in seed["episodes"]]

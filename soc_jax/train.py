@@ -12,6 +12,7 @@ import importlib.metadata
 import json
 import pathlib
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,11 +20,10 @@ import time
 from typing import Any
 
 from soc_jax import config as config_lib
-from soc_jax import files
+from soc_jax import errors, files, rundir
 from soc_jax.config import Config, ConfigError
+from soc_jax.rundir import COMMAND_FILE, CONFIG_FILE
 
-CONFIG_FILE = "config.json"
-COMMAND_FILE = "command.txt"
 VERSIONS_FILE = "versions.json"
 EVAL_KEY_TAG = 0x5EED_E7A1  # folds eval keys away from the training keys of the same seed
 PACKAGES = (
@@ -40,6 +40,7 @@ PACKAGES = (
 )
 EXIT_BAD_INPUT = 2
 EXIT_NONFINITE = 3
+EXIT_WRITE_FAILED = 4
 
 
 class RunError(RuntimeError):
@@ -48,6 +49,10 @@ class RunError(RuntimeError):
 
 class NonFiniteError(RunError):
     """Too many consecutive non-finite updates."""
+
+
+class WriteFailedError(RunError):
+    """Writing the run directory failed mid-run (a full disk); the checkpoints saved are intact."""
 
 
 # --- Command line and run directory. ---
@@ -60,17 +65,7 @@ def resolve_config(argv: list[str]) -> tuple[Config, bool]:
         config_lib.validate(cfg)
         return cfg, False
     run_dir = pathlib.Path(cfg.resume)
-    saved_path = run_dir / CONFIG_FILE
-    if not run_dir.is_dir():
-        raise RunError(f"resume={cfg.resume}: no such directory")
-    if not saved_path.is_file():
-        raise RunError(f"resume={cfg.resume}: not a run directory (no {CONFIG_FILE})")
-    if not (run_dir / "checkpoints").is_dir():
-        raise RunError(f"resume={cfg.resume}: the run has no checkpoints to resume from")
-    try:
-        saved = config_lib.from_dict(json.loads(saved_path.read_text()))
-    except (json.JSONDecodeError, TypeError, ConfigError) as err:
-        raise RunError(f"resume={cfg.resume}: unreadable {CONFIG_FILE} ({err})") from None
+    saved = rundir.read_config(run_dir, f"resume={cfg.resume}")
     refused = sorted(
         k
         for k, v in overrides.items()
@@ -93,22 +88,42 @@ def default_run_dir(cfg: Config) -> pathlib.Path:
     return pathlib.Path("runs") / cfg.env / stamp
 
 
-def prepare_run_dir(cfg: Config) -> pathlib.Path:
-    """Create a fresh run directory, refusing one that holds a run and one we cannot write."""
-    run_dir = pathlib.Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
-    if (run_dir / CONFIG_FILE).exists():
+def _warn(text: str) -> None:
+    print(f"warning: {text}", file=sys.stderr, flush=True)
+
+
+def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
+    """Whether to resume (False: train from step 0); called with the run directory locked.
+
+    A run stopped before its first checkpoint has nothing to resume: both a fresh run into its
+    directory and `resume=` of it start it again from step 0 (its metrics lines and TensorBoard
+    events, written after no checkpoint, are dropped). A run with checkpoints is only resumed.
+    """
+    from soc_jax import checkpoint as ckpt_lib
+    from soc_jax import metrics as metrics_lib
+
+    has_run = (run_dir / CONFIG_FILE).exists()
+    steps = ckpt_lib.complete_steps(run_dir)
+    if steps and not resuming:
         raise RunError(
-            f"run_dir={run_dir} already holds a run; resume it with "
-            f"`python -m soc_jax.train resume={run_dir}` or choose another run_dir"
+            f"run_dir={run_dir} already holds a run with checkpoints up to step {steps[-1]:,}; "
+            f"continue it with `python -m soc_jax.train resume={run_dir}` or choose another run_dir"
         )
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        probe = run_dir / ".write_test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as err:
-        raise RunError(f"run_dir={run_dir} is not writable ({err.strerror})") from None
-    return run_dir
+    if steps or not has_run:
+        return resuming
+    if resuming:
+        _warn(
+            f"resume={run_dir}: the run stopped before its first checkpoint; starting it again "
+            "from step 0 with its saved config"
+        )
+    else:
+        _warn(
+            f"run_dir={run_dir} holds a run that stopped before its first checkpoint; starting "
+            "this run from step 0 in its place"
+        )
+    (run_dir / metrics_lib.METRICS_FILE).unlink(missing_ok=True)
+    shutil.rmtree(run_dir / metrics_lib.TB_DIR, ignore_errors=True)
+    return False
 
 
 def write_run_files(run_dir: pathlib.Path, cfg: Config, argv: list[str]) -> None:
@@ -222,32 +237,125 @@ def _failed_losses(metrics: dict[str, Any]) -> list[str]:
 
 
 def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
-    """Run (or continue) training; returns the run directory."""
-    if resuming:
-        run_dir = pathlib.Path(cfg.run_dir)
-    else:
-        run_dir = prepare_run_dir(cfg)
-        cfg = dataclasses.replace(cfg, run_dir=str(run_dir))
+    """Run (or continue) training; returns the run directory.
 
-    import jax
-    import jax.numpy as jnp
+    The run directory's lock is taken before anything is written in it and held to the end.
+    """
+    run_dir = pathlib.Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
+    hint = (
+        f"make it writable, or copy the run (cp -r {run_dir} NEW) and resume the copy"
+        if resuming
+        else "choose another run_dir"
+    )
+    with rundir.RunLock(run_dir, "soc_jax.train", hint, create=not resuming):
+        try:
+            resuming = start_in_place(run_dir, resuming)
+            cfg = dataclasses.replace(
+                cfg, run_dir=str(run_dir), resume=cfg.resume if resuming else ""
+            )
+            if not resuming:
+                write_run_files(run_dir, cfg, argv)  # before compiling: a crash there can restart
+            _train_locked(cfg, resuming, argv, run_dir)
+        except OSError as err:  # before the loop: nothing of this run's training is lost
+            raise WriteFailedError(
+                f"writing {err.filename or run_dir} failed ({errors.reason(err)}); fix the "
+                "cause, then run the same command again"
+            ) from None
+    return run_dir
 
+
+def _restore(checkpointer, state, run_dir: pathlib.Path):
+    """Restore the newest checkpoint that restores, setting aside (and naming) newer ones."""
     from soc_jax import checkpoint as ckpt_lib
+
+    try:
+        state, meta, step, skipped = checkpointer.restore_newest(state)
+    except ckpt_lib.CheckpointError as err:
+        raise RunError(
+            f"resume={run_dir}: {err}. If config.json was edited, put it back; to train again "
+            f"from step 0, move {ckpt_lib.CHECKPOINT_DIR}/ out of the run directory"
+        ) from None
+    for bad_step, reason in skipped:
+        moved = checkpointer.set_aside(bad_step)
+        _warn(f"skipped: {reason}; moved it to {moved}; resuming from checkpoint {step}")
+    return state, meta, step
+
+
+def _reconcile_metrics(run_dir: pathlib.Path, meta: dict[str, Any], step: int) -> None:
+    """Cut metrics.jsonl back to the checkpoint's lines; say so when it has fewer."""
     from soc_jax import metrics as metrics_lib
+
+    path = run_dir / metrics_lib.METRICS_FILE
+    recorded, present = meta["metrics_lines"], metrics_lib.count_lines(path)
+    if not path.exists():
+        _warn(
+            f"{path} is missing: the metrics of the first {step:,} steps are gone; resuming "
+            f"writes a new {metrics_lib.METRICS_FILE} from step {step:,} on"
+        )
+    elif present < recorded:
+        _warn(
+            f"{path} has {present} lines where checkpoint {step} recorded {recorded}; keeping "
+            f"those {present} and appending from step {step:,} on"
+        )
+    else:
+        metrics_lib.truncate_lines(path, recorded)
+
+
+def _resume_hint(checkpointer, run_dir: pathlib.Path) -> str:
+    steps = checkpointer.steps()
+    where = f"checkpoints up to step {steps[-1]:,} are intact" if steps else "no checkpoint yet"
+    return f"{where}; fix the cause, then `python -m soc_jax.train resume={run_dir}`"
+
+
+def _train_locked(cfg: Config, resuming: bool, argv: list[str], run_dir: pathlib.Path) -> None:
+    from soc_jax import checkpoint as ckpt_lib
     from soc_jax.algorithm import make_from_config, seed_keys
 
     algo = make_from_config(cfg)
     state = algo.init(seed_keys(cfg))
-    checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints, create=not resuming)
-    start_steps, last_eval = 0, None
-    if resuming:
+    checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints)
+    try:
+        start_steps, last_eval = 0, None
+        if resuming:
+            state, meta, start_steps = _restore(checkpointer, state, run_dir)
+            if cfg.total_steps <= start_steps:
+                _say_nothing_to_train(cfg, run_dir, start_steps)
+                return
+            _reconcile_metrics(run_dir, meta, start_steps)
+            last_eval = meta.get("last_eval")
+            write_run_files(run_dir, cfg, argv)
         try:
-            state, meta, start_steps = checkpointer.restore(state)
+            _loop(cfg, algo, state, checkpointer, run_dir, start_steps, last_eval, resuming)
         except ckpt_lib.CheckpointError as err:
-            raise RunError(f"resume={run_dir}: {err}") from None
-        metrics_lib.truncate_lines(run_dir / metrics_lib.METRICS_FILE, meta["metrics_lines"])
-        last_eval = meta.get("last_eval")
-    write_run_files(run_dir, cfg, argv)
+            raise WriteFailedError(f"{err}; {_resume_hint(checkpointer, run_dir)}") from None
+        except OSError as err:
+            raise WriteFailedError(
+                f"writing {err.filename or run_dir} failed ({errors.reason(err)}); "
+                + _resume_hint(checkpointer, run_dir)
+            ) from None
+    finally:
+        checkpointer.close()
+
+
+def _say_nothing_to_train(cfg: Config, run_dir: pathlib.Path, done: int) -> None:
+    """A resume whose total_steps is already reached: nothing is written, config.json kept."""
+    if cfg.total_steps < done:
+        _warn(
+            f"total_steps={cfg.total_steps:,} is below the {done:,} steps the run has trained: "
+            f"nothing to train, and {CONFIG_FILE} is left as it is; give total_steps above "
+            f"{done:,} to train on"
+        )
+    else:
+        print(f"done already: {done:,} steps; give total_steps above {done:,} to train on")
+    print(f"run directory: {run_dir}")
+
+
+def _loop(cfg, algo, state, checkpointer, run_dir, start_steps, last_eval, resuming) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    from soc_jax import metrics as metrics_lib
+
     logger = metrics_lib.RunLogger(run_dir, purge_step=start_steps if resuming else None)
     progress = metrics_lib.Progress(cfg.total_steps, start_steps)
     stop = StopFlag()
@@ -301,8 +409,6 @@ def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
     finally:
         stop.restore()
         logger.close()
-        checkpointer.close()
-    return run_dir
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -312,14 +418,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         cfg, resuming = resolve_config(argv)
-    except (ConfigError, RunError) as err:
+    except (ConfigError, RunError, rundir.RunDirError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
         train(cfg, resuming, argv)
-    except RunError as err:
+    except (RunError, rundir.RunDirError) as err:
         print(f"\nerror: {err}", file=sys.stderr)
-        return EXIT_NONFINITE if isinstance(err, NonFiniteError) else EXIT_BAD_INPUT
+        if isinstance(err, NonFiniteError):
+            return EXIT_NONFINITE
+        return EXIT_WRITE_FAILED if isinstance(err, WriteFailedError) else EXIT_BAD_INPUT
     return 0
 
 

@@ -1,4 +1,5 @@
-"""Shared builders of the SOC core tests: a tiny config, the bandit probe env, hand-made batches.
+"""Shared builders of the SOC core tests: a tiny config, the bandit probe env, hand-made batches;
+and readers of a run directory for the end-to-end tests.
 
 The builders are cached, so test modules that ask for the same config share the agent, the env
 and the jitted `init_state` / `update_step` (each compiles once per test session).
@@ -8,14 +9,17 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
+import pathlib
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import envs
-from soc_jax import algorithm, networks, update
+from soc_jax import algorithm, checkpoint, config, networks, rundir, update
 from soc_jax.config import Config
 from soc_jax.types import Transition
 
@@ -96,3 +100,59 @@ def random_bandit_batch(key: jax.Array, size: int, num_options: int) -> Transiti
     k_action, k_option = jax.random.split(key)
     action = jax.random.uniform(k_action, (size, 1), minval=-1.0, maxval=1.0)
     return bandit_batch(action, jax.random.randint(k_option, (size,), 0, num_options))
+
+
+# --- Run directories. ---
+
+# A two-seed bandit run with a chunk, an evaluation and a checkpoint every few hundred steps.
+BANDIT_RUN = [
+    "env=bandit",
+    "num_seeds=2",
+    "chunk_steps=200",
+    "learning_starts=200",
+    "eval_every=400",
+    "checkpoint_every=400",
+]
+
+
+def override(argv: list[str], *pairs: str) -> list[str]:
+    """`argv` with each key=value of `pairs` in place of the same key (a key given twice is an
+    error on the command line)."""
+    keys = {pair.partition("=")[0] for pair in pairs}
+    return [arg for arg in argv if arg.partition("=")[0] not in keys] + list(pairs)
+
+
+def run_lines(run_dir: pathlib.Path) -> list[dict]:
+    """metrics.jsonl without the timing keys (perf/*), which differ between identical runs."""
+    text = (run_dir / "metrics.jsonl").read_text().splitlines()
+    return [
+        {k: v for k, v in json.loads(line).items() if not k.startswith("perf/")} for line in text
+    ]
+
+
+def restore_run(run_dir: pathlib.Path, step: int | None = None):
+    """(state, meta, step) of a run's checkpoint, restored as `soc_jax.evaluate` would."""
+    cfg = config.from_dict(json.loads((run_dir / "config.json").read_text()))
+    algo = algorithm.make_from_config(cfg)
+    ckpt = checkpoint.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)
+    try:
+        return ckpt.restore(algo.init(algorithm.seed_keys(cfg)), step)
+    finally:
+        ckpt.close()
+
+
+def state_arrays(state) -> list[np.ndarray]:
+    """Every leaf as a numpy array, PRNG keys as their key data, for bitwise comparisons."""
+    return [
+        np.asarray(jax.random.key_data(x) if checkpoint._is_key(x) else x)
+        for x in jax.tree.leaves(state)
+    ]
+
+
+def snapshot(path: pathlib.Path) -> dict[str, bytes]:
+    """Every file's bytes, except the lock file (it names its latest holder, nothing else)."""
+    return {
+        str(p.relative_to(path)): p.read_bytes()
+        for p in sorted(path.rglob("*"))
+        if p.is_file() and p.name != rundir.LOCK_FILE
+    }

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 
+import helpers
 import jax
 import numpy as np
 import pytest
@@ -19,44 +20,7 @@ from soc_jax import checkpoint, config, losses, train
 from soc_jax.algorithm import make_from_config, seed_keys
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-BASE = [
-    "env=bandit",
-    "num_seeds=2",
-    "chunk_steps=200",
-    "learning_starts=200",
-    "eval_every=400",
-    "checkpoint_every=400",
-]
-
-
-def _lines(run_dir: pathlib.Path) -> list[dict]:
-    text = (run_dir / "metrics.jsonl").read_text().splitlines()
-    return [
-        {k: v for k, v in json.loads(line).items() if not k.startswith("perf/")} for line in text
-    ]
-
-
-def _restore(run_dir: pathlib.Path, step: int | None = None):
-    cfg = config.from_dict(json.loads((run_dir / "config.json").read_text()))
-    algo = make_from_config(cfg)
-    ckpt = checkpoint.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)
-    try:
-        return ckpt.restore(algo.init(seed_keys(cfg)), step)
-    finally:
-        ckpt.close()
-
-
-def _as_arrays(state):
-    return [
-        np.asarray(jax.random.key_data(x) if checkpoint._is_key(x) else x)
-        for x in jax.tree.leaves(state)
-    ]
-
-
-def _snapshot(path: pathlib.Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()
-    }
+BASE = helpers.BANDIT_RUN
 
 
 @pytest.fixture(scope="module")
@@ -71,13 +35,13 @@ def straight_and_resumed(tmp_path_factory):
 
 def test_resumed_run_equals_the_straight_run_bitwise(straight_and_resumed):
     straight, split = straight_and_resumed
-    state_a, meta_a, step_a = _restore(straight)
-    state_b, meta_b, step_b = _restore(split)
+    state_a, meta_a, step_a = helpers.restore_run(straight)
+    state_b, meta_b, step_b = helpers.restore_run(split)
     assert step_a == step_b == 800
-    for a, b in zip(_as_arrays(state_a), _as_arrays(state_b), strict=True):
+    for a, b in zip(helpers.state_arrays(state_a), helpers.state_arrays(state_b), strict=True):
         np.testing.assert_array_equal(a, b)  # params, buffer, keys, counters, env state
-    assert _lines(straight) == _lines(split)  # no duplicated or missing step
-    assert [line["step"] for line in _lines(split) if line["kind"] == "train"] == [
+    assert helpers.run_lines(straight) == helpers.run_lines(split)  # no duplicated or missing step
+    assert [line["step"] for line in helpers.run_lines(split) if line["kind"] == "train"] == [
         200,
         400,
         600,
@@ -88,22 +52,22 @@ def test_resumed_run_equals_the_straight_run_bitwise(straight_and_resumed):
 
 def test_restoring_twice_gives_identical_pytrees(straight_and_resumed):
     straight, _ = straight_and_resumed
-    first, _, _ = _restore(straight)
-    second, _, _ = _restore(straight)
+    first, _, _ = helpers.restore_run(straight)
+    second, _, _ = helpers.restore_run(straight)
     assert jax.tree.structure(first) == jax.tree.structure(second)
     for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(second), strict=True):
         assert a.dtype == b.dtype and a.shape == b.shape
-    for a, b in zip(_as_arrays(first), _as_arrays(second), strict=True):
+    for a, b in zip(helpers.state_arrays(first), helpers.state_arrays(second), strict=True):
         np.testing.assert_array_equal(a, b)
 
 
 def test_resume_refuses_overrides_other_than_total_steps(straight_and_resumed, capsys):
     _, split = straight_and_resumed
-    before = _snapshot(split)
+    before = helpers.snapshot(split)
     assert train.main([f"resume={split}", "num_options=3"]) == train.EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert "only total_steps may change" in err and "num_options=3" in err
-    assert _snapshot(split) == before
+    assert helpers.snapshot(split) == before
 
 
 def test_resume_of_missing_or_non_run_directory_fails_cleanly(tmp_path, capsys):
@@ -115,19 +79,21 @@ def test_resume_of_missing_or_non_run_directory_fails_cleanly(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
 
-def test_corrupt_checkpoint_fails_with_a_message_and_touches_nothing(
+def test_when_no_checkpoint_restores_resume_fails_with_a_message_and_touches_nothing(
     straight_and_resumed, tmp_path, capsys
 ):
     run = tmp_path / "corrupt"
     shutil.copytree(straight_and_resumed[0], run)
-    newest = run / "checkpoints" / "800" / "state"
-    for f in newest.rglob("*"):
-        if f.is_file() and f.stat().st_size > 0:
-            f.write_bytes(b"\0garbage" * 4)
-    before = _snapshot(run)
+    for step in ("400", "800"):
+        for f in (run / "checkpoints" / step / "state").rglob("*"):
+            if f.is_file() and f.stat().st_size > 0:
+                f.write_bytes(b"\0garbage" * 4)
+    before = helpers.snapshot(run)
     assert train.main([f"resume={run}", "total_steps=1200"]) == train.EXIT_BAD_INPUT
-    assert "cannot be restored" in capsys.readouterr().err
-    assert _snapshot(run) == before
+    err = capsys.readouterr().err
+    assert "no checkpoint restores" in err and "checkpoints/800 cannot be restored" in err
+    assert "checkpoints/400 cannot be restored" in err and "move checkpoints/ out" in err
+    assert helpers.snapshot(run) == before
 
 
 def test_checkpoint_of_an_incompatible_config_is_refused(straight_and_resumed, tmp_path, capsys):
@@ -135,16 +101,18 @@ def test_checkpoint_of_an_incompatible_config_is_refused(straight_and_resumed, t
     shutil.copytree(straight_and_resumed[0], run)
     saved = json.loads((run / "config.json").read_text())
     (run / "config.json").write_text(json.dumps({**saved, "hidden_size": 16}))
-    before = _snapshot(run)
+    before = helpers.snapshot(run)
     assert train.main([f"resume={run}", "total_steps=1200"]) == train.EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert "does not match" in err or "cannot be restored" in err
-    assert _snapshot(run) == before
+    assert helpers.snapshot(run) == before
 
 
 def _start(args: list[str], tmp_path: pathlib.Path) -> subprocess.Popen:
     env = {
         **os.environ,
+        # This checkout's soc_jax, whatever the child's working directory or installed copy.
+        "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
         "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
     }
@@ -190,13 +158,14 @@ def test_sigterm_finishes_the_chunk_checkpoints_and_resumes(tmp_path):
     stopped.close()
     assert last == _trained_steps(run)  # the checkpoint is at the last logged chunk
     assert train.main([f"resume={run}", f"total_steps={last + 400}"]) == 0
-    steps = [line["step"] for line in _lines(run) if line["kind"] == "train"]
+    steps = [line["step"] for line in helpers.run_lines(run) if line["kind"] == "train"]
     assert steps == list(range(200, last + 401, 200))
 
 
 def test_sigkill_during_saves_leaves_the_newest_complete_checkpoint(tmp_path):
     run = tmp_path / "kill"
-    proc = _start([*BASE, "total_steps=400000", "checkpoint_every=200", f"run_dir={run}"], tmp_path)
+    argv = helpers.override(BASE, "total_steps=400000", "checkpoint_every=200", f"run_dir={run}")
+    proc = _start(argv, tmp_path)
     ckpts = run / "checkpoints"
     _wait_for(
         lambda: ckpts.is_dir() and len([p for p in ckpts.iterdir() if p.name.isdigit()]) >= 2, proc
@@ -208,11 +177,11 @@ def test_sigkill_during_saves_leaves_the_newest_complete_checkpoint(tmp_path):
     proc.kill()
     proc.wait()
     (ckpts / "999999.orbax-checkpoint-tmp-123").mkdir(exist_ok=True)  # a save that never finished
-    state, meta, step = _restore(run)
+    state, meta, step = helpers.restore_run(run)
     assert step != 999999 and step == meta["env_steps"]
     assert not checkpoint.nonfinite_leaves(state)
     assert train.main([f"resume={run}", f"total_steps={step + 200}"]) == 0
-    assert _restore(run)[2] == step + 200
+    assert helpers.restore_run(run)[2] == step + 200
 
 
 def test_nonfinite_updates_are_skipped_then_abort_without_a_bad_checkpoint(
@@ -227,14 +196,16 @@ def test_nonfinite_updates_are_skipped_then_abort_without_a_bad_checkpoint(
     monkeypatch.setattr(losses, "critic_loss", poisoned)
     run = tmp_path / "nan"
     code = train.main(
-        [*BASE, "total_steps=2000", "checkpoint_every=200", "max_nonfinite=20", f"run_dir={run}"]
+        helpers.override(
+            BASE, "total_steps=2000", "checkpoint_every=200", "max_nonfinite=20", f"run_dir={run}"
+        )
     )
     assert code == train.EXIT_NONFINITE
     assert "failing losses: critic" in capsys.readouterr().err
-    trains = [line for line in _lines(run) if line["kind"] == "train"]
+    trains = [line for line in helpers.run_lines(run) if line["kind"] == "train"]
     assert trains[-1]["counters/nonfinite_updates"] == [51, 51]  # 1 + 50 updates, all skipped
     assert trains[-1]["nonfinite/critic"] == [1.0, 1.0]
-    state, _, step = _restore(run)
+    state, _, step = helpers.restore_run(run)
     assert step == 200  # the chunk that tripped the guard was never saved
     saved = config.from_dict(json.loads((run / "config.json").read_text()))
     init = make_from_config(saved).init(seed_keys(saved))

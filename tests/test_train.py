@@ -10,6 +10,7 @@ import subprocess
 import sys
 import typing
 
+import helpers
 import numpy as np
 import pytest
 
@@ -168,7 +169,8 @@ def test_seeds_differ_and_seed_i_of_a_sweep_equals_a_solo_run(sweep_run, tmp_pat
 def test_one_option_run_is_sac_without_assigner_or_termination(tmp_path):
     """K = 1 through the front door: one unbatched seed, no assigner or termination work."""
     run_dir = tmp_path / "k1"
-    assert train.main([*FAST, "num_options=1", "total_steps=400", f"run_dir={run_dir}"]) == 0
+    argv = helpers.override(FAST, "num_options=1", "total_steps=400", f"run_dir={run_dir}")
+    assert train.main(argv) == 0
     lines = _lines(run_dir)
     trains = [line for line in lines if line["kind"] == "train"]
     assert {"critic/loss", "policy/loss", "alpha/mean"} <= set(trains[-1])
@@ -193,7 +195,7 @@ def test_unwritable_run_dir_fails_before_training(tmp_path, capsys, no_compile):
         locked.mkdir(mode=0o500)
         target = locked / "run"
     assert train.main([*FAST, f"run_dir={target}"]) == train.EXIT_BAD_INPUT
-    assert "is not writable" in capsys.readouterr().err
+    assert "cannot be written" in capsys.readouterr().err
 
 
 def test_evaluate_writes_trace_and_timeline(sweep_run, capsys):
