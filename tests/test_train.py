@@ -8,7 +8,9 @@ import os
 import pathlib
 import subprocess
 import sys
+import typing
 
+import helpers
 import numpy as np
 import pytest
 
@@ -52,6 +54,21 @@ def no_compile(monkeypatch):
         (["option_assignment=random"], "option_assignment='random': expected one of dec, executed"),
         (["total_steps"], "is not key=value"),
         (["normalize_observations=maybe"], "normalize_observations='maybe': expected bool"),
+        (["option_temperature=nan"], "option_temperature=nan: expected a finite number"),
+        (["option_temperature=inf"], "option_temperature=inf: expected a finite number"),
+        (["option_temperature=0"], "option_temperature=0.0: expected a finite number > 0"),
+        (["dec_nu=nan"], "dec_nu=nan: expected a finite number"),
+        (["dec_nu=-1"], "dec_nu=-1.0: expected a finite number > 0"),
+        (["log_std_min=nan"], "log_std_min=nan: expected a finite number"),
+        (["termination_reg=nan"], "termination_reg=nan: expected a finite number"),
+        (["termination_reg=-5"], "termination_reg=-5.0: expected a finite number >= 0"),
+        (["target_entropy_scale=nan"], "target_entropy_scale=nan: expected a finite number"),
+        (["seed=99999999999999999999"], "seed=99999999999999999999: expected an integer in"),
+        (["seed=-1"], "seed=-1: expected an integer in [0, 4294967295]"),
+        (["seed=4294967295", "num_seeds=2"], "expected an integer in [0, 4294967294]"),
+        (["num_envs=8", "num_envs=0"], "num_envs is given twice (num_envs=8 and num_envs=0)"),
+        (["resume="], "resume='': expected a value; leave the key out"),
+        (["run_dir="], "run_dir='': expected a value"),
     ],
 )
 def test_bad_input_is_refused_before_compiling(argv, expected, no_compile, capsys, tmp_path):
@@ -59,6 +76,16 @@ def test_bad_input_is_refused_before_compiling(argv, expected, no_compile, capsy
     assert code == train.EXIT_BAD_INPUT
     assert expected in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_every_float_key_refuses_non_finite_values(value):
+    hints = typing.get_type_hints(config.Config)
+    floats = [key for key in config.FIELDS if hints[key] is float]
+    assert {"gamma", "option_temperature", "dec_nu", "termination_reg"} <= set(floats)
+    for key in floats:
+        with pytest.raises(config.ConfigError, match=f"^{key}={value}: expected a finite number"):
+            config.parse_overrides([f"{key}={value}"])
 
 
 def test_help_lists_every_key_with_type_and_default(capsys):
@@ -142,7 +169,8 @@ def test_seeds_differ_and_seed_i_of_a_sweep_equals_a_solo_run(sweep_run, tmp_pat
 def test_one_option_run_is_sac_without_assigner_or_termination(tmp_path):
     """K = 1 through the front door: one unbatched seed, no assigner or termination work."""
     run_dir = tmp_path / "k1"
-    assert train.main([*FAST, "num_options=1", "total_steps=400", f"run_dir={run_dir}"]) == 0
+    argv = helpers.override(FAST, "num_options=1", "total_steps=400", f"run_dir={run_dir}")
+    assert train.main(argv) == 0
     lines = _lines(run_dir)
     trains = [line for line in lines if line["kind"] == "train"]
     assert {"critic/loss", "policy/loss", "alpha/mean"} <= set(trains[-1])
@@ -167,7 +195,7 @@ def test_unwritable_run_dir_fails_before_training(tmp_path, capsys, no_compile):
         locked.mkdir(mode=0o500)
         target = locked / "run"
     assert train.main([*FAST, f"run_dir={target}"]) == train.EXIT_BAD_INPUT
-    assert "is not writable" in capsys.readouterr().err
+    assert "cannot be written" in capsys.readouterr().err
 
 
 def test_evaluate_writes_trace_and_timeline(sweep_run, capsys):
