@@ -18,6 +18,7 @@ from soc_jax import clustering, normalization, rollout
 from soc_jax.config import Config
 from soc_jax.networks import Agent, init_params, make_agent
 from soc_jax.types import (
+    ActingParts,
     AssignerState,
     Counters,
     DeliberationState,
@@ -35,7 +36,8 @@ class Algorithm(NamedTuple):
     init: Callable[[jax.Array], Any]  # seed keys [S] -> state
     train_chunk: Callable[[Any, jax.Array], tuple[Any, Metrics]]  # (state, t0) -> (state, m)
     evaluate: Callable[[Any, jax.Array], Metrics]  # (state, keys [S]) -> per-seed episode metrics
-    trace: Callable[[Any, jax.Array], Metrics]  # (state, keys [S]) -> per-step [S, T, N] traces
+    # (state or ActingParts, keys [S]) -> per-step [S, T, N] traces
+    trace: Callable[[Any, jax.Array], Metrics]
 
 
 def seed_keys(cfg: Config) -> jax.Array:
@@ -233,7 +235,7 @@ def latent_silhouette(trace: Metrics, key: jax.Array, num_options: int) -> jax.A
     return clustering.silhouette(z[idx], jnp.maximum(cluster[idx], 0), valid, num_options)
 
 
-def _trace(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
+def _trace(state: SOCState | ActingParts, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
     return rollout.eval_trace(
         state.params, state.stats, key, agent, eval_env, cfg, assigner=state.assigner
     )

@@ -8,6 +8,7 @@ Typed PRNG keys are stored as their raw key data and re-wrapped on restore.
 from __future__ import annotations
 
 import pathlib
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -96,26 +97,67 @@ class Checkpointer:
 
     def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict[str, Any], int]:
         """Restore into the structure of `like` (e.g. a freshly initialised state)."""
+        step = self._pick(step)
+        abstract = jax.eval_shape(to_storable, like)
+        stored, meta = self._read(step, abstract, partial=False)
+        return from_storable(stored, like), meta, step
+
+    def restore_subset(
+        self, like: Any, select: Callable[[Any], Any], step: int | None = None
+    ) -> tuple[Any, dict[str, Any], int]:
+        """Restore only `select(state)`, e.g. the parameters, reading no other leaf from disk.
+
+        `like` may be abstract (`jax.eval_shape` of the init): it only gives the layout, so a
+        caller need not allocate the leaves it skips (a replay buffer of a million transitions).
+        `select` maps a state to the wanted subtree; fields it sets to None are not read.
+        """
+        step = self._pick(step)
+        leaves, treedef = jax.tree.flatten(like)
+        indices = jax.tree.leaves(select(jax.tree.unflatten(treedef, range(len(leaves)))))
+        wanted = select(like)
+        every = jax.eval_shape(to_storable, like)
+        names = [f"leaf_{i:05d}" for i in indices]
+        abstract = {name: every[name] for name in names if name in every}
+        stored, meta = self._read(step, abstract, partial=True)
+        # Renumber into the subtree's own leaf order, which is what from_storable expects.
+        local = {f"leaf_{j:05d}": stored[n] for j, n in enumerate(names) if n in stored}
+        return from_storable(local, wanted), meta, step
+
+    def _pick(self, step: int | None) -> int:
         steps = self.steps()
         if not steps:
             raise CheckpointError(f"no complete checkpoint in {self.directory}")
-        step = steps[-1] if step is None else step
-        storable = to_storable(like)
-        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), storable)
+        if step is None:
+            return steps[-1]
+        if step not in steps:
+            raise CheckpointError(
+                f"step={step}: no checkpoint at that step; saved steps: "
+                + ", ".join(str(s) for s in steps)
+            )
+        return step
+
+    def _read(self, step: int, abstract: dict[str, Any], partial: bool):
+        where = self.directory / str(step)
+        if partial:
+            # PyTreeRestore reads the same files StandardSave wrote, but only the keys asked for.
+            state_args = ocp.args.PyTreeRestore(
+                item=abstract,
+                restore_args=ocp.checkpoint_utils.construct_restore_args(abstract),
+                partial_restore=True,
+            )
+        else:
+            state_args = ocp.args.StandardRestore(abstract)
         try:
             restored = self._manager.restore(
-                step,
-                args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
-                ),
+                step, args=ocp.args.Composite(state=state_args, meta=ocp.args.JsonRestore())
             )
         except Exception as err:  # orbax raises many types for corrupt or mismatched files
             raise CheckpointError(
-                f"checkpoint {self.directory / str(step)} cannot be restored into this config's "
+                f"checkpoint {where} cannot be restored into this config's "
                 f"state ({type(err).__name__}: {err})"
             ) from err
-        _check_structure(restored.state, abstract, self.directory / str(step))
-        return from_storable(restored.state, like), dict(restored.meta), step
+        _check_structure(restored.state, abstract, where)
+        return restored.state, dict(restored.meta)
 
     def close(self) -> None:
         self._manager.close()

@@ -46,25 +46,23 @@ def parse_args(argv: list[str]) -> dict[str, Any]:
 
 
 def load_run(run_dir: pathlib.Path, episodes: int, step: int = -1):
-    """(config, algorithm with `episodes` parallel eval envs, restored state, checkpoint step)."""
-    from soc_jax import checkpoint as ckpt_lib
-    from soc_jax.algorithm import make_from_config, seed_keys
+    """(config, algorithm with `episodes` parallel eval envs, restored acting parts, step).
 
-    config_path = run_dir / "config.json"
-    if not config_path.is_file():
-        raise EvaluateError(f"run_dir={run_dir}: not a run directory (no config.json)")
-    cfg = config_lib.from_dict(json.loads(config_path.read_text()))
-    algo = make_from_config(cfg, eval_episodes=episodes)
-    checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)
+    Only the parameters, observation statistics and assigner are read: the replay buffer, which
+    evaluation never touches, stays on disk.
+    """
+    from soc_jax import policy
+    from soc_jax.algorithm import make_from_config
+
     try:
-        state, _, restored_step = checkpointer.restore(
-            algo.init(seed_keys(cfg)), None if step < 0 else step
+        cfg = policy.read_config(run_dir)
+        algo = make_from_config(cfg, eval_episodes=episodes)
+        parts, restored_step = policy.restore_acting_parts(
+            run_dir, cfg, algo, None if step < 0 else step, with_assigner=True
         )
-    except ckpt_lib.CheckpointError as err:
+    except policy.PolicyError as err:
         raise EvaluateError(str(err)) from None
-    finally:
-        checkpointer.close()
-    return cfg, algo, state, restored_step
+    return cfg, algo, parts, restored_step
 
 
 def episode_records(trace: dict[str, Any]) -> list[list[dict[str, Any]]]:
@@ -200,9 +198,9 @@ def evaluate_run(
 
     from soc_jax.algorithm import seed_keys
 
-    cfg, algo, state, restored = load_run(run_dir, episodes, step)
+    cfg, algo, parts, restored = load_run(run_dir, episodes, step)
     keys = jax.vmap(lambda k: jax.random.fold_in(k, TRACE_KEY_TAG))(seed_keys(cfg))
-    trace = jax.device_get(algo.trace(state, keys))
+    trace = jax.device_get(algo.trace(parts, keys))
     quality = option_quality(
         algo, trace, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), cfg.num_options
     )

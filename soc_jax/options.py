@@ -31,6 +31,12 @@ def sample_termination(key: jax.Array, beta: jax.Array, option: jax.Array) -> ja
     return jax.random.uniform(key, beta_w.shape) < beta_w
 
 
+def deterministic_termination(beta: jax.Array, option: jax.Array) -> jax.Array:
+    """Ends the active option where beta_w(s') > 0.5: the deterministic counterpart of sampling.
+    beta [N, K], option [N] -> [N] bool."""
+    return jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0] > 0.5
+
+
 def dec_options(assigner_params: Any, assigner: Assigner, x: jax.Array, nu: float) -> jax.Array:
     """argmax_w q(w | s, a): the cluster of each normalised [s, a]. x [B, D] -> [B] int32."""
     z, centres = assigner.apply(assigner_params, x, method=Assigner.encode)

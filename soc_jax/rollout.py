@@ -49,6 +49,26 @@ def policy_act(
     return option, action
 
 
+def greedy_act(
+    params: Params,
+    stats: RunningStats,
+    obs: jax.Array,
+    prev_option: jax.Array,
+    need_option: jax.Array,
+    agent: Agent,
+    cfg: Config,
+) -> tuple[jax.Array, jax.Array]:
+    """Deterministic acting: w = argmax of a deterministic Q_Omega (`targets.mean_action_values`)
+    where needed, a = tanh(mu_w(s)). Returns (option [N] int32, action [N, A])."""
+    x = _inputs(stats, obs, cfg)
+    option = prev_option
+    if agent.has_options:
+        greedy = options.greedy_options(targets.mean_action_values(agent, params, x))
+        option = jnp.where(need_option, greedy, prev_option)
+    mu, _ = agent.policy.apply(params.policy, x)
+    return option, jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
+
+
 def termination_probs(
     params: Params, stats: RunningStats, next_obs: jax.Array, agent: Agent, cfg: Config
 ) -> jax.Array:
@@ -178,17 +198,14 @@ def eval_trace(
 
     def step(carry, k_env):
         env_state, option, need_option, alive = carry
-        x = _inputs(stats, env_state.obs, cfg)
-        if agent.has_options:
-            greedy = options.greedy_options(targets.mean_action_values(agent, params, x))
-            option = jnp.where(need_option, greedy, option)
-        mu, log_std = agent.policy.apply(params.policy, x)
-        action = jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
+        option, action = greedy_act(params, stats, env_state.obs, option, need_option, agent, cfg)
+        # The same apply as inside greedy_act (XLA merges the two): distinctness reads all K.
+        mu, log_std = agent.policy.apply(params.policy, _inputs(stats, env_state.obs, cfg))
         next_env = env.step(env_state, action, k_env)
         beta = termination_probs(params, stats, next_env.next_obs, agent, cfg)
         beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
         done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
-        option_end = (beta_w > 0.5) & ~done
+        option_end = options.deterministic_termination(beta, option) & ~done
         out = {
             "option": option,
             "beta": beta_w,

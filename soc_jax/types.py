@@ -101,3 +101,13 @@ class SOCState:
     # Present only with the features that need them (None keeps older checkpoints restorable).
     target_option_value: Any = None  # Polyak copy of params.option_value
     deliberation: DeliberationState | None = None
+
+
+@flax.struct.dataclass
+class ActingParts:
+    """The part of an `SOCState` that acting and evaluation read: no buffer, optimiser or envs,
+    so a trained policy loads without the replay buffer. Leading axis = seeds where restored."""
+
+    params: Params
+    stats: RunningStats
+    assigner: AssignerState | None = None  # for the DEC cluster figures of an evaluation only

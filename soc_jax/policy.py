@@ -1,0 +1,172 @@
+"""A trained policy, loaded from a run directory, that acts on batches of observations.
+
+    >>> pi = policy.load("runs/hopper/20261213-020000")   # newest checkpoint, seed 0
+    >>> state = pi.initial_state(num_envs=1)
+    >>> action, state = pi.act(obs, key, state)           # obs [N, O] -> action [N, A]
+    >>> state = pi.new_episodes(state, done)              # where an episode restarted
+
+Only what acting reads is restored (parameters and observation statistics): never the replay
+buffer, the optimiser or the env states, so loading takes seconds whatever the buffer's size.
+The active option persists across `act` calls, as in training and evaluation: it is re-chosen
+only where it terminates at the new observation or an episode starts.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import pathlib
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from soc_jax import config as config_lib
+from soc_jax.types import ActingParts, RunningStats
+
+
+class PolicyError(ValueError):
+    """A run directory, seed or step that cannot give a policy."""
+
+
+@flax.struct.dataclass
+class PolicyState:
+    """What persists between `act` calls, per env."""
+
+    option: jax.Array  # [N] int32, the active option
+    need_option: jax.Array  # [N] bool, choose a new option at the next call (episode start)
+
+
+def read_config(run_dir: str | pathlib.Path) -> config_lib.Config:
+    """The config a run was trained with (its config.json)."""
+    path = pathlib.Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise PolicyError(f"run_dir={run_dir}: not a run directory (no config.json)")
+    return config_lib.from_dict(json.loads(path.read_text()))
+
+
+def restore_acting_parts(
+    run_dir: str | pathlib.Path,
+    cfg: config_lib.Config,
+    algo: Any,
+    step: int | None = None,
+    with_assigner: bool = False,
+) -> tuple[ActingParts, int]:
+    """(ActingParts with a leading seed axis, checkpoint step), read from `run_dir`'s checkpoint.
+
+    The state's layout comes from `jax.eval_shape` of `algo.init`, which allocates nothing; the
+    assigner (parameters and readiness, not its optimiser) is read only `with_assigner`.
+    """
+    from soc_jax import checkpoint as ckpt_lib
+    from soc_jax.algorithm import seed_keys
+
+    def select(state):
+        assigner = state.assigner.replace(opt=None) if with_assigner else None
+        return ActingParts(params=state.params, stats=state.stats, assigner=assigner)
+
+    layout = jax.eval_shape(algo.init, seed_keys(cfg))
+    checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)
+    try:
+        parts, _, restored = checkpointer.restore_subset(layout, select, step)
+    except ckpt_lib.CheckpointError as err:
+        raise PolicyError(str(err)) from None
+    finally:
+        checkpointer.close()
+    return parts, restored
+
+
+class Policy:
+    """SOC's acting rule on one seed's parameters; `act` is jitted.
+
+    deterministic=True acts as the evaluation does: greedy options on a deterministic Q_Omega,
+    mean actions, an option ends where beta > 0.5. deterministic=False acts as training does:
+    options sampled from pi_Omega, actions from the option's Gaussian, terminations sampled.
+    """
+
+    def __init__(
+        self,
+        cfg: config_lib.Config,
+        agent: Any,
+        parts: ActingParts,
+        step: int,
+        seed: int,
+        deterministic: bool,
+    ):
+        self.cfg = cfg
+        self.agent = agent
+        self.params = parts.params
+        self.stats: RunningStats = parts.stats
+        self.step = step  # env steps of the checkpoint
+        self.seed = seed
+        self.deterministic = deterministic
+        self._act = jax.jit(functools.partial(_act, agent=agent, cfg=cfg, greedy=deterministic))
+
+    @property
+    def observation_size(self) -> int:
+        return self.agent.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self.agent.action_size
+
+    def initial_state(self, num_envs: int) -> PolicyState:
+        """Every env starts an episode: each picks an option at its first `act`."""
+        return PolicyState(
+            option=jnp.zeros(num_envs, jnp.int32), need_option=jnp.ones(num_envs, bool)
+        )
+
+    @staticmethod
+    def new_episodes(state: PolicyState, done: jax.Array) -> PolicyState:
+        """Where `done` [N] (the env was reset), the next `act` picks a fresh option."""
+        return state.replace(need_option=state.need_option | jnp.asarray(done, bool))
+
+    def act(
+        self, obs: jax.Array, key: jax.Array, state: PolicyState
+    ) -> tuple[jax.Array, PolicyState]:
+        """obs [N, O], a key, the state of the last call -> (action [N, A] in [-1, 1], state)."""
+        return self._act(self.params, self.stats, jnp.asarray(obs), key, state)
+
+
+def _act(params, stats, obs, key, state: PolicyState, agent, cfg, greedy: bool):
+    # The active option may end at this observation: it is the s' of the previous step.
+    from soc_jax import options, rollout
+
+    k_term, k_act = jax.random.split(key)
+    beta = rollout.termination_probs(params, stats, obs, agent, cfg)
+    if greedy:
+        ended = options.deterministic_termination(beta, state.option)
+        option, action = rollout.greedy_act(
+            params, stats, obs, state.option, state.need_option | ended, agent, cfg
+        )
+    else:
+        ended = options.sample_termination(k_term, beta, state.option)
+        option, action = rollout.policy_act(
+            params, stats, obs, state.option, state.need_option | ended, k_act, agent, cfg
+        )
+    return action, PolicyState(option=option, need_option=jnp.zeros_like(state.need_option))
+
+
+def load(
+    run_dir: str | pathlib.Path,
+    seed: int = 0,
+    step: int | None = None,
+    deterministic: bool = True,
+) -> Policy:
+    """The policy of seed index `seed` (0 .. num_seeds-1, i.e. the run's seed + `seed`) at
+    checkpoint `step` (None: the newest) of the run in `run_dir`."""
+    import envs
+    from soc_jax.algorithm import make_soc
+
+    cfg = read_config(run_dir)
+    if not 0 <= seed < cfg.num_seeds:
+        raise PolicyError(
+            f"seed={seed}: the run has {cfg.num_seeds} seed(s); expected 0 .. {cfg.num_seeds - 1}"
+        )
+    env = envs.make_env(
+        cfg.env, backend=cfg.backend, episode_length=cfg.episode_length, num_envs=cfg.num_envs
+    )
+    algo = make_soc(cfg, env, env)  # jits lazily: nothing here compiles
+    parts, restored = restore_acting_parts(run_dir, cfg, algo, step)
+    one_seed = jax.tree.map(lambda x: jnp.asarray(x[seed]), parts)
+    return Policy(cfg, algo.agent, one_seed, restored, seed, deterministic)
