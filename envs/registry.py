@@ -5,7 +5,7 @@ from __future__ import annotations
 import numbers
 from typing import Any
 
-from envs import brax_core, probe
+from envs import brax_core, names, probe
 from envs.wrapper import Env
 
 # Defaults of the Brax env constructors (brax 0.14.2), the same on every backend. `dt` is seconds
@@ -25,16 +25,23 @@ _BULLET = {
     "reacher": "ReacherBulletEnv-v0",
 }
 
-# name -> sizes with the default kwargs, the supported backends (() = pure JAX, `backend` is
-# ignored) and the PyBullet env each Brax env stands in for. Built envs are checked against it.
+# name -> the supported backends (() = pure JAX, `backend` is ignored) and, for the tuned and
+# probe envs, the sizes with the default kwargs and the PyBullet env each Brax env stands in for
+# (tests/test_envs.py checks built envs against them). Other Brax envs take their sizes from the
+# built env.
 ENV_INFO: dict[str, dict[str, Any]] = {
+    **{
+        name: {"backends": brax_core.BACKENDS, "bullet": None}
+        for name in names.ENV_NAMES
+        if name in names.BRAX_ENVS
+    },
     **{
         name: {**info, "backends": brax_core.BACKENDS, "bullet": _BULLET[name]}
         for name, info in _BRAX_INFO.items()
     },
     **{name: {**info, "backends": (), "bullet": None} for name, info in probe.PROBE_INFO.items()},
 }
-ENV_NAMES = tuple(ENV_INFO)
+ENV_NAMES = names.ENV_NAMES
 
 
 def make_env(
@@ -47,7 +54,7 @@ def make_env(
     """Builds `num_envs` parallel copies of env `name` with episodes of at most `episode_length`.
 
     Args:
-        name: one of `ENV_NAMES`.
+        name: one of `ENV_NAMES`, in any case (`Hopper` is `hopper`).
         backend: Brax physics pipeline, one of `ENV_INFO[name]["backends"]`; probe envs ignore it.
         episode_length: the time limit in steps; reaching it truncates (never terminates).
         num_envs: batch size, static.
@@ -60,8 +67,7 @@ def make_env(
     Raises:
         ValueError: for an unknown name, an unsupported backend, or a size below 1.
     """
-    if name not in ENV_INFO:
-        raise ValueError(f"unknown env {name!r}; choose one of {ENV_NAMES}")
+    name = names.canonical_name(name)  # UnknownEnvError is a ValueError
     backends = ENV_INFO[name]["backends"]
     if backends and backend not in backends:
         raise ValueError(

@@ -59,13 +59,13 @@ def env_compile_s(cfg) -> float:
 
 
 def main() -> None:
-    from soc_jax.config import ENV_PRESETS, Config
+    from soc_jax.config import Config, preset
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="hopper")
     p.add_argument("--backend", default="mjx")
     args = p.parse_args()
-    cfg = dataclasses.replace(Config(**ENV_PRESETS[args.env]), env=args.env, backend=args.backend)
+    cfg = dataclasses.replace(Config(**preset(args.env)), env=args.env, backend=args.backend)
     print(f"{args.env}/{args.backend}, jax {jax.__version__}, {os.cpu_count()} CPUs")
     print(f"{'variant':<44}{'lower_s':>9}{'compile_s':>11}")
     print(f"{'env only (reset + 8-step scan)':<44}{'':>9}{env_compile_s(cfg):>11.1f}", flush=True)

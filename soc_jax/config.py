@@ -16,9 +16,11 @@ import typing
 from collections.abc import Sequence
 from typing import Any
 
+from envs import names as env_names  # pure Python: importing it does not import Brax
+
 CHOICES: dict[str, tuple[str, ...]] = {
     "algo": ("soc",),
-    "env": ("hopper", "ant", "walker2d", "halfcheetah", "reacher", "bandit", "chain"),
+    "env": env_names.ENV_NAMES,
     "backend": ("mjx", "generalized", "positional", "spring"),
     "option_assignment": ("dec", "executed"),
     "critic_heads": ("assigned", "all"),
@@ -129,17 +131,15 @@ class Config:
         return self.chunk_steps // self.num_envs
 
 
-# Presets: a newcomer's first run should learn within ~30 min on 2 CPU cores.
+# Presets: a newcomer's first run should learn within ~30 min on 2 CPU cores. A Brax env without a
+# tuned preset of its own gets the locomotion one (`preset`).
 # Locomotion: 16 envs (MJX on 2 CPU cores gets slower per env step past 16-128 envs) and 8 updates
 # per env-batch step, i.e. one update per 2 transitions. Presets are defaults; later keys win.
 _LOCOMOTION = {"num_envs": 16, "updates_per_step": 8, "total_steps": 1_000_000}
 ENV_PRESETS: dict[str, dict[str, Any]] = {
+    **{name: _LOCOMOTION for name in env_names.TUNED_ENVS},  # measured in docs/results.md
     # hopper is `make train`'s default: 300k steps learn visibly in about half an hour here.
     "hopper": {**_LOCOMOTION, "total_steps": 300_000},
-    "walker2d": _LOCOMOTION,
-    "halfcheetah": _LOCOMOTION,
-    "ant": _LOCOMOTION,
-    "reacher": _LOCOMOTION,
     "bandit": {
         "num_envs": 4,
         "batch_size": 32,
@@ -179,6 +179,13 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "num_options": 2,
     },
 }
+
+
+def preset(env: str) -> dict[str, Any]:
+    """The preset of `env` (its canonical name): its own, or the locomotion one for a Brax env
+    that has none."""
+    return ENV_PRESETS.get(env, _LOCOMOTION)
+
 
 FIELDS: dict[str, dataclasses.Field] = {f.name: f for f in dataclasses.fields(Config)}
 
@@ -245,16 +252,28 @@ def parse_overrides(argv: Sequence[str], check: bool = True) -> tuple[Config, di
             raise ConfigError(f"unknown key {key!r}{hint} (see --help for all keys)")
         pairs[key] = value
     overrides = {k: _coerce(k, v) for k, v in pairs.items()}
+    if "env" in overrides:
+        overrides["env"] = _canonical_env(overrides["env"])
     env = overrides.get("env", Config.env)
-    _check_choice("env", env)
-    cfg = dataclasses.replace(Config(), env=env, **ENV_PRESETS[env])
+    cfg = dataclasses.replace(Config(), env=env, **preset(env))
     cfg = dataclasses.replace(cfg, **overrides)
     if check:
         validate(cfg)
     return cfg, overrides
 
 
+def _canonical_env(name: str) -> str:
+    try:
+        return env_names.canonical_name(name)
+    except env_names.UnknownEnvError as err:
+        raise ConfigError(str(err)) from None
+
+
 def _check_choice(key: str, value: Any) -> None:
+    if key == "env":
+        if _canonical_env(value) != value:
+            raise ConfigError(f"env={value!r}: expected its lower-case name {value.lower()!r}")
+        return
     if value not in CHOICES[key]:
         raise ConfigError(f"{key}={value!r}: expected one of {', '.join(CHOICES[key])}")
 

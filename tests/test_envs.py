@@ -213,7 +213,7 @@ def test_env_is_usable_as_a_static_argument():
 @pytest.mark.parametrize(
     "kwargs, bad",
     [
-        ({"name": "humanoid"}, "'humanoid'"),
+        ({"name": "pong"}, "'pong'"),
         ({"name": "hopper", "backend": "warp"}, "'warp'"),
         ({"name": "hopper", "num_envs": 0}, "num_envs"),
         ({"name": "hopper", "episode_length": 0}, "episode_length"),
@@ -229,7 +229,49 @@ def test_bad_arguments_raise_value_error(kwargs, bad):
 
 
 def test_env_names_and_info_agree():
-    assert envs.ENV_NAMES == BRAX_ENVS + ("bandit", "chain")
-    assert set(envs.ENV_INFO) == set(envs.ENV_NAMES)
-    for name in BRAX_ENVS:
+    assert envs.ENV_NAMES[:5] == envs.TUNED_ENVS and set(envs.TUNED_ENVS) == set(BRAX_ENVS)
+    assert envs.ENV_NAMES[-2:] == envs.PROBE_ENVS == ("bandit", "chain")
+    assert set(envs.ENV_NAMES) == set(envs.BRAX_ENVS) | set(envs.PROBE_ENVS)
+    assert list(envs.ENV_INFO) == list(envs.ENV_NAMES)
+    for name in envs.BRAX_ENVS:
         assert envs.ENV_INFO[name]["backends"] == ("mjx", "generalized", "positional", "spring")
+
+
+def test_static_env_list_is_brax_registry():
+    """`envs.names` spells Brax's registry out so that `soc_jax.config` need not import Brax."""
+    from brax import envs as brax_envs
+
+    assert sorted(envs.BRAX_ENVS) == sorted(brax_envs._envs)
+
+
+@pytest.mark.parametrize(
+    "given, expected", [("Hopper", "hopper"), ("HALFCHEETAH", "halfcheetah"), ("chain", "chain")]
+)
+def test_env_names_match_case_insensitively(given, expected):
+    assert envs.canonical_name(given) == expected
+
+
+@pytest.mark.parametrize(
+    "given, hint",
+    [
+        ("hoper", "did you mean 'hopper'?"),
+        ("humanoid_standup", "did you mean 'humanoidstandup' or 'humanoid'?"),
+        ("walker", "did you mean 'walker2d'?"),
+    ],
+)
+def test_unknown_env_names_the_close_matches(given, hint):
+    with pytest.raises(ValueError, match=f"env='{given}': unknown env") as error:
+        envs.make_env(given)
+    message = str(error.value)
+    assert hint in message and "choose one of hopper, ant" in message and "pusher" in message
+
+
+def test_untuned_brax_env_builds_with_sizes_read_from_the_env():
+    """Pusher has no entry of documented sizes: they come from the built env (spring compiles
+    fastest)."""
+    env = envs.make_env("Pusher", backend="spring", episode_length=5, num_envs=2)
+    assert env.name == "pusher" and "observation_size" not in envs.ENV_INFO["pusher"]
+    assert (env.observation_size, env.action_size) == (23, 7)  # Brax's pusher.xml
+    state = jax.jit(env.reset)(jax.random.key(0))
+    assert state.obs.shape == (2, env.observation_size)
+    assert env.action_size == env.core.env.action_size

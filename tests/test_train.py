@@ -12,6 +12,7 @@ import sys
 import numpy as np
 import pytest
 
+import envs
 from soc_jax import algorithm, config, evaluate, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -47,7 +48,8 @@ def no_compile(monkeypatch):
         ),
         (["num_envs=abc"], "num_envs='abc': expected int"),
         (["gamma=1.5"], "gamma=1.5: expected a value in [0.0, 1.0]"),
-        (["env=pong"], "env='pong': expected one of hopper, ant"),
+        (["env=pong"], "env='pong': unknown env (choose one of hopper, ant"),
+        (["env=hoper"], "env='hoper': unknown env; did you mean 'hopper'?"),
         (["backend=bullet"], "backend='bullet': expected one of mjx, generalized"),
         (["option_assignment=random"], "option_assignment='random': expected one of dec, executed"),
         (["total_steps"], "is not key=value"),
@@ -75,6 +77,22 @@ def test_presets_apply_before_later_keys():
     assert cfg.num_envs == 8 and cfg.batch_size == config.ENV_PRESETS["bandit"]["batch_size"]
     assert overrides == {"env": "bandit", "num_envs": 8, "chunk_steps": 400}
     assert config.parse_overrides(["total_steps=1e6"])[0].total_steps == 1_000_000
+
+
+def test_any_brax_env_by_name_in_any_case():
+    cfg, overrides = config.parse_overrides(["env=Hopper"])
+    assert cfg.env == "hopper" == overrides["env"] and cfg.total_steps == 300_000
+    generic, _ = config.parse_overrides(["env=HUMANOID", "num_envs=8"])
+    assert generic.env == "humanoid" and generic.updates_per_step == 8 and generic.num_envs == 8
+    assert set(config.ENV_PRESETS) == {*envs.TUNED_ENVS, *envs.PROBE_ENVS}
+    assert config.CHOICES["env"] == envs.ENV_NAMES
+    with pytest.raises(config.ConfigError, match="expected its lower-case name 'ant'"):
+        config.validate(config.Config(env="Ant"))  # a saved config holds the canonical name
+
+
+def test_config_does_not_import_brax():
+    code = "import sys, soc_jax.config; sys.exit('brax' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT, timeout=60).returncode == 0
 
 
 def test_cli_subprocess_exits_nonzero_on_unknown_key(tmp_path):
