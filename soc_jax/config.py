@@ -221,17 +221,35 @@ def _coerce(key: str, text: str) -> Any:
         raise ConfigError(f"{key}={text!r}: expected {kind.__name__}") from None
 
 
-def help_text() -> str:
-    """One line per key: name, type, default, description."""
-    lines = ["usage: python -m soc_jax.train [key=value ...]", "", "keys:"]
+def help_text(argv: Sequence[str] = ()) -> str:
+    """One line per key: name, type, the value a run with `argv` would use, and description.
+
+    Values that come from the env's preset say so, with the default they replace; values given
+    in `argv` are marked too. Raises ConfigError for a bad key or value in `argv`.
+    """
+    cfg, overrides = parse_overrides(argv, check=False)
+    from_preset = preset(cfg.env)
+    lines = [
+        "usage: python -m soc_jax.train [key=value ...]",
+        "",
+        f"keys, with the values of this command line (env={cfg.env}):",
+    ]
     for name, field in FIELDS.items():
         kind = _base_type(field).__name__
         choices = f" {{{'|'.join(CHOICES[name])}}}" if name in CHOICES else ""
-        lines.append(
-            f"  {name:<24} {kind:<5} default={field.default!r:<12} {field.metadata['doc']}{choices}"
-        )
+        if name in overrides:
+            origin = " [given]"
+        elif name in from_preset:
+            origin = f" [{cfg.env} preset; default {field.default!r}]"
+        else:
+            origin = ""
+        value = f"{getattr(cfg, name)!r:<12}"
+        lines.append(f"  {name:<24} {kind:<5} {value} {field.metadata['doc']}{choices}{origin}")
     lines.append("")
-    lines.append(f"env presets: {', '.join(ENV_PRESETS)}")
+    lines.append(
+        f"env presets: {', '.join(ENV_PRESETS)}; every other Brax env gets the locomotion preset"
+    )
+    lines.append("`env=X --help` shows the values a run on X would use.")
     return "\n".join(lines)
 
 

@@ -293,8 +293,13 @@ def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help", "help") for a in argv):
-        print(config_lib.help_text())
+    helps = ("-h", "--help", "help")
+    if any(a in helps for a in argv):
+        try:  # the values this very command line would run with (`env=hopper --help`)
+            print(config_lib.help_text([a for a in argv if a not in helps]))
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         return 0
     try:
         cfg, resuming = resolve_config(argv)

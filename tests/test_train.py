@@ -63,13 +63,37 @@ def test_bad_input_is_refused_before_compiling(argv, expected, no_compile, capsy
     assert not (tmp_path / "run").exists()
 
 
-def test_help_lists_every_key_with_type_and_default(capsys):
+def _help_line(text: str, name: str) -> str:
+    return next(line for line in text.splitlines() if line.strip().startswith(name + " "))
+
+
+def test_help_lists_every_key_with_type_and_value(capsys):
     assert train.main(["--help"]) == 0
     text = capsys.readouterr().out
+    hopper = config.ENV_PRESETS["hopper"]  # the default env's preset applies to a bare run
     for name, field in config.FIELDS.items():
-        line = next(line for line in text.splitlines() if line.strip().startswith(name + " "))
-        assert f"default={field.default!r}" in line
+        line = _help_line(text, name)
         assert field.metadata["doc"] in line
+        if name in hopper:
+            assert f" {hopper[name]!r} " in line
+            assert f"[hopper preset; default {field.default!r}]" in line
+        else:
+            assert f" {field.default!r} " in line
+            assert "[" not in line.split(field.metadata["doc"])[1]
+
+
+def test_help_after_the_preset_shows_the_values_of_that_run(capsys):
+    assert train.main(["env=Bandit", "num_options=3", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "values of this command line (env=bandit)" in text
+    assert _help_line(text, "num_options").split()[2] == "3" and "[given]" in text
+    batch = _help_line(text, "batch_size")
+    assert batch.split()[2] == "32" and batch.endswith("[bandit preset; default 256]")
+    assert "[" not in _help_line(text, "gamma")
+    assert train.main(["env=hopper", "--help"]) == 0
+    assert _help_line(capsys.readouterr().out, "updates_per_step").split()[2] == "8"
+    assert train.main(["env=hoper", "--help"]) == train.EXIT_BAD_INPUT
+    assert "did you mean 'hopper'?" in capsys.readouterr().err
 
 
 def test_presets_apply_before_later_keys():
