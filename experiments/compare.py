@@ -79,7 +79,6 @@ import argparse
 import dataclasses
 import datetime
 import functools
-import io
 import json
 import math
 import os
@@ -97,7 +96,7 @@ from typing import Any
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 from soc_jax import config as config_lib  # noqa: E402
-from soc_jax import files  # noqa: E402
+from soc_jax import files, metrics, plotting  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BRAX_ENVS = ("ant", "hopper", "walker2d", "halfcheetah", "reacher")
@@ -329,19 +328,10 @@ def read_option_curves(path: pathlib.Path) -> dict[str, list[list[float | None]]
 
 def read_eval_curves(path: pathlib.Path, metric: str) -> tuple[list[int], list[list[float | None]]]:
     """A metrics.jsonl -> (eval steps [T], per-seed `metric` [seeds][T]); [] where it is absent."""
-    steps, rows = [], []
-    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            raise CompareError(f"{path}:{number}: not a JSON line") from None
-        if record.get("kind") != "eval" or metric not in record:
-            continue
-        steps.append(int(record["step"]))
-        rows.append([None if r is None else float(r) for r in record[metric]])
-    return steps, [list(seed) for seed in zip(*rows, strict=True)]
+    try:
+        return metrics.read_eval_curves(path, metric)
+    except metrics.MetricsFileError as err:
+        raise CompareError(str(err)) from None
 
 
 def _has_checkpoint(run_dir: pathlib.Path) -> bool:
@@ -753,18 +743,17 @@ def _plot_env(ax: Any, results: dict[str, Any]) -> None:
         entry = results["algos"].get(algo)
         if not entry or not entry["returns"]:
             continue
-        steps = np.asarray(entry["steps"])
-        returns = np.array(entry["returns"], dtype=np.float64)  # [seeds, T]; None -> nan
         label = f"{algo} ({len(entry['seeds'])})"
-        mean = np.nanmean(returns, axis=0)
-        ax.plot(steps, mean, color=COLORS[algo], label=label, marker="o", markersize=2.5)
-        low, high = np.nanmin(returns, axis=0), np.nanmax(returns, axis=0)
-        ax.fill_between(steps, low, high, color=COLORS[algo], alpha=0.2, linewidth=0)
-        trained += [low[steps > 0], high[steps > 0]]
-        untrained += [low[steps == 0], high[steps == 0]]
+        after, at_zero = plotting.draw_band(
+            ax, entry["steps"], entry["returns"], COLORS[algo], label
+        )
+        trained.append(after)
+        untrained.append(at_zero)
     off_scale = ""
     if trained:
-        off_scale = _scale_to_training(ax, np.concatenate(trained), np.concatenate(untrained))
+        off_scale = plotting.scale_to_training(
+            ax, np.concatenate(trained), np.concatenate(untrained)
+        )
     title = f"{results['env']} ({results['backend']})"
     ax.set_title(f"{title}\n{off_scale}" if off_scale else title)
     ax.set_xlabel("env steps")
@@ -773,50 +762,12 @@ def _plot_env(ax: Any, results: dict[str, Any]) -> None:
     ax.legend(fontsize="small", title="algo (seeds)", title_fontsize="small")
 
 
-def _scale_to_training(ax: Any, trained: Any, untrained: Any) -> str:
-    """Fit the y-axis to the curves after step 0. An untrained policy can score far outside
-    what training reaches (Brax SAC on reacher: -916 at step 0, above -100 from 20k on), and
-    would squash every learning curve into a sliver. Returns a note naming the points left off
-    the axis, or ""."""
-    import numpy as np
-
-    trained = trained[np.isfinite(trained)]
-    if trained.size == 0:
-        return ""
-    lo, hi = float(trained.min()), float(trained.max())
-    pad = 0.05 * max(hi - lo, 1e-6)
-    lo, hi = lo - pad, hi + pad
-    untrained = untrained[np.isfinite(untrained)]
-    below, above = untrained[untrained < lo], untrained[untrained > hi]
-    if below.size or above.size:
-        ax.set_ylim(lo, hi)
-        off = ([f"min {below.min():.0f}"] if below.size else []) + (
-            [f"max {above.max():.0f}"] if above.size else []
-        )
-        return f"step 0 off scale ({', '.join(off)})"
-    return ""
-
-
 def plot_curves(all_results: list[dict[str, Any]], path: pathlib.Path) -> None:
     """One panel per env: mean over seeds, min-max band, x = env steps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    cols = min(len(all_results), 3)
-    rows = math.ceil(len(all_results) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.8 * cols, 3.6 * rows), squeeze=False)
-    for ax, results in zip(axes.flat, all_results, strict=False):
+    fig, axes = plotting.figure(len(all_results))
+    for ax, results in zip(axes, all_results, strict=True):
         _plot_env(ax, results)
-    for ax in axes.flat[len(all_results) :]:
-        ax.set_visible(False)
-    fig.suptitle("line: mean over seeds; band: min to max", fontsize="medium")
-    fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=110)
-    plt.close(fig)
-    files.write_atomic(path, png.getvalue())
+    plotting.save(fig, path, "line: mean over seeds; band: min to max")
 
 
 def report(results_dir: pathlib.Path, plot: bool, table: bool) -> int:

@@ -18,6 +18,27 @@ METRICS_FILE = "metrics.jsonl"
 TB_DIR = "tb"
 
 
+class MetricsFileError(ValueError):
+    """A metrics.jsonl that cannot be read."""
+
+
+def read_eval_curves(path: pathlib.Path, metric: str) -> tuple[list[int], list[list[float | None]]]:
+    """A metrics.jsonl -> (eval steps [T], per-seed `metric` [seeds][T]); [] where it is absent."""
+    steps, rows = [], []
+    for number, line in enumerate(pathlib.Path(path).read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            raise MetricsFileError(f"{path}:{number}: not a JSON line") from None
+        if record.get("kind") != "eval" or metric not in record:
+            continue
+        steps.append(int(record["step"]))
+        rows.append([None if r is None else float(r) for r in record[metric]])
+    return steps, [list(seed) for seed in zip(*rows, strict=True)]
+
+
 def to_json_value(value: Any) -> Any:
     """Arrays -> (nested) lists of floats; NaN/inf -> None so every line is strict JSON."""
     array = np.asarray(value)

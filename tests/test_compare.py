@@ -14,6 +14,8 @@ import sys
 import numpy as np
 import pytest
 
+from soc_jax import plotting
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 _spec = importlib.util.spec_from_file_location("compare", ROOT / "experiments" / "compare.py")
 compare = importlib.util.module_from_spec(_spec)
@@ -339,9 +341,9 @@ def test_plot_scales_to_the_trained_curves_and_marks_step_zero_off_scale():
     fig, (clipped, kept) = plt.subplots(1, 2)
     for ax in (clipped, kept):
         ax.plot([0, 1, 2], [-916.0, -100.0, -20.0])
-    note = compare._scale_to_training(clipped, np.array([-100.0, -20.0]), np.array([-916.0]))
+    note = plotting.scale_to_training(clipped, np.array([-100.0, -20.0]), np.array([-916.0]))
     np.testing.assert_allclose(clipped.get_ylim(), (-104.0, -16.0))
     assert note == "step 0 off scale (min -916)"
-    note = compare._scale_to_training(kept, np.array([-100.0, -20.0]), np.array([-60.0]))
+    note = plotting.scale_to_training(kept, np.array([-100.0, -20.0]), np.array([-60.0]))
     assert kept.get_ylim()[0] < -900 and note == ""  # nothing off scale: autoscaled as is
     plt.close(fig)
