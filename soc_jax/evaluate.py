@@ -48,30 +48,24 @@ def parse_args(argv: list[str]) -> dict[str, Any]:
 
 
 def load_run(run_dir: pathlib.Path, episodes: int, step: int = -1):
-    """(config, algorithm with `episodes` parallel eval envs, restored state, checkpoint step).
+    """(config, algorithm with `episodes` parallel eval envs, restored acting parts, step).
 
-    Without `step`, the newest checkpoint that restores (a newer one that does not is named).
-    Only reads the run directory.
+    Only the parameters, observation statistics and assigner are read: the replay buffer, which
+    evaluation never touches, stays on disk. Without `step`, the newest checkpoint that restores
+    (a newer one that does not is named). Only reads the run directory.
     """
-    from soc_jax import checkpoint as ckpt_lib
-    from soc_jax.algorithm import make_from_config, seed_keys
+    from soc_jax import policy
+    from soc_jax.algorithm import make_from_config
 
-    cfg = rundir.read_config(run_dir, f"run_dir={run_dir}")
-    algo = make_from_config(cfg, eval_episodes=episodes)
-    checkpointer = ckpt_lib.Checkpointer(run_dir, None, create=False)
     try:
-        like = algo.init(seed_keys(cfg))
-        if step >= 0:
-            state, _, restored_step = checkpointer.restore(like, step)
-        else:
-            state, _, restored_step, skipped = checkpointer.restore_newest(like)
-            for _, reason in skipped:
-                print(f"warning: skipped: {reason}", file=sys.stderr)
-    except ckpt_lib.CheckpointError as err:
+        cfg = policy.read_config(run_dir)
+        algo = make_from_config(cfg, eval_episodes=episodes)
+        parts, restored_step = policy.restore_acting_parts(
+            run_dir, cfg, algo, None if step < 0 else step, with_assigner=True
+        )
+    except policy.PolicyError as err:
         raise EvaluateError(str(err)) from None
-    finally:
-        checkpointer.close()
-    return cfg, algo, state, restored_step
+    return cfg, algo, parts, restored_step
 
 
 def writing_inside(run_dir: pathlib.Path, out: pathlib.Path) -> contextlib.AbstractContextManager:
@@ -218,9 +212,9 @@ def evaluate_run(
 
     from soc_jax.algorithm import seed_keys
 
-    cfg, algo, state, restored = load_run(run_dir, episodes, step)
+    cfg, algo, parts, restored = load_run(run_dir, episodes, step)
     keys = jax.vmap(lambda k: jax.random.fold_in(k, TRACE_KEY_TAG))(seed_keys(cfg))
-    trace = jax.device_get(algo.trace(state, keys))
+    trace = jax.device_get(algo.trace(parts, keys))
     quality = option_quality(
         algo, trace, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), cfg.num_options
     )

@@ -166,7 +166,7 @@ def test_resume_falls_back_past_an_unrestorable_newest_checkpoint(finished, copy
 def test_evaluate_names_the_available_steps_and_skips_an_unrestorable_newest(copy, capsys):
     assert evaluate.main([f"run_dir={copy}", "step=999", "episodes=2"]) == 2
     (line,) = _error_lines(capsys.readouterr().err)
-    assert "no checkpoint at step 999" in line and line.endswith("available steps: 400, 800")
+    assert "no checkpoint at step 999" in line and line.endswith("saved steps: 400, 800")
     _truncate_data(copy, 800)
     assert evaluate.main([f"run_dir={copy}", "episodes=2"]) == 0
     assert "checkpoints/800 cannot be restored" in capsys.readouterr().err

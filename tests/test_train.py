@@ -14,6 +14,7 @@ import helpers
 import numpy as np
 import pytest
 
+import envs
 from soc_jax import algorithm, config, evaluate, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -49,7 +50,8 @@ def no_compile(monkeypatch):
         ),
         (["num_envs=abc"], "num_envs='abc': expected int"),
         (["gamma=1.5"], "gamma=1.5: expected a value in [0.0, 1.0]"),
-        (["env=pong"], "env='pong': expected one of hopper, ant"),
+        (["env=pong"], "env='pong': unknown env (choose one of hopper, ant"),
+        (["env=hoper"], "env='hoper': unknown env; did you mean 'hopper'?"),
         (["backend=bullet"], "backend='bullet': expected one of mjx, generalized"),
         (["option_assignment=random"], "option_assignment='random': expected one of dec, executed"),
         (["total_steps"], "is not key=value"),
@@ -88,13 +90,37 @@ def test_every_float_key_refuses_non_finite_values(value):
             config.parse_overrides([f"{key}={value}"])
 
 
-def test_help_lists_every_key_with_type_and_default(capsys):
+def _help_line(text: str, name: str) -> str:
+    return next(line for line in text.splitlines() if line.strip().startswith(name + " "))
+
+
+def test_help_lists_every_key_with_type_and_value(capsys):
     assert train.main(["--help"]) == 0
     text = capsys.readouterr().out
+    hopper = config.ENV_PRESETS["hopper"]  # the default env's preset applies to a bare run
     for name, field in config.FIELDS.items():
-        line = next(line for line in text.splitlines() if line.strip().startswith(name + " "))
-        assert f"default={field.default!r}" in line
+        line = _help_line(text, name)
         assert field.metadata["doc"] in line
+        if name in hopper:
+            assert f" {hopper[name]!r} " in line
+            assert f"[hopper preset; default {field.default!r}]" in line
+        else:
+            assert f" {field.default!r} " in line
+            assert "[" not in line.split(field.metadata["doc"])[1]
+
+
+def test_help_after_the_preset_shows_the_values_of_that_run(capsys):
+    assert train.main(["env=Bandit", "num_options=3", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "values of this command line (env=bandit)" in text
+    assert _help_line(text, "num_options").split()[2] == "3" and "[given]" in text
+    batch = _help_line(text, "batch_size")
+    assert batch.split()[2] == "32" and batch.endswith("[bandit preset; default 256]")
+    assert "[" not in _help_line(text, "gamma")
+    assert train.main(["env=hopper", "--help"]) == 0
+    assert _help_line(capsys.readouterr().out, "updates_per_step").split()[2] == "8"
+    assert train.main(["env=hoper", "--help"]) == train.EXIT_BAD_INPUT
+    assert "did you mean 'hopper'?" in capsys.readouterr().err
 
 
 def test_presets_apply_before_later_keys():
@@ -102,6 +128,22 @@ def test_presets_apply_before_later_keys():
     assert cfg.num_envs == 8 and cfg.batch_size == config.ENV_PRESETS["bandit"]["batch_size"]
     assert overrides == {"env": "bandit", "num_envs": 8, "chunk_steps": 400}
     assert config.parse_overrides(["total_steps=1e6"])[0].total_steps == 1_000_000
+
+
+def test_any_brax_env_by_name_in_any_case():
+    cfg, overrides = config.parse_overrides(["env=Hopper"])
+    assert cfg.env == "hopper" == overrides["env"] and cfg.total_steps == 300_000
+    generic, _ = config.parse_overrides(["env=HUMANOID", "num_envs=8"])
+    assert generic.env == "humanoid" and generic.updates_per_step == 8 and generic.num_envs == 8
+    assert set(config.ENV_PRESETS) == {*envs.TUNED_ENVS, *envs.PROBE_ENVS}
+    assert config.CHOICES["env"] == envs.ENV_NAMES
+    with pytest.raises(config.ConfigError, match="expected its lower-case name 'ant'"):
+        config.validate(config.Config(env="Ant"))  # a saved config holds the canonical name
+
+
+def test_config_does_not_import_brax():
+    code = "import sys, soc_jax.config; sys.exit('brax' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT, timeout=60).returncode == 0
 
 
 def test_cli_subprocess_exits_nonzero_on_unknown_key(tmp_path):
