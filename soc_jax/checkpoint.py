@@ -50,6 +50,15 @@ def to_storable(state: Any) -> dict[str, Any]:
     }
 
 
+def _uncommitted(x: Any) -> jax.Array:
+    """x on the default device and uncommitted, as a freshly initialised state's leaves are.
+
+    Orbax returns committed arrays. A jitted chunk is compiled per input placement, so a
+    restored state that mixed them with the template's uncommitted zero-size leaves (MJX's
+    `pipeline_state.act` and others) would compile the chunk twice after every resume."""
+    return jax.device_put(np.asarray(x))
+
+
 def from_storable(stored: dict[str, Any], like: Any) -> Any:
     """Rebuild the structure of `like`, re-wrapping key data as typed keys where `like` has keys."""
     leaves, treedef = jax.tree.flatten(like)
@@ -59,9 +68,10 @@ def from_storable(stored: dict[str, Any], like: Any) -> Any:
         if name not in stored:
             out.append(template)
         elif _is_key(template):
-            out.append(jax.random.wrap_key_data(stored[name], impl=jax.random.key_impl(template)))
+            data = _uncommitted(stored[name])
+            out.append(jax.random.wrap_key_data(data, impl=jax.random.key_impl(template)))
         else:
-            out.append(stored[name])
+            out.append(_uncommitted(stored[name]))
     return jax.tree.unflatten(treedef, out)
 
 

@@ -61,6 +61,22 @@ def test_restoring_twice_gives_identical_pytrees(straight_and_resumed):
         np.testing.assert_array_equal(a, b)
 
 
+def _placement(tree):
+    return [(type(x), x.committed, x.sharding) for x in jax.tree.leaves(tree)]
+
+
+def test_a_restored_state_is_placed_like_a_fresh_one(straight_and_resumed):
+    # The chunk's compiled program is keyed on how its inputs are placed. A restored leaf that is
+    # committed where a fresh one is not compiles the chunk once for the first call after a
+    # resume and again for the next; on MJX envs that costs minutes. (The zero-size leaves of
+    # MJX states come from the template and are uncommitted, like a fresh state's.)
+    straight, _ = straight_and_resumed
+    cfg = config.from_dict(json.loads((straight / "config.json").read_text()))
+    fresh = make_from_config(cfg).init(seed_keys(cfg))
+    restored, _, _ = helpers.restore_run(straight)
+    assert _placement(restored) == _placement(fresh)
+
+
 def test_resume_refuses_overrides_other_than_total_steps(straight_and_resumed, capsys):
     _, split = straight_and_resumed
     before = helpers.snapshot(split)
