@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
+import warnings
 from typing import Any
 
 import jax
-from brax import envs as brax_envs
+
+# Noise on every start, about things this project does not use: MuJoCo's optional Warp backend
+# prints that it is not installed (twice, on stdout), and Brax warns at every model load that its
+# own pipelines are unmaintained (the MJX pipeline that the suite uses by default is MuJoCo's).
+warnings.filterwarnings("ignore", message="Brax System, piplines and environments are not actively")
+with contextlib.redirect_stdout(io.StringIO()):
+    from brax import envs as brax_envs
 
 BACKENDS = ("mjx", "generalized", "positional", "spring")
 

@@ -416,10 +416,14 @@ def run_soc(unit: Unit, opts: Options) -> dict[str, Any]:
 
 
 def _train_seconds(run_dir: pathlib.Path) -> float:
-    """Seconds spent in training chunks over every start and resume of a run (compile included)."""
+    """Seconds spent compiling and in training chunks over every start and resume of a run."""
     lines = (run_dir / "metrics.jsonl").read_text(encoding="utf-8").splitlines()
-    records = (json.loads(line) for line in lines if line.strip())
-    return sum(r.get("perf/chunk_seconds", 0.0) for r in records if r.get("kind") == "train")
+    records = [json.loads(line) for line in lines if line.strip()]
+    return sum(
+        r.get("perf/chunk_seconds", 0.0) + r.get("perf/compile_seconds", 0.0)
+        for r in records
+        if r.get("kind") == "train"
+    )
 
 
 # --- Brax SAC and PPO in this process. ---

@@ -124,6 +124,11 @@ class Config:
     checkpoint_every: int = _field(50_000, "transitions between checkpoints (and one at the end)")
     keep_checkpoints: int = _field(3, "newest checkpoints kept")
     max_nonfinite: int = _field(100, "consecutive skipped non-finite updates before aborting")
+    compile_cache: bool = _field(
+        True,
+        "keep compiled programs in JAX's persistent cache (JAX_COMPILATION_CACHE_DIR, else "
+        "~/.cache/soc_jax/jax), so that a rerun or resume skips most of the compilation",
+    )
 
     @property
     def iterations_per_chunk(self) -> int:

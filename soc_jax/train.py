@@ -10,6 +10,7 @@ import dataclasses
 import datetime
 import importlib.metadata
 import json
+import os
 import pathlib
 import shlex
 import shutil
@@ -17,7 +18,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 from soc_jax import config as config_lib
 from soc_jax import errors, files, rundir
@@ -40,6 +41,7 @@ PACKAGES = (
 )
 EXIT_BAD_INPUT = 2
 EXIT_NONFINITE = 3
+EXIT_INTERRUPTED = 130  # the shell's code for SIGINT
 EXIT_WRITE_FAILED = 4
 
 
@@ -58,6 +60,24 @@ class WriteFailedError(RunError):
 # --- Command line and run directory. ---
 
 
+# What a resume may change: the budget, and how the machine compiles (never what is trained).
+RESUME_MAY_CHANGE = ("resume", "total_steps", "compile_cache")
+
+
+def enable_compile_cache(cfg: Config) -> str | None:
+    """Point JAX's persistent compilation cache at its folder when `compile_cache` is on;
+    returns the folder (None when off)."""
+    if not cfg.compile_cache:
+        return None
+    import jax
+
+    base = pathlib.Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser()
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(base / "soc_jax" / "jax")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return folder
+
+
 def resolve_config(argv: list[str]) -> tuple[Config, bool]:
     """Parse the command line; with `resume=`, the saved config plus an optional new total_steps."""
     cfg, overrides = config_lib.parse_overrides(argv, check=False)
@@ -67,18 +87,22 @@ def resolve_config(argv: list[str]) -> tuple[Config, bool]:
     run_dir = pathlib.Path(cfg.resume)
     saved = rundir.read_config(run_dir, f"resume={cfg.resume}")
     refused = sorted(
-        k
-        for k, v in overrides.items()
-        if k not in ("resume", "total_steps") and getattr(saved, k) != v
+        k for k, v in overrides.items() if k not in RESUME_MAY_CHANGE and getattr(saved, k) != v
     )
     if refused:
         raise RunError(
-            f"resume continues the saved config; only total_steps may change, got "
+            f"resume continues the saved config; only total_steps and compile_cache may change, "
+            f"got "
             f"{', '.join(f'{k}={overrides[k]!r}' for k in refused)} "
             f"(saved: {', '.join(f'{k}={getattr(saved, k)!r}' for k in refused)})"
         )
-    total = overrides.get("total_steps", saved.total_steps)
-    cfg = dataclasses.replace(saved, total_steps=total, resume=str(run_dir), run_dir=str(run_dir))
+    cfg = dataclasses.replace(
+        saved,
+        total_steps=overrides.get("total_steps", saved.total_steps),
+        compile_cache=overrides.get("compile_cache", saved.compile_cache),
+        resume=str(run_dir),
+        run_dir=str(run_dir),
+    )
     config_lib.validate(cfg)
     return cfg, True
 
@@ -200,16 +224,23 @@ def _per_seed(metrics: dict[str, Any]) -> dict[str, Any]:
     return {k: np.asarray(v) for k, v in metrics.items()}
 
 
-def _evaluate(algo, state, cfg: Config, steps: int) -> dict[str, Any]:
+def eval_keys(cfg: Config, steps: int):
+    """The evaluation's key per seed at `steps`: folded away from the training keys."""
     import jax
 
     from soc_jax.algorithm import seed_keys
-    from soc_jax.option_quality import evaluation_metrics
 
-    keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_KEY_TAG), steps))(
+    return jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_KEY_TAG), steps))(
         seed_keys(cfg)
     )
-    return evaluation_metrics(jax.device_get(algo.evaluate(state, keys)))
+
+
+def _evaluate(evaluate, state, cfg: Config, steps: int) -> dict[str, Any]:
+    import jax
+
+    from soc_jax.option_quality import evaluation_metrics
+
+    return evaluation_metrics(jax.device_get(evaluate(state, eval_keys(cfg, steps))))
 
 
 def _failed_losses(metrics: dict[str, Any]) -> list[str]:
@@ -294,11 +325,33 @@ def _resume_hint(checkpointer, run_dir: pathlib.Path) -> str:
 
 
 def _train_locked(cfg: Config, resuming: bool, argv: list[str], run_dir: pathlib.Path) -> None:
+    # The stop flag is armed before anything compiles: a Ctrl-C during the minutes of the first
+    # compile is honoured at the first chunk boundary, with a checkpoint.
+    stop = StopFlag()
+    stop.install()
+    try:
+        _say(
+            f"run directory: {run_dir}  ({cfg.env}/{cfg.backend}, "
+            f"{cfg.num_seeds} seed(s) x {cfg.num_envs} envs, K={cfg.num_options})"
+        )
+        _train_with_stop(cfg, resuming, argv, run_dir, stop)
+    finally:
+        stop.restore()
+
+
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
+def _train_with_stop(cfg, resuming, argv, run_dir: pathlib.Path, stop: StopFlag) -> None:
     from soc_jax import checkpoint as ckpt_lib
     from soc_jax.algorithm import make_from_config, seed_keys
 
+    start = time.time()
+    _say("building the envs and the initial state ...")
     algo = make_from_config(cfg)
     state = algo.init(seed_keys(cfg))
+    _say(f"  ready in {time.time() - start:.0f} s")
     checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints)
     try:
         start_steps, last_eval = 0, None
@@ -310,8 +363,9 @@ def _train_locked(cfg: Config, resuming: bool, argv: list[str], run_dir: pathlib
             _reconcile_metrics(run_dir, meta, start_steps)
             last_eval = meta.get("last_eval")
             write_run_files(run_dir, cfg, argv)
+        programs = _compile(algo, state, cfg)
         try:
-            _loop(cfg, algo, state, checkpointer, run_dir, start_steps, last_eval, resuming)
+            _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, stop)
         except ckpt_lib.CheckpointError as err:
             raise WriteFailedError(f"{err}; {_resume_hint(checkpointer, run_dir)}") from None
         except OSError as err:
@@ -321,6 +375,30 @@ def _train_locked(cfg: Config, resuming: bool, argv: list[str], run_dir: pathlib
             ) from None
     finally:
         checkpointer.close()
+
+
+class Programs(NamedTuple):
+    """The two compiled programs of the loop: a training chunk and an evaluation."""
+
+    chunk: Any  # (state, t0) -> (state, metrics), the state donated
+    evaluate: Any  # (state, keys [S]) -> per-seed episode sums
+    compile_seconds: float  # both together, logged with the first chunk
+
+
+def _compile(algo, state, cfg: Config) -> Programs:
+    """Compile the chunk and the evaluation up front, each announced with its duration, so
+    that the minutes of compilation are neither silent nor counted in the training speed."""
+    import jax.numpy as jnp
+
+    first = start = time.time()
+    _say("compiling the training chunk ...")
+    chunk = algo.train_chunk.lower(state, jnp.int32(0)).compile()
+    _say(f"  compiled in {time.time() - start:.0f} s")
+    start = time.time()
+    _say("compiling the evaluation ...")
+    evaluate = algo.evaluate.lower(state, eval_keys(cfg, 0)).compile()
+    _say(f"  compiled in {time.time() - start:.0f} s")
+    return Programs(chunk, evaluate, time.time() - first)
 
 
 def _say_nothing_to_train(cfg: Config, run_dir: pathlib.Path, done: int) -> None:
@@ -336,26 +414,22 @@ def _say_nothing_to_train(cfg: Config, run_dir: pathlib.Path, done: int) -> None
     print(f"run directory: {run_dir}")
 
 
-def _loop(cfg, algo, state, checkpointer, run_dir, start_steps, last_eval, resuming) -> None:
+def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, stop) -> None:
     import jax
     import jax.numpy as jnp
 
     from soc_jax import metrics as metrics_lib
 
+    resuming = start_steps > 0
     logger = metrics_lib.RunLogger(run_dir, purge_step=start_steps if resuming else None)
+    # Started after compiling: its rate and ETA count only chunks and evaluations.
     progress = metrics_lib.Progress(cfg.total_steps, start_steps)
-    stop = StopFlag()
-    stop.install()
     steps = start_steps
     try:
-        progress.message(
-            f"run directory: {run_dir}  ({cfg.env}/{cfg.backend}, "
-            f"{cfg.num_seeds} seed(s) x {cfg.num_envs} envs, K={cfg.num_options})"
-        )
         while steps < cfg.total_steps:
             t0 = time.time()
             chunk_index = steps // cfg.chunk_steps
-            state, metrics = algo.train_chunk(
+            state, metrics = programs.chunk(
                 state, jnp.int32(chunk_index * cfg.iterations_per_chunk)
             )
             metrics = _per_seed(jax.device_get(metrics))
@@ -367,7 +441,7 @@ def _loop(cfg, algo, state, checkpointer, run_dir, start_steps, last_eval, resum
                 "perf/env_steps_per_s": cfg.chunk_steps * cfg.num_seeds / elapsed,
             }
             if before == start_steps:
-                record["perf/first_chunk_seconds"] = elapsed  # includes compilation
+                record["perf/compile_seconds"] = programs.compile_seconds
             logger.write(steps, {"kind": "train", **record})
             if int(metrics["counters/consecutive_nonfinite"].max()) >= cfg.max_nonfinite:
                 raise NonFiniteError(
@@ -376,7 +450,7 @@ def _loop(cfg, algo, state, checkpointer, run_dir, start_steps, last_eval, resum
                     "stopped without checkpointing the bad state"
                 )
             if _crossed(before, steps, cfg.eval_every) or steps >= cfg.total_steps:
-                evaluation = _evaluate(algo, state, cfg, steps)
+                evaluation = _evaluate(programs.evaluate, state, cfg, steps)
                 logger.write(steps, {"kind": "eval", **evaluation})
                 last_eval = [float(r) for r in evaluation["eval/episode_return"]]
             progress.update(steps, record["perf/env_steps_per_s"], last_eval)
@@ -393,7 +467,6 @@ def _loop(cfg, algo, state, checkpointer, run_dir, start_steps, last_eval, resum
         else:
             progress.message(f"done: {steps:,} steps; run directory: {run_dir}")
     finally:
-        stop.restore()
         logger.close()
 
 
@@ -412,8 +485,17 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, RunError, rundir.RunDirError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    enable_compile_cache(cfg)
     try:
         train(cfg, resuming, argv)
+    except KeyboardInterrupt:  # a second Ctrl-C: out at once, the newest checkpoint kept
+        print(
+            f"\nerror: interrupted; resume from the newest checkpoint with `python -m "
+            f"soc_jax.train resume={cfg.run_dir or '<run directory>'}` (a run with no checkpoint "
+            "yet restarts in place)",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
     except (RunError, rundir.RunDirError) as err:
         print(f"\nerror: {err}", file=sys.stderr)
         if isinstance(err, NonFiniteError):

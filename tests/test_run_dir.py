@@ -167,7 +167,11 @@ def test_evaluate_names_the_available_steps_and_skips_an_unrestorable_newest(cop
     assert evaluate.main([f"run_dir={copy}", "step=999", "episodes=2"]) == 2
     (line,) = _error_lines(capsys.readouterr().err)
     assert "no checkpoint at step 999" in line and line.endswith("saved steps: 400, 800")
-    _truncate_data(copy, 800)
+    # Evaluation reads only the acting parts, which may survive damage elsewhere in a
+    # checkpoint: every file of the newest is damaged here, so that it cannot be read.
+    for f in (copy / "checkpoints" / "800" / "state").rglob("*"):
+        if f.is_file():
+            f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
     assert evaluate.main([f"run_dir={copy}", "episodes=2"]) == 0
     assert "checkpoints/800 cannot be restored" in capsys.readouterr().err
     trace = json.loads((copy / "eval" / evaluate.TRACE_FILE).read_text())

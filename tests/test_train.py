@@ -260,3 +260,41 @@ def test_evaluate_writes_trace_and_timeline(sweep_run, capsys):
 def test_evaluate_rejects_a_non_run_directory(tmp_path, capsys):
     assert evaluate.main([f"run_dir={tmp_path}"]) == 2
     assert "not a run directory" in capsys.readouterr().err
+
+
+def test_console_announces_each_stage_before_the_first_progress_line(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert train.main(helpers.override(FAST, "total_steps=200", f"run_dir={run_dir}")) == 0
+    out = capsys.readouterr().out.splitlines()
+    stages = [
+        "run directory:",
+        "building the envs and the initial state ...",
+        "compiling the training chunk ...",
+        "compiling the evaluation ...",
+        "done: 200 steps",
+    ]
+    where = [next(i for i, line in enumerate(out) if line.startswith(s)) for s in stages]
+    assert where == sorted(where)
+    assert out[where[2] + 1].strip().startswith("compiled in")
+    progress = next(i for i, line in enumerate(out) if "steps (" in line)
+    assert where[3] < progress < where[4]  # the speed is measured only after compiling
+    first = _lines(run_dir)[0]
+    assert first["kind"] == "train" and first["perf/compile_seconds"] > 0
+
+
+def test_compile_cache_folder_and_switch(monkeypatch, tmp_path):
+    import jax
+
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+        cfg = config.parse_overrides(["env=bandit"])[0]
+        assert train.enable_compile_cache(cfg) == str(tmp_path / "soc_jax" / "jax")
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "soc_jax" / "jax")
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "given"))
+        assert train.enable_compile_cache(cfg) == str(tmp_path / "given")
+        off = config.parse_overrides(["env=bandit", "compile_cache=0"])[0]
+        assert train.enable_compile_cache(off) is None
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
