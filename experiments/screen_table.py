@@ -1,0 +1,108 @@
+"""Per-variant screening table of termination-signal variants against the comparison's SOC cell.
+
+For each run directory: the mean over seeds of each seed's mean return over its last three
+evaluations (± std over seeds), Welch's t against the same statistic of `--baseline`'s SOC curve
+(a compare.py results JSON) at the same steps, and the final evaluation's option figures (mean
+over seeds): duration between option changes, smallest option usage, distinctness, agreement
+with the DEC cluster, silhouette; and the run's steady env steps/s (mean of its train chunks after
+the warm-up; runs that shared the cores are slower than a quiet machine's). With `--out`, writes
+the rows as JSON (atomically).
+
+    python experiments/screen_table.py runs/screen/hopper-* \
+        --baseline experiments/results/hopper.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import statistics
+from typing import Any
+
+from soc_jax import files
+
+LAST = 3
+FIGURES = {
+    "duration": "eval/option_duration",
+    "usage_min": "eval/option_usage_min",
+    "distinctness": "eval/distinctness",
+    "agreement": "eval/cluster_agreement",
+    "silhouette": "eval/silhouette",
+}
+VARIANT_KEYS = ("termination_option", "option_value_estimator", "target_option_duration")
+
+
+def last_mean_per_seed(steps: list[int], returns: list[list[float]], upto: int) -> list[float]:
+    """Each seed's mean return over its last LAST evaluations at or before step `upto`."""
+    keep = [i for i, s in enumerate(steps) if s <= upto][-LAST:]
+    return [statistics.fmean(seed[i] for i in keep) for seed in returns]
+
+
+def welch_t(a: list[float], b: list[float]) -> float:
+    va, vb = statistics.variance(a) / len(a), statistics.variance(b) / len(b)
+    return (statistics.fmean(a) - statistics.fmean(b)) / math.sqrt(va + vb)
+
+
+def summarize(run_dir: pathlib.Path, baseline: dict[str, Any]) -> dict[str, Any]:
+    records = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
+    evals = [r for r in records if r["kind"] == "eval"]
+    steps = [r["step"] for r in evals]
+    returns = [list(seed) for seed in zip(*(r["eval/episode_return"] for r in evals), strict=True)]
+    upto = steps[-1]
+    mine = last_mean_per_seed(steps, returns, upto)
+    soc = baseline["algos"]["soc"]
+    theirs = last_mean_per_seed(soc["steps"], soc["returns"], upto)
+    config = json.loads((run_dir / "config.json").read_text())
+    final = evals[-1]
+    learning = config["learning_starts"] + config["chunk_steps"]  # the warm-up has no updates
+    chunks = [
+        r["perf/env_steps_per_s"] for r in records if r["kind"] == "train" and r["step"] > learning
+    ]
+    row = {
+        "run_dir": str(run_dir),
+        "variant": {k: config.get(k) for k in VARIANT_KEYS},
+        "steps": upto,
+        "return_last3": statistics.fmean(mine),
+        "return_last3_std": statistics.pstdev(mine),
+        "return_last3_per_seed": mine,
+        "baseline_return_last3": statistics.fmean(theirs),
+        "baseline_return_last3_per_seed": theirs,
+        "welch_t": welch_t(mine, theirs),
+        "env_steps_per_s": statistics.fmean(chunks) if chunks else None,
+    }
+    for name, key in FIGURES.items():
+        values = [v for v in final.get(key, []) if v is not None]
+        row[name] = statistics.fmean(values) if values else None
+    return row
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dirs", nargs="+", type=pathlib.Path)
+    p.add_argument("--baseline", type=pathlib.Path, required=True)
+    p.add_argument("--out", type=pathlib.Path)
+    args = p.parse_args()
+    baseline = json.loads(args.baseline.read_text())
+    rows = [summarize(d, baseline) for d in args.run_dirs]
+    print(
+        "| run | steps | return, last 3 evals | SOC cell, same steps | Welch t | duration | "
+        "min usage | distinctness | agreement | silhouette | env steps/s |"
+    )
+    print("| --- |" + " ---: |" * 10)
+    fmt = lambda v, d=2: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
+    for r in rows:
+        print(
+            f"| {pathlib.Path(r['run_dir']).name} | {r['steps']:,} | {r['return_last3']:.0f} ± "
+            f"{r['return_last3_std']:.0f} | {r['baseline_return_last3']:.0f} | {r['welch_t']:.2f} "
+            f"| {fmt(r['duration'], 1)} | {fmt(r['usage_min'])} | {fmt(r['distinctness'], 1)} | "
+            f"{fmt(r['agreement'])} | {fmt(r['silhouette'])} | {fmt(r['env_steps_per_s'], 0)} |"
+        )
+    if args.out:
+        files.write_json_atomic(args.out, {"rows": rows})
+        print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

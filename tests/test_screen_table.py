@@ -1,0 +1,25 @@
+"""experiments/screen_table.py: the last-three-evaluations statistic and Welch's t, by hand."""
+
+import importlib.util
+import math
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+_spec = importlib.util.spec_from_file_location(
+    "screen_table", ROOT / "experiments" / "screen_table.py"
+)
+screen_table = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(screen_table)
+
+
+def test_last_three_evaluations_up_to_a_step():
+    steps = [10, 20, 30, 40, 50]
+    returns = [[1.0, 2.0, 3.0, 4.0, 50.0], [0.0, 0.0, 6.0, 6.0, 6.0]]
+    # Up to step 40: evaluations 20, 30, 40; the one at 50 is past the screened budget.
+    assert screen_table.last_mean_per_seed(steps, returns, 40) == [3.0, 4.0]
+
+
+def test_welch_t_hand_computed():
+    a, b = [1.0, 2.0, 3.0], [2.0, 4.0, 6.0]
+    # means 2 and 4; sample variances 1 and 4; t = -2 / sqrt(1/3 + 4/3)
+    assert math.isclose(screen_table.welch_t(a, b), -2.0 / math.sqrt(5.0 / 3.0))
