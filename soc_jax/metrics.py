@@ -77,6 +77,11 @@ class RunLogger:
         self._tb = SummaryWriter(str(run_dir / TB_DIR), purge_step=purge_step)
         self.lines = count_lines(self.path)
 
+    def write_config(self, config: dict[str, Any], step: int = 0) -> None:
+        """The run's config in TensorBoard's text tab, as a table with one row per key."""
+        rows = "\n".join(f"| {k} | {v!r} |" for k, v in config.items())
+        self._tb.add_text("config", "| key | value |\n| --- | --- |\n" + rows, step)
+
     def write(self, step: int, record: dict[str, Any]) -> None:
         line = {"step": int(step), **{k: to_json_value(v) for k, v in record.items()}}
         self._file.write(json.dumps(line) + "\n")

@@ -422,6 +422,7 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
 
     resuming = start_steps > 0
     logger = metrics_lib.RunLogger(run_dir, purge_step=start_steps if resuming else None)
+    logger.write_config(config_lib.to_dict(cfg), start_steps)
     # Started after compiling: its rate and ETA count only chunks and evaluations.
     progress = metrics_lib.Progress(cfg.total_steps, start_steps)
     steps = start_steps

@@ -139,7 +139,7 @@ def test_evaluation_is_deterministic_given_the_state(setup):
     np.testing.assert_array_equal(first["episode_return"], second["episode_return"])
 
 
-def test_per_option_metrics_reach_tensorboard_one_scalar_per_option(tmp_path):
+def test_per_option_metrics_and_the_config_reach_tensorboard(tmp_path):
     from soc_jax.metrics import RunLogger
 
     class Recorder:
@@ -148,6 +148,9 @@ def test_per_option_metrics_reach_tensorboard_one_scalar_per_option(tmp_path):
 
         def add_scalar(self, tag, value, step):
             self.scalars[tag] = (value, step)
+
+        def add_text(self, tag, text, step):
+            self.scalars[tag] = (text, step)
 
     logger = RunLogger(tmp_path)
     logger._tb.close()
@@ -162,4 +165,9 @@ def test_per_option_metrics_reach_tensorboard_one_scalar_per_option(tmp_path):
         "eval/option_usage_min/seed0": (0.25, 7),
         "eval/option_usage_min/seed1": (0.0, 7),
     }
+    logger.write_config({"env": "hopper", "num_options": 4})
+    assert logger._tb.scalars["config"] == (
+        "| key | value |\n| --- | --- |\n| env | 'hopper' |\n| num_options | 4 |",
+        0,
+    )
     logger._file.close()
