@@ -1,0 +1,178 @@
+"""`python -m soc_jax.render run_dir=R [seed=0] [step=S] [steps=1000] [width=480] [height=360]
+[out=FILE]`: an mp4 of one deterministic episode of a trained policy, the active option drawn on
+every frame.
+
+MuJoCo's offscreen renderer draws the frames. It needs an OpenGL backend without a screen: EGL
+(Debian's libegl1 and libegl-mesa0, picked by default here) or OSMesa (libosmesa6; set
+MUJOCO_GL=osmesa); both run on a CPU machine. The frame's top rows are a bar in the active
+option's colour, with the same colours as `soc_jax.evaluate`'s option timeline. The video goes
+to `<run_dir>/eval/episode_seed<seed>.mp4` unless `out=` says otherwise.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import sys
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: no screen needed
+
+RENDER_KEYS = {
+    "run_dir": str,
+    "seed": int,
+    "step": int,
+    "steps": int,
+    "width": int,
+    "height": int,
+    "out": str,
+}
+BAR_ROWS = 12  # height in pixels of the option bar at the top of each frame
+FPS = 30
+
+
+class RenderError(ValueError):
+    pass
+
+
+def parse_args(argv: list[str]) -> dict[str, Any]:
+    args: dict[str, Any] = {"seed": 0, "step": -1, "steps": 1000, "width": 480, "height": 360}
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep or key not in RENDER_KEYS:
+            raise RenderError(
+                f"bad argument {arg!r}; expected key=value with key in {', '.join(RENDER_KEYS)}"
+            )
+        try:
+            args[key] = RENDER_KEYS[key](value)
+        except ValueError:
+            raise RenderError(f"{key}={value!r}: expected {RENDER_KEYS[key].__name__}") from None
+    if "run_dir" not in args:
+        raise RenderError("run_dir=... is required")
+    for key in ("steps", "width", "height"):
+        if args[key] < 1:
+            raise RenderError(f"{key}={args[key]}: expected a positive integer")
+    return args
+
+
+def option_colours(num_options: int):
+    """RGB uint8 [K, 3]: matplotlib's tab10, as in the option timeline."""
+    import matplotlib
+    import numpy as np
+
+    colours = matplotlib.colormaps["tab10"].colors
+    return (255 * np.asarray([colours[w % 10] for w in range(num_options)])).astype(np.uint8)
+
+
+def episode(pi, env, steps: int, key) -> tuple[list[Any], list[int], float]:
+    """One deterministic episode of `pi` on a 1-env batch: (physics states, options, return)."""
+    import jax
+    import numpy as np
+
+    step = jax.jit(env.step)
+    k_reset, k_steps = jax.random.split(key)
+    state = jax.jit(env.reset)(k_reset)
+    policy_state = pi.initial_state(num_envs=1)
+    physics, chosen, total = [], [], 0.0
+    for k in jax.random.split(k_steps, steps):
+        k_act, k_env = jax.random.split(k)
+        action, policy_state = pi.act(state.obs, k_act, policy_state)
+        physics.append(jax.tree.map(lambda x: np.asarray(x[0]), state.inner.pipeline_state))
+        chosen.append(int(policy_state.option[0]))
+        state = step(state, action, k_env)
+        total += float(state.reward[0])
+        if float(state.terminated[0] + state.truncated[0] + state.nonfinite[0]) > 0:
+            break
+    return physics, chosen, total
+
+
+def frames(mj_model, physics: list[Any], chosen: list[int], colours, width: int, height: int):
+    """RGB frames [T, H, W, 3] uint8: the tracked body of each state, an option bar on top."""
+    import mujoco
+    import numpy as np
+
+    data = mujoco.MjData(mj_model)
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+    camera.trackbodyid = 1  # the first body after the world: the torso of every locomotion env
+    camera.distance = 1.5 * max(float(mj_model.stat.extent), 1.0)
+    camera.elevation = -15.0
+    out = []
+    with mujoco.Renderer(mj_model, height=height, width=width) as renderer:
+        for state, option in zip(physics, chosen, strict=True):
+            data.qpos[:] = state.q
+            mujoco.mj_forward(mj_model, data)
+            renderer.update_scene(data, camera=camera)
+            frame = np.array(renderer.render())
+            frame[:BAR_ROWS] = colours[option]
+            out.append(frame)
+    return out
+
+
+def write_mp4(path: pathlib.Path, images: list[Any], fps: int = FPS) -> None:
+    """H.264 mp4 through PyAV, written to a temporary name and renamed when complete."""
+    import av
+
+    tmp = path.with_name(path.stem + ".tmp.mp4")
+    height, width = images[0].shape[:2]
+    with av.open(str(tmp), mode="w") as container:
+        stream = container.add_stream("libx264", rate=fps)
+        stream.width, stream.height = width - width % 2, height - height % 2
+        stream.pix_fmt = "yuv420p"
+        for image in images:
+            frame = av.VideoFrame.from_ndarray(image[: stream.height, : stream.width], "rgb24")
+            container.mux(stream.encode(frame))
+        container.mux(stream.encode())
+    tmp.replace(path)
+
+
+def render_run(args: dict[str, Any]) -> tuple[pathlib.Path, float, int]:
+    """Load, act, draw, write; returns (video path, episode return, frames)."""
+    import jax
+
+    import envs
+    from soc_jax import policy
+
+    run_dir = pathlib.Path(args["run_dir"])
+    try:
+        pi = policy.load(
+            run_dir, seed=args["seed"], step=None if args["step"] < 0 else args["step"]
+        )
+    except policy.PolicyError as err:
+        raise RenderError(str(err)) from None
+    cfg = pi.cfg
+    if cfg.env in envs.PROBE_ENVS:
+        raise RenderError(f"env={cfg.env} is a probe env with no physics to draw")
+    env = envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length, num_envs=1)
+    key = jax.random.fold_in(jax.random.key(cfg.seed + args["seed"]), pi.step)
+    physics, chosen, total = episode(pi, env, min(args["steps"], cfg.episode_length), key)
+    images = frames(
+        env.core.env.sys.mj_model,
+        physics,
+        chosen,
+        option_colours(cfg.num_options),
+        args["width"],
+        args["height"],
+    )
+    out = pathlib.Path(args.get("out") or run_dir / "eval" / f"episode_seed{args['seed']}.mp4")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_mp4(out, images)
+    return out, total, len(images)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    try:
+        out, total, count = render_run(parse_args(argv))
+    except (RenderError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}: {count} frames, episode return {total:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
