@@ -2,7 +2,8 @@
 
 For each run directory: the mean over seeds of each seed's mean return over its last three
 evaluations (± std over seeds), Welch's t against the same statistic of `--baseline`'s SOC curve
-(a compare.py results JSON) at the same steps, and the final evaluation's option figures (mean
+(a compare.py results JSON) at the same steps and against its Brax SAC curve (its own evaluation
+steps: the last three at or before the same step), and the final evaluation's option figures (mean
 over seeds): duration between option changes, smallest option usage, distinctness, agreement
 with the DEC cluster, silhouette; and the run's steady env steps/s (mean of its train chunks after
 the warm-up; runs that shared the cores are slower than a quiet machine's). With `--out`, writes
@@ -54,6 +55,9 @@ def summarize(run_dir: pathlib.Path, baseline: dict[str, Any]) -> dict[str, Any]
     mine = last_mean_per_seed(steps, returns, upto)
     soc = baseline["algos"]["soc"]
     theirs = last_mean_per_seed(soc["steps"], soc["returns"], upto)
+    sac = baseline["algos"].get("brax-sac")
+    # Brax SAC's evaluations fall on its own steps: its last three at or before the same step.
+    sac_last = last_mean_per_seed(sac["steps"], sac["returns"], upto) if sac else None
     config = json.loads((run_dir / "config.json").read_text())
     final = evals[-1]
     learning = config["learning_starts"] + config["chunk_steps"]  # the warm-up has no updates
@@ -70,6 +74,9 @@ def summarize(run_dir: pathlib.Path, baseline: dict[str, Any]) -> dict[str, Any]
         "baseline_return_last3": statistics.fmean(theirs),
         "baseline_return_last3_per_seed": theirs,
         "welch_t": welch_t(mine, theirs),
+        "sac_return_last3": statistics.fmean(sac_last) if sac_last else None,
+        "sac_return_last3_per_seed": sac_last,
+        "welch_t_sac": welch_t(mine, sac_last) if sac_last else None,
         "env_steps_per_s": statistics.fmean(chunks) if chunks else None,
     }
     for name, key in FIGURES.items():
@@ -96,6 +103,7 @@ def main() -> None:
         print(
             f"| {pathlib.Path(r['run_dir']).name} | {r['steps']:,} | {r['return_last3']:.0f} ± "
             f"{r['return_last3_std']:.0f} | {r['baseline_return_last3']:.0f} | {r['welch_t']:.2f} "
+            f"| {fmt(r['sac_return_last3'], 0)} | {fmt(r['welch_t_sac'])} "
             f"| {fmt(r['duration'], 1)} | {fmt(r['usage_min'])} | {fmt(r['distinctness'], 1)} | "
             f"{fmt(r['agreement'])} | {fmt(r['silhouette'])} | {fmt(r['env_steps_per_s'], 0)} |"
         )
