@@ -14,8 +14,8 @@ import pathlib
 import sys
 from typing import Any
 
+from soc_jax import cli, errors, rundir
 from soc_jax import config as config_lib
-from soc_jax import errors, rundir
 
 TRACE_FILE = "option_trace.json"
 TIMELINE_FILE = "option_timeline.png"
@@ -29,22 +29,8 @@ class EvaluateError(ValueError):
 
 
 def parse_args(argv: list[str]) -> dict[str, Any]:
-    args: dict[str, Any] = {"episodes": 10, "step": -1, "out": ""}
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        if not sep or key not in EVAL_KEYS:
-            raise EvaluateError(
-                f"bad argument {arg!r}; expected key=value with key in {', '.join(EVAL_KEYS)}"
-            )
-        try:
-            args[key] = EVAL_KEYS[key](value)
-        except ValueError:
-            raise EvaluateError(f"{key}={value!r}: expected {EVAL_KEYS[key].__name__}") from None
-    if "run_dir" not in args:
-        raise EvaluateError("run_dir=... is required")
-    if args["episodes"] < 1:
-        raise EvaluateError(f"episodes={args['episodes']}: expected a positive integer")
-    return args
+    defaults = {"episodes": 10, "step": -1, "out": ""}
+    return cli.parse_key_values(argv, EVAL_KEYS, defaults, EvaluateError, positive=("episodes",))
 
 
 def load_run(run_dir: pathlib.Path, episodes: int, step: int = -1):
@@ -265,9 +251,8 @@ def format_quality(quality: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
+    argv = cli.arguments_unless_help(argv, __doc__)
+    if argv is None:
         return 0
     try:
         args = parse_args(argv)

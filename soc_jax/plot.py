@@ -13,6 +13,8 @@ import pathlib
 import sys
 from typing import Any
 
+from soc_jax import cli
+
 PLOT_FILE = "curves.png"
 PANELS = (
     ("eval/episode_return", "eval return"),
@@ -90,9 +92,8 @@ def plot_runs(runs: list[pathlib.Path], path: pathlib.Path) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
+    argv = cli.arguments_unless_help(argv, __doc__)
+    if argv is None:
         return 0
     from soc_jax.metrics import MetricsFileError
 

@@ -18,6 +18,8 @@ from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: no screen needed
 
+from soc_jax import cli  # noqa: E402
+
 RENDER_KEYS = {
     "run_dir": str,
     "seed": int,
@@ -36,23 +38,9 @@ class RenderError(ValueError):
 
 
 def parse_args(argv: list[str]) -> dict[str, Any]:
-    args: dict[str, Any] = {"seed": 0, "step": -1, "steps": 1000, "width": 480, "height": 360}
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        if not sep or key not in RENDER_KEYS:
-            raise RenderError(
-                f"bad argument {arg!r}; expected key=value with key in {', '.join(RENDER_KEYS)}"
-            )
-        try:
-            args[key] = RENDER_KEYS[key](value)
-        except ValueError:
-            raise RenderError(f"{key}={value!r}: expected {RENDER_KEYS[key].__name__}") from None
-    if "run_dir" not in args:
-        raise RenderError("run_dir=... is required")
-    for key in ("steps", "width", "height"):
-        if args[key] < 1:
-            raise RenderError(f"{key}={args[key]}: expected a positive integer")
-    return args
+    defaults = {"seed": 0, "step": -1, "steps": 1000, "width": 480, "height": 360}
+    positive = ("steps", "width", "height")
+    return cli.parse_key_values(argv, RENDER_KEYS, defaults, RenderError, positive)
 
 
 def option_colours(num_options: int):
@@ -161,9 +149,8 @@ def render_run(args: dict[str, Any]) -> tuple[pathlib.Path, float, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
+    argv = cli.arguments_unless_help(argv, __doc__)
+    if argv is None:
         return 0
     try:
         out, total, count = render_run(parse_args(argv))
