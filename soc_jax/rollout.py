@@ -61,11 +61,23 @@ def greedy_act(
     """Deterministic acting: w = argmax of a deterministic Q_Omega (`targets.mean_action_values`)
     where needed, a = tanh(mu_w(s)). Returns (option [N] int32, action [N, A])."""
     x = _inputs(stats, obs, cfg)
+    mu, _ = agent.policy.apply(params.policy, x)
+    return greedy_choice(params, x, mu, prev_option, need_option, agent)
+
+
+def greedy_choice(
+    params: Params,
+    x: jax.Array,
+    mu: jax.Array,
+    prev_option: jax.Array,
+    need_option: jax.Array,
+    agent: Agent,
+) -> tuple[jax.Array, jax.Array]:
+    """`greedy_act` on network inputs x [N, O] whose policy means mu [N, K, A] are computed."""
     option = prev_option
     if agent.has_options:
-        greedy = options.greedy_options(targets.mean_action_values(agent, params, x))
+        greedy = options.greedy_options(targets.mean_action_values(agent, params, x, mu))
         option = jnp.where(need_option, greedy, prev_option)
-    mu, _ = agent.policy.apply(params.policy, x)
     return option, jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
 
 
@@ -198,9 +210,9 @@ def eval_trace(
 
     def step(carry, k_env):
         env_state, option, need_option, alive = carry
-        option, action = greedy_act(params, stats, env_state.obs, option, need_option, agent, cfg)
-        # The same apply as inside greedy_act (XLA merges the two): distinctness reads all K.
-        mu, log_std = agent.policy.apply(params.policy, _inputs(stats, env_state.obs, cfg))
+        x = _inputs(stats, env_state.obs, cfg)
+        mu, log_std = agent.policy.apply(params.policy, x)  # all K: distinctness reads them
+        option, action = greedy_choice(params, x, mu, option, need_option, agent)
         next_env = env.step(env_state, action, k_env)
         beta = termination_probs(params, stats, next_env.next_obs, agent, cfg)
         beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]

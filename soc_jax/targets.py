@@ -75,13 +75,13 @@ def option_values(
     """
     args = (policy_apply, critic_apply, policy_params, critic_params, log_alpha, obs)
     weight_q = sampled_option_values(*args, key)
-    value_q = weight_q if estimator == "single" else sampled_option_values(*args, _second(key))
+    value_q = (
+        weight_q
+        if estimator == "single"
+        else sampled_option_values(*args, jax.random.fold_in(key, 1))
+    )
     pi_omega, v_omega = option_distribution(weight_q, value_q, option_temperature)
     return value_q, pi_omega, v_omega
-
-
-def _second(key: jax.Array) -> jax.Array:
-    return jax.random.fold_in(key, 1)
 
 
 def learned_option_values(
@@ -129,12 +129,12 @@ def agent_option_values(
     )
 
 
-def mean_action_values(agent: Any, params: Any, obs: jax.Array) -> jax.Array:
+def mean_action_values(agent: Any, params: Any, obs: jax.Array, mu: jax.Array) -> jax.Array:
     """A deterministic Q_Omega for greedy evaluation: the learned one where it exists, else
-    min_i Q_i(s, tanh(mu_w))[w], the value of the mean action that evaluation executes. [B, K]."""
+    min_i Q_i(s, tanh(mu_w))[w], the value of the mean action that evaluation executes. `mu`
+    [B, K, A] is the policy's pre-tanh mean at obs, which the caller already has. [B, K]."""
     if agent.option_value is not None:
         return agent.option_value.apply(params.option_value, obs)
-    mu, _ = agent.policy.apply(params.policy, obs)
     return jnp.min(per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(mu)), axis=0)
 
 

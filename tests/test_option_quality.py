@@ -93,8 +93,8 @@ def setup():
 def test_greedy_evaluation_values_are_the_mean_actions_q(setup):
     state = setup.init(jax.random.key(0))
     obs = jnp.array([[1.0], [0.5]])
-    got = targets.mean_action_values(setup.agent, state.params, obs)
     mu, _ = setup.agent.policy.apply(state.params.policy, obs)  # [2, K, A]
+    got = targets.mean_action_values(setup.agent, state.params, obs, mu)
     for w in range(setup.cfg.num_options):
         q = setup.agent.critic.apply(state.params.critic, obs, jnp.tanh(mu[:, w]))  # [2, N, K]
         np.testing.assert_allclose(got[:, w], jnp.min(q[:, :, w], axis=0), rtol=1e-5)
