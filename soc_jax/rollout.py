@@ -105,7 +105,7 @@ def random_act(
 def env_step(
     state: SOCState, key: jax.Array, learning: jax.Array, agent: Agent, env: Any, cfg: Config
 ) -> tuple[SOCState, Transition, Metrics]:
-    """Act, step the envs, sample terminations (docs/design.md: acting).
+    """Act, step the envs, sample terminations (docs/decisions.md: acting).
 
     `learning` is shared by all seeds (a real branch under vmap): False during the warm-up, which
     acts uniformly at random unless `warmup_actions=policy`.
