@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from soc_jax import buffer as buffer_lib
-from soc_jax import clustering, normalization, rollout
+from soc_jax import clustering, normalization, rollout, step_sums
 from soc_jax.config import Config
 from soc_jax.networks import Agent, init_params, make_agent
 from soc_jax.types import (
@@ -166,23 +166,15 @@ def train_iteration(
 def summarize_chunk(metrics: Metrics, num_options: int) -> Metrics:
     """Per-iteration metrics [I] -> chunk metrics: exact ratios of sums, means where work ran."""
     total = {k: jnp.sum(v) for k, v in metrics.items()}
-    safe = lambda a, b: jnp.where(b > 0, a / jnp.maximum(b, 1e-8), jnp.nan)  # noqa: E731
-    out = {
-        "train/episode_return": safe(total["sum/episode_return"], total["sum/episode_ends"]),
-        "train/episodes": total["sum/episode_ends"],
-        "train/reward_per_step": safe(total["sum/reward"], total["sum/steps"]),
-        "options/duration": safe(total["sum/option_end_steps"], total["sum/option_ends"]),
-        **{
-            f"options/usage_{w}": safe(total[f"sum/usage_{w}"], total["sum/steps"])
-            for w in range(num_options)
-        },
-    }
+    out = step_sums.training_figures(total, num_options)
     for name, values in metrics.items():
         if name.startswith("update/assigner/") and "pretrain" not in name:
-            out[name[len("update/") :]] = safe(total[name], total["count/assigner"])
+            out[name[len("update/") :]] = step_sums.ratio(total[name], total["count/assigner"])
         elif name.startswith("update/"):
             weight = metrics["count/update"]
-            out[name[len("update/") :]] = safe(jnp.sum(values * weight), total["count/update"])
+            out[name[len("update/") :]] = step_sums.ratio(
+                jnp.sum(values * weight), total["count/update"]
+            )
     if "update/assigner/pretrain_reconstruction" in metrics:
         out["assigner/pretrain_reconstruction"] = total["update/assigner/pretrain_reconstruction"]
     out["count/updates"] = total["count/update"]

@@ -32,6 +32,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "warmup_actions": ("uniform", "policy"),
     "eval_termination": ("sample", "threshold"),
     "assigner_input": ("state_action", "state"),
+    "option_usage_rule": ("dual", "adjust"),
 }
 
 
@@ -95,7 +96,14 @@ class Config:
     option_usage_balance: float = _field(
         0.0,
         "rate > 0 learns a bias b_w on pi_Omega's logits Q/T + b by dual ascent until every "
-        "option runs 1/K of the steps (acting and the greedy evaluation read it); 0 = off",
+        "option runs 1/K of the steps (acting and the greedy evaluation read it); 0 = off. "
+        "With option_usage_rule=adjust: the rate of the running marginal that b divides out",
+    )
+    option_usage_rule: str = _field(
+        "dual",
+        "how option_usage_balance sets b: dual ascent on the executed options' usage, or "
+        "adjust: b = -log of the running marginal of softmax(Q_Omega / T) over visited states "
+        "(logit adjustment), which cancels a lead an option has at every state",
     )
     option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
     termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")

@@ -61,6 +61,23 @@ def balance_step(bias: jax.Array, option: jax.Array, rate: float) -> jax.Array:
     return new - jnp.mean(new)
 
 
+def adjustment_step(
+    bias: jax.Array, marginal: jax.Array, rate: float, strength: float
+) -> jax.Array:
+    """Logit adjustment by the unadjusted option policy's running marginal:
+    p <- (1 - rate) p + rate marginal, b = -strength (log p - mean log p).
+
+    p is not stored: b holds it, p = softmax(-b / strength) (b is a centred log of a
+    distribution). The marginal is softmax(Q_Omega / T) averaged over the envs' states, without
+    b, so b answers the values' preferences only and cannot feed back on itself: where one option
+    leads by the same margin at every state, strength 1 cancels the lead exactly, whatever its
+    size. bias [K], marginal [K] -> [K].
+    """
+    p = (1.0 - rate) * jax.nn.softmax(-bias / strength) + rate * marginal
+    log_p = jnp.log(jnp.maximum(p, 1e-30))
+    return -strength * (log_p - jnp.mean(log_p))
+
+
 def sample_termination(key: jax.Array, beta: jax.Array, option: jax.Array) -> jax.Array:
     """Ends the active option with probability beta_w(s'). beta [N, K], option [N] -> [N] bool."""
     beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]

@@ -7,7 +7,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import clustering, normalization, options, targets
+from soc_jax import clustering, normalization, options, step_sums, targets
 from soc_jax.config import Config
 from soc_jax.networks import Agent, Assigner, gaussian_sym_kl
 from soc_jax.types import AssignerState, Metrics, Params, RunningStats, SOCState, Transition
@@ -30,12 +30,14 @@ def policy_act(
 ) -> tuple[jax.Array, jax.Array]:
     """Steps 1-2 of acting: w ~ pi_Omega(. | s) where needed (online critics), a ~ pi(. | s, w).
 
-    Returns (option [N] int32, action [N, A]).
+    Returns (option [N] int32, action [N, A], marginal [K]: softmax(Q_Omega / T) without the
+    usage bias, averaged over the N states, which `option_usage_rule=adjust` divides out).
     """
     k_values, k_option, k_action = jax.random.split(key, 3)
     x = _inputs(stats, obs, cfg)
     if not agent.has_options:  # nothing to choose: skip the K critic evaluations
         option = jnp.zeros_like(prev_option)
+        marginal = jnp.ones(agent.num_options)
     else:
         q_omega = _online_option_values(agent, params, x, k_values, cfg)
         temperature = options.temperature(params, cfg.option_temperature)
@@ -43,12 +45,13 @@ def policy_act(
             k_option, q_omega, temperature, cfg.option_epsilon, params.option_bias
         )
         option = jnp.where(need_option, fresh, prev_option)
+        marginal = jnp.mean(jax.nn.softmax(q_omega / temperature, axis=-1), axis=0)
     mu, log_std = agent.policy.apply(params.policy, x)  # [N, K, A]
     idx = option[:, None, None]
     mu_w = jnp.take_along_axis(mu, idx, axis=1)[:, 0]
     log_std_w = jnp.take_along_axis(log_std, idx, axis=1)[:, 0]
     action = jnp.tanh(mu_w + jnp.exp(log_std_w) * jax.random.normal(k_action, mu_w.shape))
-    return option, action
+    return option, action, marginal
 
 
 def greedy_act(
@@ -101,13 +104,14 @@ def termination_probs(
 
 def random_act(
     prev_option: jax.Array, need_option: jax.Array, key: jax.Array, agent: Agent
-) -> tuple[jax.Array, jax.Array]:
-    """Warm-up: uniform options (re-drawn where needed) and uniform actions in [-1, 1]."""
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Warm-up: uniform options (re-drawn where needed) and uniform actions in [-1, 1]; the
+    option marginal is uniform."""
     k_option, k_action = jax.random.split(key)
-    n = prev_option.shape[0]
-    fresh = jax.random.randint(k_option, (n,), 0, agent.num_options, jnp.int32)
+    n, k = prev_option.shape[0], agent.num_options
+    fresh = jax.random.randint(k_option, (n,), 0, k, jnp.int32)
     action = jax.random.uniform(k_action, (n, agent.action_size), minval=-1.0, maxval=1.0)
-    return jnp.where(need_option, fresh, prev_option), action
+    return jnp.where(need_option, fresh, prev_option), action, jnp.full((k,), 1.0 / k)
 
 
 def env_step(
@@ -128,9 +132,9 @@ def env_step(
         )
 
     if cfg.warmup_actions == "policy":  # Brax's prefill: the (untrained) policy acts throughout
-        option, action = act_with_policy()
+        option, action, marginal = act_with_policy()
     else:
-        option, action = jax.lax.cond(
+        option, action, marginal = jax.lax.cond(
             learning, act_with_policy, lambda: random_act(state.option, need_option, k_act, agent)
         )
     next_env = env.step(env_state, action, k_env)
@@ -172,9 +176,13 @@ def env_step(
     )
     params = state.params
     if params.option_bias is not None:
-        params = params.replace(
-            option_bias=options.balance_step(params.option_bias, option, cfg.option_usage_balance)
-        )
+        if cfg.option_usage_rule == "adjust":
+            bias = options.adjustment_step(
+                params.option_bias, marginal, cfg.option_usage_balance, 1.0
+            )
+        else:
+            bias = options.balance_step(params.option_bias, option, cfg.option_usage_balance)
+        params = params.replace(option_bias=bias)
     new_state = state.replace(
         params=params,
         env=next_env,
@@ -185,19 +193,15 @@ def env_step(
         counters=counters,
         deliberation=deliberation,
     )
-    # Sums, so the chunk can form exact ratios (mean duration = steps in ended options / ends).
-    metrics = {
-        "sum/option_ends": jnp.sum(option_end.astype(jnp.float32)),
-        "sum/option_end_steps": jnp.sum(jnp.where(option_end, state.option_steps + 1, 0)),
-        "sum/episode_ends": jnp.sum(ends),
-        "sum/episode_return": jnp.sum(ends * episode_return),
-        "sum/reward": jnp.sum(next_env.reward),
-        "sum/steps": jnp.asarray(env_state.obs.shape[0], jnp.float32),
-        **{
-            f"sum/usage_{w}": jnp.sum(option == w).astype(jnp.float32)
-            for w in range(agent.num_options)
-        },
-    }
+    metrics = step_sums.step_sums(
+        option=option,
+        num_options=agent.num_options,
+        option_ends=option_end,
+        option_end_steps=jnp.where(option_end, state.option_steps + 1, 0),
+        episode_ends=ends,
+        episode_return=episode_return,
+        reward=next_env.reward,
+    )
     return new_state, transition, metrics
 
 

@@ -250,6 +250,8 @@ def update_step(
         "options/value_next": jnp.mean(v_next),
         "options/pi_entropy": jnp.mean(options.entropy(pi_next)),
         "options/train_usage_min": jnp.min(usage) * k,
+        # How far the usage bias moves pi_Omega's logits: the largest gap between two options.
+        **({"options/bias_spread": jnp.ptp(p.option_bias)} if p.option_bias is not None else {}),
         **({"termination/beta_next_mean": jnp.mean(beta_next)} if agent.has_options else {}),
         **{f"alpha/option_{w}": alpha[w] for w in range(k)},
         **{f"nonfinite/{name}": (~ok).astype(jnp.float32) for name, ok in finite_by_loss.items()},

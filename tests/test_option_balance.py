@@ -76,3 +76,84 @@ def test_acting_moves_the_bias_and_updates_leave_it(balanced):
 def test_no_balance_adds_nothing_to_the_params():
     state = helpers.bandit_setup(helpers.tiny_config()).init(jax.random.key(0))
     assert state.params.option_bias is None
+
+
+def test_adjustment_step_hand_computed():
+    # From b = 0 (p uniform [0.5, 0.5]) a marginal of [0.9, 0.1] at rate 0.5 gives p = [0.7, 0.3]
+    # and b = -(log p - mean log p) = [-0.5, 0.5] * log(0.7 / 0.3).
+    new = options.adjustment_step(jnp.zeros(2), jnp.array([0.9, 0.1]), 0.5, 1.0)
+    half_gap = 0.5 * np.log(0.7 / 0.3)
+    np.testing.assert_allclose(new, [-half_gap, half_gap], rtol=1e-5)
+    # b holds p: softmax(-b / strength) gives it back, at any strength.
+    np.testing.assert_allclose(jax.nn.softmax(-new), [0.7, 0.3], rtol=1e-5)
+    strong = options.adjustment_step(jnp.zeros(2), jnp.array([0.9, 0.1]), 0.5, 2.0)
+    np.testing.assert_allclose(strong, 2.0 * new, rtol=1e-5)
+    np.testing.assert_allclose(jax.nn.softmax(-strong / 2.0), [0.7, 0.3], rtol=1e-5)
+
+
+def test_adjustment_cancels_a_lead_held_at_every_state():
+    """Option 0 leads by 3 temperatures at every state and option 2 trails by 1: the adjusted
+    policy runs all three options equally, and the bias settles at minus the leads (centred),
+    without growing past them."""
+    n, t = 64, 0.5
+    lead = jnp.array([1.5, 0.0, -0.5])  # values; in temperatures [3, 0, -1]
+    q = jnp.broadcast_to(lead, (n, 3)) + 0.01 * jax.random.normal(jax.random.key(1), (n, 3))
+
+    def step(bias, key):
+        marginal = jnp.mean(jax.nn.softmax(q / t, axis=-1), axis=0)
+        option = options.choose_options(key, q, t, 0.0, bias)
+        usage = jnp.mean(jax.nn.one_hot(option, 3), axis=0)
+        return options.adjustment_step(bias, marginal, 0.05, 1.0), usage
+
+    bias, usage = jax.lax.scan(step, jnp.zeros(3), jax.random.split(jax.random.key(0), 2000))
+    assert float(usage[0, 0]) > 0.8  # unadjusted at the start
+    np.testing.assert_allclose(np.mean(usage[-500:], axis=0), [1 / 3] * 3, atol=0.03)
+    expected = -(lead / t - jnp.mean(lead / t))
+    np.testing.assert_allclose(bias, expected, atol=0.05)
+
+
+def test_adjustment_keeps_what_each_state_prefers():
+    """Half the states prefer option 0 and half option 1, equally strongly: the marginal is
+    already uniform, so the bias stays at 0 and every state keeps its own option."""
+    q = jnp.array([[1.0, 0.0]] * 8 + [[0.0, 1.0]] * 8)
+    marginal = jnp.mean(jax.nn.softmax(q / 0.1, axis=-1), axis=0)
+    bias = options.adjustment_step(jnp.zeros(2), marginal, 1.0, 1.0)
+    np.testing.assert_allclose(bias, [0.0, 0.0], atol=1e-6)
+    np.testing.assert_array_equal(options.greedy_options(q, 0.1, bias), [0] * 8 + [1] * 8)
+
+
+@pytest.fixture(scope="module")
+def adjusted():
+    return helpers.bandit_setup(
+        helpers.tiny_config(option_usage_balance=0.1, option_usage_rule="adjust")
+    )
+
+
+def test_acting_adjusts_the_bias_by_the_unbiased_marginal(adjusted):
+    state = adjusted.init(jax.random.key(0))
+    state = state.replace(params=state.params.replace(option_bias=jnp.array([-0.2, 0.2])))
+    step = jax.jit(
+        functools.partial(
+            rollout.env_step, agent=adjusted.agent, env=adjusted.env, cfg=adjusted.cfg
+        )
+    )
+    acted, _, _ = step(state, jax.random.key(2), np.bool_(True))
+    # The marginal acting saw: the same key split as env_step's, the same one-draw Q_Omega.
+    k_act = jax.random.split(jax.random.key(2), 3)[0]
+    _, _, marginal = rollout.policy_act(
+        state.params,
+        state.stats,
+        state.env.obs,
+        state.option,
+        state.option_steps == 0,
+        k_act,
+        adjusted.agent,
+        adjusted.cfg,
+    )
+    expected = options.adjustment_step(state.params.option_bias, marginal, 0.1, 1.0)
+    np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(acted.params.option_bias, state.params.option_bias)
+    # The warm-up acts uniformly: its marginal is uniform and pulls p towards it.
+    warm, _, _ = step(state, jax.random.key(2), np.bool_(False))
+    expected = options.adjustment_step(state.params.option_bias, jnp.full(2, 0.5), 0.1, 1.0)
+    np.testing.assert_allclose(warm.params.option_bias, expected, rtol=1e-5)

@@ -1,6 +1,6 @@
 """What the algorithms of `soc_jax/algos/` share: the jitted, seed-vmapped `Algorithm` around
 their unbatched functions, the observation statistics and counters of an env step, and the
-training figures of a chunk's sums."""
+training figures of a chunk's sums (`soc_jax/step_sums.py`)."""
 
 from __future__ import annotations
 
@@ -69,22 +69,3 @@ def observe(
         + jnp.sum(next_env.nonfinite).astype(jnp.int32),
     )
     return stats, counters
-
-
-def training_figures(total: Metrics, num_options: int) -> Metrics:
-    """The train/* and options/* figures of a chunk's summed `sum/*` metrics: exact ratios."""
-    return {
-        "train/episode_return": ratio(total["sum/episode_return"], total["sum/episode_ends"]),
-        "train/episodes": total["sum/episode_ends"],
-        "train/reward_per_step": ratio(total["sum/reward"], total["sum/steps"]),
-        "options/duration": ratio(total["sum/option_end_steps"], total["sum/option_ends"]),
-        **{
-            f"options/usage_{w}": ratio(total[f"sum/usage_{w}"], total["sum/steps"])
-            for w in range(num_options)
-        },
-    }
-
-
-def ratio(a: jax.Array, b: jax.Array) -> jax.Array:
-    """a / b, NaN where nothing was counted."""
-    return jnp.where(b > 0, a / jnp.maximum(b, 1e-8), jnp.nan)

@@ -10,7 +10,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import normalization
+from soc_jax import normalization, step_sums
 from soc_jax.algos import common
 from soc_jax.algos.adinfohrl import losses
 from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets, AdInfoHRLParams
@@ -98,15 +98,15 @@ def env_step(
         stats=stats,
         counters=counters,
     )
-    metrics = {
-        "sum/option_ends": jnp.sum(option_end),
-        "sum/option_end_steps": jnp.sum(option_end * (state.option_age + 1)),
-        "sum/episode_ends": jnp.sum(ends),
-        "sum/episode_return": jnp.sum(ends * episode_return),
-        "sum/reward": jnp.sum(next_env.reward),
-        "sum/steps": jnp.asarray(n, jnp.float32),
-        **{f"sum/usage_{w}": jnp.sum(option == w).astype(jnp.float32) for w in range(k)},
-    }
+    metrics = step_sums.step_sums(
+        option=option,
+        num_options=k,
+        option_ends=option_end,
+        option_end_steps=option_end * (state.option_age + 1),
+        episode_ends=ends,
+        episode_return=episode_return,
+        reward=next_env.reward,
+    )
     return new_state, step, metrics
 
 

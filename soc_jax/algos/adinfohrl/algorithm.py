@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from soc_jax import buffer as buffer_lib
-from soc_jax import normalization
+from soc_jax import normalization, step_sums
 from soc_jax.algorithm import Algorithm, _cond_with_zeros, counter_metrics
 from soc_jax.algos import common
 from soc_jax.algos.adinfohrl import acting, update
@@ -150,11 +150,11 @@ def summarize_chunk(metrics: Metrics, num_options: int) -> Metrics:
     """Per-iteration metrics [I] -> chunk metrics: exact ratios of sums, and each update
     metric's mean over the steps of its group that ran."""
     total = {k: jnp.sum(v) for k, v in metrics.items()}
-    out = common.training_figures(total, num_options)
+    out = step_sums.training_figures(total, num_options)
     for name, value in total.items():
         group = name.partition("/")[0]
         if group in GROUPS:
-            out[name] = common.ratio(value, total[f"count/{group}"])
+            out[name] = step_sums.ratio(value, total[f"count/{group}"])
         elif group == "nonfinite":
             out[name] = value
     out["count/updates"] = total["count/critic"]

@@ -13,7 +13,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import normalization, options
+from soc_jax import normalization, options, step_sums
 from soc_jax.algos import common
 from soc_jax.algos.option_critic.losses import pick
 from soc_jax.algos.option_critic.networks import OptionCriticNets, OptionCriticParams
@@ -97,19 +97,17 @@ def env_step(
     # An option ends where it terminates at s_t (it ran option_steps) or its episode ends.
     terminated_f = terminated.astype(jnp.float32)
     metrics = {
-        "sum/option_ends": jnp.sum(terminated_f) + jnp.sum(ends),
-        "sum/option_end_steps": jnp.sum(terminated_f * state.option_steps)
-        + jnp.sum(ends * option_steps),
-        "sum/episode_ends": jnp.sum(ends),
-        "sum/episode_return": jnp.sum(ends * episode_return),
-        "sum/reward": jnp.sum(next_env.reward),
-        "sum/steps": jnp.asarray(env_state.obs.shape[0], jnp.float32),
+        **step_sums.step_sums(
+            option=option,
+            num_options=nets.num_options,
+            option_ends=terminated_f + ends,
+            option_end_steps=terminated_f * state.option_steps + ends * option_steps,
+            episode_ends=ends,
+            episode_return=episode_return,
+            reward=next_env.reward,
+        ),
         "sum/beta": jnp.sum(pick(beta, state.option) * (1.0 - start)),
         "sum/beta_steps": jnp.sum(1.0 - start.astype(jnp.float32)),
-        **{
-            f"sum/usage_{w}": jnp.sum(option == w).astype(jnp.float32)
-            for w in range(nets.num_options)
-        },
     }
     return new_state, step, metrics
 

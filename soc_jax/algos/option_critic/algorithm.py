@@ -14,7 +14,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import normalization
+from soc_jax import normalization, step_sums
 from soc_jax.algorithm import Algorithm, counter_metrics
 from soc_jax.algos import common
 from soc_jax.algos.option_critic import acting
@@ -86,8 +86,8 @@ def summarize_chunk(metrics: Metrics, num_options: int) -> Metrics:
     """Per-update metrics [U] -> chunk metrics: exact ratios of sums, mean losses."""
     total = {k: jnp.sum(v) for k, v in metrics.items() if k.startswith("sum/")}
     out = {
-        **common.training_figures(total, num_options),
-        "options/beta_mean": common.ratio(total["sum/beta"], total["sum/beta_steps"]),
+        **step_sums.training_figures(total, num_options),
+        "options/beta_mean": step_sums.ratio(total["sum/beta"], total["sum/beta_steps"]),
     }
     out.update({k: jnp.mean(v) for k, v in metrics.items() if k.startswith("loss/")})
     out.update({k: jnp.sum(v) for k, v in metrics.items() if k.startswith("nonfinite/")})
