@@ -72,8 +72,13 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
     deliberation = None
     if cfg.target_option_duration > 0 and agent.has_options:
         zero = jnp.zeros(())
+        per_option = jnp.zeros(agent.num_options if cfg.option_duration_scope == "each" else ())
         deliberation = DeliberationState(
-            xi=zero, adv_sq=zero, adv_weight=zero, acting_beta=zero, acting_weight=zero
+            xi=per_option,
+            adv_sq=zero,
+            adv_weight=zero,
+            acting_beta=per_option,
+            acting_weight=per_option,
         )
     return SOCState(
         params=params,

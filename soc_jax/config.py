@@ -33,6 +33,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "eval_termination": ("sample", "threshold"),
     "assigner_input": ("state_action", "state"),
     "option_usage_rule": ("dual", "adjust"),
+    "option_duration_scope": ("all", "each"),
 }
 
 
@@ -124,6 +125,12 @@ class Config:
         0.0,
         "D > 0 learns the deliberation cost xi by dual ascent until the executed option's mean "
         "beta(s') is 1/D, on std-normalised advantages (termination_reg is then unused); 0 = off",
+    )
+    option_duration_scope: str = _field(
+        "all",
+        "what the duration target holds for: the acting options together (one xi >= 0), or "
+        "each option (one xi per option, of either sign), so that no option runs longer or "
+        "shorter than the others by its termination alone",
     )
     deliberation_lr: float = _field(1e-3, "dual-ascent rate of the learned deliberation cost xi")
     option_assignment: str = _field("dec", "which option each tuple trains: dec | executed")

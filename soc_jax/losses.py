@@ -161,6 +161,7 @@ def termination_loss(
     return scale. Adam makes beta follow the sign of the mean advantage, not its size, so an
     absolute xi that is tiny next to the gaps between option values has no effect.
     `advantage_scale`: a running std of the advantage, so that a learned xi is scale-free.
+    `termination_reg` may be [K], one cost per option (`option_duration_scope=each`).
 
     Returns:
         loss and metrics (means over non-terminal tuples); metrics["termination/beta_all"] [B, K]

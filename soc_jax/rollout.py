@@ -157,7 +157,7 @@ def env_step(
     deliberation = state.deliberation
     if deliberation is not None:
         beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
-        deliberation = observe_acting_beta(deliberation, beta_w, ~episode_end)
+        deliberation = observe_acting_beta(deliberation, beta_w, ~episode_end, option)
 
     ends = episode_end.astype(jnp.float32)
     # s' of an ended episode is never an s_t (the env resets), but the critic target reads it: its

@@ -73,9 +73,10 @@ class AssignerState:
 
 @flax.struct.dataclass
 class DeliberationState:
-    """The learned deliberation cost (`target_option_duration` > 0) and its advantage scale."""
+    """The learned deliberation cost (`target_option_duration` > 0) and its advantage scale.
+    xi, acting_beta and acting_weight are [K], one per option, with `option_duration_scope=each`."""
 
-    xi: jax.Array  # [] >= 0, in units of the advantage's running std
+    xi: jax.Array  # [] >= 0 (or [K] of any sign), in units of the advantage's running std
     adv_sq: jax.Array  # [] running (EMA) mean of the squared termination advantage
     adv_weight: jax.Array  # [] the EMA's total weight, so adv_sq / adv_weight is unbiased
     # [] running (EMA) mean of the acting option's beta(s') over the envs' live steps, and its

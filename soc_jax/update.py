@@ -75,14 +75,22 @@ def _advantage_scale(d: DeliberationState) -> jax.Array:
 
 
 def observe_acting_beta(
-    d: DeliberationState, beta_w: jax.Array, live: jax.Array
+    d: DeliberationState,
+    beta_w: jax.Array,
+    live: jax.Array,
+    option: jax.Array | None = None,
 ) -> DeliberationState:
     """Fold one env step into the running mean of the acting option's beta(s'): beta_w [N] of
     each env's active option at s', live [N] where the episode goes on past s' (only there can
-    the option end by its beta)."""
+    the option end by its beta). With one mean per option (`option_duration_scope=each`,
+    acting_beta [K]), `option` [N] says which mean each env's beta joins; an option that no
+    live env runs keeps its mean."""
     live = live.astype(beta_w.dtype)
-    n = jnp.sum(live)
-    mean = jnp.sum(live * beta_w) / jnp.maximum(n, 1.0)
+    if d.acting_beta.ndim == 1:
+        live = live[:, None] * jax.nn.one_hot(option, d.acting_beta.shape[0])  # [N, K]
+        beta_w = beta_w[:, None]
+    n = jnp.sum(live, axis=0)
+    mean = jnp.sum(live * beta_w, axis=0) / jnp.maximum(n, 1.0)
     rate = jnp.where(n > 0, ACTING_EMA, 0.0)
     return d.replace(
         acting_beta=(1.0 - rate) * d.acting_beta + rate * mean,
@@ -109,8 +117,14 @@ def deliberation_step(
     """
     seen = d.acting_weight > 0
     step = jnp.where(seen, acting_mean_beta(d) - 1.0 / cfg.target_option_duration, 0.0)
+    xi = d.xi + cfg.deliberation_lr * step
+    # One cost for all options is a cost of ending (>= 0, the paper's xi). Per option it may
+    # turn into a bonus: an option that leads V_Omega wherever it runs never ends at xi = 0,
+    # and only a negative xi ends it after D steps on average.
+    if cfg.option_duration_scope == "all":
+        xi = jnp.maximum(0.0, xi)
     return d.replace(
-        xi=jnp.maximum(0.0, d.xi + cfg.deliberation_lr * step),
+        xi=xi,
         adv_sq=(1.0 - ADVANTAGE_EMA) * d.adv_sq + ADVANTAGE_EMA * advantage_sq,
         adv_weight=(1.0 - ADVANTAGE_EMA) * d.adv_weight + ADVANTAGE_EMA,
     )
@@ -170,7 +184,14 @@ def update_step(
         if deliberation is not None:
             deliberation = deliberation_step(deliberation, advantage_sq, cfg)
             m_b["termination/advantage_scale"] = scale
-            m_b["termination/acting_beta"] = acting_mean_beta(deliberation)
+            acting = acting_mean_beta(deliberation)
+            m_b["termination/acting_beta"] = jnp.mean(acting)
+            if cfg.option_duration_scope == "each":  # one xi and acting beta per option
+                m_b["termination/xi"] = jnp.mean(xi)  # the costs this update used
+                m_b["termination/xi_min"] = jnp.min(xi)
+                m_b["termination/xi_max"] = jnp.max(xi)
+                m_b["termination/acting_beta_max"] = jnp.max(acting)
+                m_b["termination/acting_beta_min"] = jnp.min(acting)
     y = targets.soft_option_target(batch.reward, batch.terminal, cfg.gamma, u_next)  # [B, K]
     head_mask = jnp.ones_like(y) if cfg.critic_heads == "all" else jax.nn.one_hot(option, k)
     alpha = jnp.exp(p.log_alpha)

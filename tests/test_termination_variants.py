@@ -281,6 +281,81 @@ def test_observe_acting_beta_hand_computed():
     np.testing.assert_allclose([same.acting_beta, same.acting_weight], [rate * 0.3, rate])
 
 
+def test_observe_acting_beta_per_option_hand_computed():
+    d = _deliberation(acting_beta=jnp.zeros(3), acting_weight=jnp.zeros(3))
+    # Envs run options 0, 0, 2, 1; env 3's episode ended at s'. Option 0 sees (0.2 + 0.4) / 2,
+    # option 2 sees 0.5, option 1 runs only in the ended env and keeps its mean.
+    d = update.observe_acting_beta(
+        d,
+        jnp.array([0.2, 0.4, 0.5, 0.9]),
+        jnp.array([True, True, True, False]),
+        jnp.array([0, 0, 2, 1]),
+    )
+    rate = update.ACTING_EMA
+    np.testing.assert_allclose(d.acting_beta, [rate * 0.3, 0.0, rate * 0.5], rtol=1e-6)
+    np.testing.assert_allclose(d.acting_weight, [rate, 0.0, rate], rtol=1e-6)
+
+
+def test_per_option_xi_may_turn_into_a_bonus():
+    cfg = dataclasses.replace(
+        helpers.tiny_config(), target_option_duration=2.0, option_duration_scope="each"
+    )
+    # Option 0 never ends (its xi falls below 0, a bonus for ending); option 1 always ends (its
+    # xi, the cost of ending, rises).
+    d = _deliberation(xi=jnp.zeros(2), acting_beta=jnp.array([0.0, 1.0]), acting_weight=jnp.ones(2))
+    out = update.deliberation_step(d, 1.0, cfg)
+    np.testing.assert_allclose(out.xi, [-0.5 * cfg.deliberation_lr, 0.5 * cfg.deliberation_lr])
+
+
+def test_per_option_xi_gives_every_option_the_target_duration():
+    """Option 0 leads V_Omega at every state of the table and option 1 trails it: with one
+    shared xi option 0 would run long and option 1 end early. One xi per option brings both
+    mean betas to 1/D: option 1's xi a cost of ending, option 0's a bonus."""
+    n, d = 128, 4.0
+    cfg = dataclasses.replace(
+        helpers.tiny_config(),
+        target_option_duration=d,
+        deliberation_lr=0.002,
+        option_duration_scope="each",
+    )
+    spread = jnp.linspace(-1.0, 1.0, n)
+    q_next = jnp.stack([spread + 1.0, spread - 1.0], axis=-1)
+    v_next = jnp.zeros(n)
+    pi_next = jnp.full((n, 2), 0.5)
+    terminal = jnp.zeros(n)
+    running = jnp.arange(n) % 2  # half the states run each option
+    apply = lambda logits, s: jax.nn.sigmoid(logits)  # noqa: E731
+    tx = optax.adam(0.05)
+
+    def step(carry, _):
+        logits, opt, delib = carry
+        scale = update._advantage_scale(delib)
+        (_, m), g = jax.value_and_grad(losses.termination_loss, has_aux=True)(
+            logits, apply, None, None, terminal, q_next, v_next, delib.xi, False, pi_next, scale
+        )
+        updates, opt = tx.update(g, opt)
+        beta = m["termination/beta_all"]
+        beta_w = jnp.take_along_axis(beta, running[:, None], axis=1)[:, 0]
+        delib = update.observe_acting_beta(delib, beta_w, terminal == 0, running)
+        delib = update.deliberation_step(delib, m["termination/advantage_sq"], cfg)
+        members = jax.nn.one_hot(running, 2)
+        return (optax.apply_updates(logits, updates), opt, delib), (
+            members.T @ beta_w / jnp.sum(members, axis=0)
+        )
+
+    logits = jnp.zeros((n, 2))
+    delib = _deliberation(
+        xi=jnp.zeros(2), adv_weight=0.0, acting_beta=jnp.zeros(2), acting_weight=jnp.zeros(2)
+    )
+    (_, _, delib), mean_beta = jax.lax.scan(step, (logits, tx.init(logits), delib), None, 20000)
+    np.testing.assert_allclose(np.mean(mean_beta[-4000:], axis=0), [1.0 / d] * 2, atol=0.02)
+    # Each xi, in units of the advantage scale, sits where a quarter of its option's
+    # advantages lie below -xi: option 0's all lie in [0, 2] (a bonus, -0.5 / scale), option
+    # 1's in [-2, 0] (a cost, 1.5 / scale).
+    scale = float(update._advantage_scale(delib))
+    np.testing.assert_allclose(delib.xi, [-0.5 / scale, 1.5 / scale], atol=0.1)
+
+
 def test_learned_xi_lives_in_the_state_and_the_metrics():
     setup = helpers.bandit_setup(helpers.tiny_config(target_option_duration=5.0))
     state = setup.init(jax.random.key(0))
@@ -298,6 +373,31 @@ def test_learned_xi_lives_in_the_state_and_the_metrics():
     assert float(new.deliberation.adv_weight) > 0.0
 
 
+def test_per_option_xi_lives_in_the_state_and_the_metrics():
+    setup = helpers.bandit_setup(
+        helpers.tiny_config(target_option_duration=5.0, option_duration_scope="each")
+    )
+    state = setup.init(jax.random.key(0))
+    assert state.deliberation.xi.shape == (2,)
+    # As after env steps where option 0 ended with beta 0.5 and option 1 with 0.1 (< 1/5).
+    state = state.replace(
+        deliberation=_deliberation(
+            xi=jnp.zeros(2),
+            adv_weight=0.0,
+            acting_beta=jnp.array([0.5, 0.1]),
+            acting_weight=jnp.ones(2),
+        )
+    )
+    batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
+    new, metrics = setup.update(state, batch._replace(terminal=jnp.zeros(4)))
+    lr = setup.cfg.deliberation_lr
+    np.testing.assert_allclose(new.deliberation.xi, [lr * 0.3, -lr * 0.1], rtol=1e-5)
+    np.testing.assert_allclose(metrics["termination/acting_beta"], 0.3, rtol=1e-6)
+    np.testing.assert_allclose(metrics["termination/acting_beta_max"], 0.5, rtol=1e-6)
+    np.testing.assert_allclose(metrics["termination/acting_beta_min"], 0.1, rtol=1e-6)
+    assert float(metrics["termination/xi_max"]) == float(metrics["termination/xi_min"]) == 0.0
+
+
 @pytest.mark.parametrize(
     "arg,message",
     [
@@ -305,6 +405,8 @@ def test_learned_xi_lives_in_the_state_and_the_metrics():
         ("option_value_estimator=triple", "option_value_estimator='triple'.*single, double"),
         ("target_option_duration=0.5", "target_option_duration=0.5"),
         ("target_option_duration=-3", "target_option_duration=-3"),
+        ("option_duration_scope=some", "option_duration_scope='some'.*all, each"),
+        ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust"),
     ],
 )
 def test_bad_variant_values_are_named(arg, message):
@@ -312,14 +414,21 @@ def test_bad_variant_values_are_named(arg, message):
         parse_overrides([arg])
 
 
-def test_env_steps_fold_the_acting_options_beta_into_the_deliberation_state():
+@pytest.mark.parametrize("scope", ["all", "each"])
+def test_env_steps_fold_the_acting_options_beta_into_the_deliberation_state(scope):
     import functools
 
     import envs
     from soc_jax import algorithm, config, rollout
 
     cfg, _ = config.parse_overrides(
-        ["env=chain", "num_options=3", "num_seeds=1", "target_option_duration=5"]
+        [
+            "env=chain",
+            "num_options=3",
+            "num_seeds=1",
+            "target_option_duration=5",
+            f"option_duration_scope={scope}",
+        ]
     )
     env = envs.make_env("chain", num_envs=cfg.num_envs, episode_length=cfg.episode_length)
     algo = algorithm.make_soc(cfg, env, env)
@@ -329,11 +438,24 @@ def test_env_steps_fold_the_acting_options_beta_into_the_deliberation_state():
     beta = rollout.termination_probs(
         state.params, state.stats, transition.next_obs, algo.agent, cfg
     )
-    beta_w = np.take_along_axis(np.asarray(beta), np.asarray(transition.option)[:, None], 1)[:, 0]
+    option = np.asarray(transition.option)
+    beta_w = np.take_along_axis(np.asarray(beta), option[:, None], 1)[:, 0]
     live = ~np.asarray((transition.terminal + transition.truncated) > 0)
     assert live.any()
     d = new.deliberation
-    np.testing.assert_allclose(float(d.acting_weight), update.ACTING_EMA, rtol=1e-6)
-    np.testing.assert_allclose(
-        float(d.acting_beta / d.acting_weight), beta_w[live].mean(), rtol=1e-5
-    )
+    if scope == "all":
+        np.testing.assert_allclose(float(d.acting_weight), update.ACTING_EMA, rtol=1e-6)
+        np.testing.assert_allclose(
+            float(d.acting_beta / d.acting_weight), beta_w[live].mean(), rtol=1e-5
+        )
+        return
+    assert d.xi.shape == d.acting_beta.shape == (3,)
+    for w in range(3):
+        runs = live & (option == w)
+        if runs.any():
+            np.testing.assert_allclose(float(d.acting_weight[w]), update.ACTING_EMA, rtol=1e-6)
+            np.testing.assert_allclose(
+                float(d.acting_beta[w] / d.acting_weight[w]), beta_w[runs].mean(), rtol=1e-5
+            )
+        else:
+            assert float(d.acting_weight[w]) == 0.0
