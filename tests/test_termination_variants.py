@@ -207,34 +207,53 @@ def test_runs_without_the_new_features_keep_their_checkpoint_layout():
 # --- target_option_duration: xi learned by dual ascent. ---
 
 
+def _dual_ascent_on_a_table(q_next, running, trained, pi_next, cfg, delib, steps):
+    """Termination heads beta(s) = sigmoid(logits[s]) on a fixed advantage table (V = 0),
+    trained by the termination loss while xi follows the beta of the option `running` [n] at
+    each state. Returns the final deliberation state and each option's mean beta over the
+    states that run it, per step [steps, K]."""
+    n, k = q_next.shape
+    terminal = jnp.zeros(n)
+    apply = lambda logits, s: jax.nn.sigmoid(logits)  # noqa: E731
+    tx = optax.adam(0.05)
+    members = jax.nn.one_hot(running, k)
+
+    def step(carry, _):
+        logits, opt, delib = carry
+        (_, m), g = jax.value_and_grad(losses.termination_loss, has_aux=True)(
+            logits,
+            apply,
+            None,
+            trained,
+            terminal,
+            q_next,
+            jnp.zeros(n),
+            delib.xi,
+            False,
+            pi_next,
+            update._advantage_scale(delib),
+        )
+        updates, opt = tx.update(g, opt)
+        beta_w = jnp.take_along_axis(m["termination/beta_all"], running[:, None], axis=1)[:, 0]
+        delib = update.observe_acting_beta(delib, beta_w, terminal == 0, running)
+        delib = update.deliberation_step(delib, m["termination/advantage_sq"], cfg)
+        mean_beta = members.T @ beta_w / jnp.maximum(jnp.sum(members, axis=0), 1.0)
+        return (optax.apply_updates(logits, updates), opt, delib), mean_beta
+
+    logits = jnp.zeros((n, k))
+    (_, _, delib), mean_beta = jax.lax.scan(step, (logits, tx.init(logits), delib), None, steps)
+    return delib, mean_beta
+
+
 def test_learned_xi_settles_where_mean_beta_is_one_over_d():
     n, d = 64, 4.0
     cfg = dataclasses.replace(helpers.tiny_config(), target_option_duration=d, deliberation_lr=0.01)
     # A fixed advantage table: option 0 runs everywhere, its advantages spread over [-1, 1].
     q_next = jnp.stack([jnp.linspace(-1.0, 1.0, n), jnp.zeros(n)], axis=-1)
-    v_next = jnp.zeros(n)
     executed = jnp.zeros(n, jnp.int32)
-    terminal = jnp.zeros(n)
-    apply = lambda logits, s: jax.nn.sigmoid(logits)  # noqa: E731
-    tx = optax.adam(0.05)
-
-    def step(carry, _):
-        logits, opt, delib = carry
-        scale = update._advantage_scale(delib)
-        (_, m), g = jax.value_and_grad(losses.termination_loss, has_aux=True)(
-            logits, apply, None, executed, terminal, q_next, v_next, delib.xi, False, None, scale
-        )
-        updates, opt = tx.update(g, opt)
-        # Option 0 runs at every state of the table: its beta there is what acting sees.
-        delib = update.observe_acting_beta(delib, m["termination/beta_all"][:, 0], terminal == 0)
-        delib = update.deliberation_step(delib, m["termination/advantage_sq"], cfg)
-        return (optax.apply_updates(logits, updates), opt, delib), jnp.mean(
-            jax.nn.sigmoid(logits[:, 0])
-        )
-
-    logits = jnp.zeros((n, 2))
     delib = _deliberation(xi=0.0, adv_weight=0.0, acting_weight=0.0)
-    (_, _, delib), mean_beta = jax.lax.scan(step, (logits, tx.init(logits), delib), None, 6000)
+    delib, mean_beta = _dual_ascent_on_a_table(q_next, executed, executed, None, cfg, delib, 6000)
+    mean_beta = mean_beta[:, 0]
     np.testing.assert_allclose(float(jnp.mean(mean_beta[-1000:])), 1.0 / d, atol=0.03)
     # The advantage scale is the table's RMS, sqrt(mean(linspace^2)) ~ 0.59; xi, in units of it,
     # sits where a quarter of the table's normalised advantages lie below -xi.
@@ -320,34 +339,12 @@ def test_per_option_xi_gives_every_option_the_target_duration():
     )
     spread = jnp.linspace(-1.0, 1.0, n)
     q_next = jnp.stack([spread + 1.0, spread - 1.0], axis=-1)
-    v_next = jnp.zeros(n)
-    pi_next = jnp.full((n, 2), 0.5)
-    terminal = jnp.zeros(n)
     running = jnp.arange(n) % 2  # half the states run each option
-    apply = lambda logits, s: jax.nn.sigmoid(logits)  # noqa: E731
-    tx = optax.adam(0.05)
-
-    def step(carry, _):
-        logits, opt, delib = carry
-        scale = update._advantage_scale(delib)
-        (_, m), g = jax.value_and_grad(losses.termination_loss, has_aux=True)(
-            logits, apply, None, None, terminal, q_next, v_next, delib.xi, False, pi_next, scale
-        )
-        updates, opt = tx.update(g, opt)
-        beta = m["termination/beta_all"]
-        beta_w = jnp.take_along_axis(beta, running[:, None], axis=1)[:, 0]
-        delib = update.observe_acting_beta(delib, beta_w, terminal == 0, running)
-        delib = update.deliberation_step(delib, m["termination/advantage_sq"], cfg)
-        members = jax.nn.one_hot(running, 2)
-        return (optax.apply_updates(logits, updates), opt, delib), (
-            members.T @ beta_w / jnp.sum(members, axis=0)
-        )
-
-    logits = jnp.zeros((n, 2))
     delib = _deliberation(
         xi=jnp.zeros(2), adv_weight=0.0, acting_beta=jnp.zeros(2), acting_weight=jnp.zeros(2)
     )
-    (_, _, delib), mean_beta = jax.lax.scan(step, (logits, tx.init(logits), delib), None, 20000)
+    pi_next = jnp.full((n, 2), 0.5)
+    delib, mean_beta = _dual_ascent_on_a_table(q_next, running, None, pi_next, cfg, delib, 20000)
     np.testing.assert_allclose(np.mean(mean_beta[-4000:], axis=0), [1.0 / d] * 2, atol=0.02)
     # Each xi, in units of the advantage scale, sits where a quarter of its option's
     # advantages lie below -xi: option 0's all lie in [0, 2] (a bonus, -0.5 / scale), option
