@@ -180,7 +180,7 @@ def update_flops(algo, state, cfg, updates: int = 200, repeats: int = 5) -> dict
     import jax.numpy as jnp
 
     from soc_jax import buffer as buffer_lib
-    from soc_jax.update import update_step
+    from soc_jax.algos.soc.update import update_step
 
     one_seed = jax.tree.map(lambda x: x[0], state)
     batch = buffer_lib.sample(one_seed.buffer, jax.random.key(0), cfg.batch_size)

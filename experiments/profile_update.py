@@ -31,8 +31,8 @@ def soc_variant(
     import optax
 
     import envs
-    from soc_jax import algorithm, networks, update
     from soc_jax import buffer as buffer_lib
+    from soc_jax.algos.soc import algorithm, networks, update
     from soc_jax.config import Config
 
     cfg = Config(env=env_name, num_options=num_options, batch_size=batch, buffer_size=BUFFER)
@@ -66,7 +66,7 @@ def soc_variant(
         one = jax.jit(functools.partial(update.update_step, agent=agent, cfg=cfg))
         sample = buffer_lib.sample(state.buffer, jax.random.key(2), batch)
         flops = _flops(one.lower(state, sample).compile())
-        if vmapped:  # what every one-seed chunk ran before `algorithm.over_seeds`
+        if vmapped:  # what every one-seed chunk ran before `soc_jax.algorithm.over_seeds`
             fn = jax.vmap(many, in_axes=(0, None))
             state = jax.tree.map(lambda x: x[None], state)
         else:

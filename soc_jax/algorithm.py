@@ -1,33 +1,20 @@
-"""The `Algorithm` interface, and SOC as one: init, one jitted seed-vmapped training chunk,
-and evaluation.
+"""The `Algorithm` interface the host loop drives, and what every algorithm builds one with:
+seed keys, the seed-vmapped (or solo) jit, skippable work under `lax.cond`, the chunk's counters.
 
-The host loop in `train.py` only sees this interface, so other algorithms (`soc_jax/algos/`)
-join without a second loop, logger or checkpointer.
+The host loop in `train.py` only sees this interface, so every algorithm (`soc_jax/algos/`)
+runs on one loop, logger and checkpointer.
 """
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from soc_jax import buffer as buffer_lib
-from soc_jax import clustering, normalization, rollout, step_sums
 from soc_jax.config import Config
-from soc_jax.networks import Agent, init_params, make_agent
-from soc_jax.types import (
-    ActingParts,
-    AssignerState,
-    Counters,
-    DeliberationState,
-    Metrics,
-    SOCState,
-    Transition,
-)
-from soc_jax.update import assigner_init, assigner_step, update_step
+from soc_jax.types import ActingParts, Counters, Metrics
 
 
 class Algorithm(NamedTuple):
@@ -55,143 +42,11 @@ def seed_keys(cfg: Config) -> jax.Array:
     return jnp.stack([jax.random.key(cfg.seed + i) for i in range(cfg.num_seeds)])
 
 
-def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
-    k_params, k_env, k_state = jax.random.split(key, 3)
-    params, assigner_params = init_params(agent, k_params, cfg.init_alpha)
-    o, a, n = agent.observation_size, agent.action_size, env.num_envs
-    example = Transition(
-        obs=jnp.zeros(o),
-        option=jnp.zeros((), jnp.int32),
-        action=jnp.zeros(a),
-        reward=jnp.zeros(()),
-        terminal=jnp.zeros(()),
-        truncated=jnp.zeros(()),
-        next_obs=jnp.zeros(o),
-    )
-    zero = jnp.zeros((), jnp.int32)
-    deliberation = None
-    if cfg.target_option_duration > 0 and agent.has_options:
-        zero = jnp.zeros(())
-        per_option = jnp.zeros(agent.num_options if cfg.option_duration_scope == "each" else ())
-        deliberation = DeliberationState(
-            xi=per_option,
-            adv_sq=zero,
-            adv_weight=zero,
-            acting_beta=per_option,
-            acting_weight=per_option,
-        )
-    return SOCState(
-        params=params,
-        target_critic=jax.tree.map(jnp.copy, params.critic),  # no aliasing: safe to donate
-        opt=agent.tx.init(params),
-        assigner=AssignerState(
-            params=assigner_params,
-            opt=agent.assigner_tx.init(assigner_params),
-            updates=zero,
-            ready=jnp.zeros((), jnp.bool_),
-        ),
-        buffer=buffer_lib.init_buffer(example, cfg.buffer_size),
-        stats=normalization.init_stats(o + a),
-        env=env.reset(k_env),
-        option=jnp.zeros(n, jnp.int32),
-        option_steps=jnp.zeros(n, jnp.int32),
-        episode_return=jnp.zeros(n),
-        key=k_state,
-        counters=Counters.zeros(),
-        target_option_value=None
-        if params.option_value is None
-        else jax.tree.map(jnp.copy, params.option_value),
-        deliberation=deliberation,
-    )
-
-
-def _cond_with_zeros(pred: jax.Array, fn: Callable, state: SOCState, *args):
+def cond_with_zeros(pred: jax.Array, fn: Callable, state: Any, *args):
     """lax.cond(pred, fn, skip): the skipped branch returns the state and zero metrics."""
     _, shapes = jax.eval_shape(fn, state, *args)
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
     return jax.lax.cond(pred, fn, lambda s, *_: (s, zeros), state, *args)
-
-
-def _gradient_updates(state: SOCState, key: jax.Array, agent: Agent, cfg: Config):
-    def one(state, k_sample):
-        batch = buffer_lib.sample(state.buffer, k_sample, cfg.batch_size)
-        return update_step(state, batch, agent, cfg)
-
-    state, metrics = jax.lax.scan(one, state, jax.random.split(key, cfg.updates_per_step))
-    return state, jax.tree.map(jnp.mean, metrics)
-
-
-def assigner_start(cfg: Config) -> int:
-    """Transitions after which the assigner is pre-trained: warm-up done and a window stored."""
-    return max(cfg.learning_starts, cfg.assigner_window)
-
-
-def train_iteration(
-    state: SOCState, t: jax.Array, agent: Agent, env: Any, cfg: Config
-) -> tuple[SOCState, Metrics]:
-    """One env-batch step: act, store, `updates_per_step` updates, the assigner on schedule.
-
-    `t` is the iteration index shared by all seeds, so every schedule is a real branch under vmap.
-    """
-    key, k_env, k_update, k_assign = jax.random.split(state.key, 4)
-    done_before = t * cfg.num_envs
-    done_after = done_before + cfg.num_envs
-    state, transition, metrics = rollout.env_step(
-        state.replace(key=key), k_env, done_before >= cfg.learning_starts, agent, env, cfg
-    )
-    state = state.replace(buffer=buffer_lib.add(state.buffer, transition))
-
-    learn = done_after >= cfg.learning_starts
-    state, m_update = _cond_with_zeros(
-        learn, functools.partial(_gradient_updates, agent=agent, cfg=cfg), state, k_update
-    )
-    metrics.update({f"update/{k}": v for k, v in m_update.items()})
-    metrics["count/update"] = learn.astype(jnp.float32)
-
-    if cfg.option_assignment == "dec" and agent.has_options:  # one cluster: nothing to learn
-        start, window = assigner_start(cfg), cfg.assigner_window
-        first = (done_before < start) & (done_after >= start)
-        state, m_init = _cond_with_zeros(
-            first, functools.partial(assigner_init, agent=agent, cfg=cfg), state, k_assign
-        )
-        phase = done_after // window
-        regular = (done_before >= start) & (phase > done_before // window)
-        state, m_assign = _cond_with_zeros(
-            regular,
-            functools.partial(assigner_step, agent=agent, cfg=cfg),
-            state,
-            jax.random.fold_in(k_assign, 1),
-            phase,
-        )
-        metrics.update({f"update/{k}": v for k, v in {**m_init, **m_assign}.items()})
-        metrics["count/assigner"] = regular.astype(jnp.float32)
-    return state, metrics
-
-
-def summarize_chunk(metrics: Metrics, num_options: int) -> Metrics:
-    """Per-iteration metrics [I] -> chunk metrics: exact ratios of sums, means where work ran."""
-    total = {k: jnp.sum(v) for k, v in metrics.items()}
-    out = step_sums.training_figures(total, num_options)
-    for name, values in metrics.items():
-        if name.startswith("update/assigner/") and "pretrain" not in name:
-            out[name[len("update/") :]] = step_sums.ratio(total[name], total["count/assigner"])
-        elif name.startswith("update/"):
-            weight = metrics["count/update"]
-            out[name[len("update/") :]] = step_sums.ratio(
-                jnp.sum(values * weight), total["count/update"]
-            )
-    if "update/assigner/pretrain_reconstruction" in metrics:
-        out["assigner/pretrain_reconstruction"] = total["update/assigner/pretrain_reconstruction"]
-    out["count/updates"] = total["count/update"]
-    return out
-
-
-def _chunk(state: SOCState, t0: jax.Array, agent: Agent, env: Any, cfg: Config):
-    ts = t0 + jnp.arange(cfg.iterations_per_chunk, dtype=jnp.int32)
-    state, metrics = jax.lax.scan(
-        functools.partial(train_iteration, agent=agent, env=env, cfg=cfg), state, ts
-    )
-    return state, {**summarize_chunk(metrics, agent.num_options), **counter_metrics(state.counters)}
 
 
 def counter_metrics(c: Counters) -> Metrics:
@@ -202,45 +57,6 @@ def counter_metrics(c: Counters) -> Metrics:
         "counters/nonfinite_env_resets": c.nonfinite_env_resets,
         "counters/env_steps": c.env_steps,
     }
-
-
-SILHOUETTE_POINTS = 512  # visited (s, a) pairs the silhouette is computed on: O(M^2) distances
-
-
-def _evaluate(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
-    k_trace, k_sample = jax.random.split(key)
-    return summarize_evaluation(
-        _trace(state, k_trace, agent, eval_env, cfg), k_sample, agent.num_options
-    )
-
-
-def summarize_evaluation(trace: Metrics, key: jax.Array, num_options: int) -> Metrics:
-    """Per-episode figures of one seed's trace, with the assigner's silhouette where it has one."""
-    summary = rollout.summarize_trace(trace, num_options)
-    if "latent" in trace:
-        summary["silhouette"] = latent_silhouette(trace, key, num_options)
-    return summary
-
-
-def latent_silhouette(trace: Metrics, key: jax.Array, num_options: int) -> jax.Array:
-    """Silhouette of the assigner's hard clusters in its latent space, on visited (s, a) pairs
-    drawn without replacement from the alive steps of a trace. []"""
-    alive = trace["alive"].reshape(-1)
-    z = trace["latent"].reshape(alive.shape[0], -1)
-    cluster = trace["cluster"].reshape(-1)
-    m = min(SILHOUETTE_POINTS, alive.shape[0])
-    # Gumbel top-m on log(alive): the dead steps come last, so they are picked only when fewer
-    # than m steps are alive, and are then masked out.
-    noise = jax.random.gumbel(key, alive.shape)
-    idx = jax.lax.top_k(jnp.where(alive, noise, -jnp.inf), m)[1]
-    valid = alive[idx] & (cluster[idx] >= 0)
-    return clustering.silhouette(z[idx], jnp.maximum(cluster[idx], 0), valid, num_options)
-
-
-def _trace(state: SOCState | ActingParts, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
-    return rollout.eval_trace(
-        state.params, state.stats, key, agent, eval_env, cfg, assigner=state.assigner
-    )
 
 
 def over_seeds(fn: Callable, num_seeds: int, in_axes: tuple[int | None, ...]) -> Callable:
@@ -261,45 +77,6 @@ def over_seeds(fn: Callable, num_seeds: int, in_axes: tuple[int | None, ...]) ->
         return jax.tree.map(lambda x: x[None], fn(*squeezed))
 
     return solo
-
-
-def make_soc(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
-    from soc_jax.option_quality import evaluation_metrics
-
-    agent = make_agent(cfg, env.observation_size, env.action_size)
-    s = cfg.num_seeds
-    init = jax.jit(
-        over_seeds(functools.partial(init_state, agent=agent, env=env, cfg=cfg), s, (0,))
-    )
-
-    def chunk_at(state: SOCState, steps_done: jax.Array):
-        # Every schedule of an iteration reads its index, the env-batch steps done before it.
-        return _chunk(state, steps_done // cfg.num_envs, agent, env, cfg)
-
-    chunk = jax.jit(over_seeds(chunk_at, s, (0, None)), donate_argnums=0)
-    evaluate = jax.jit(
-        over_seeds(functools.partial(_evaluate, agent=agent, eval_env=eval_env, cfg=cfg), s, (0, 0))
-    )
-    trace = jax.jit(
-        over_seeds(functools.partial(_trace, agent=agent, eval_env=eval_env, cfg=cfg), s, (0, 0))
-    )
-    return Algorithm(
-        agent=agent,
-        init=init,
-        train_chunk=chunk,
-        chunk_steps=cfg.chunk_steps,
-        evaluate=evaluate,
-        trace=trace,
-        summarize_trace=functools.partial(summarize_evaluation, num_options=agent.num_options),
-        evaluation_metrics=evaluation_metrics,
-        acting_parts=soc_acting_parts,
-    )
-
-
-def soc_acting_parts(state: SOCState, with_assigner: bool) -> ActingParts:
-    """Parameters and statistics, and the assigner (without its optimiser) `with_assigner`."""
-    assigner = state.assigner.replace(opt=None) if with_assigner else None
-    return ActingParts(params=state.params, stats=state.stats, assigner=assigner)
 
 
 def make_from_config(cfg: Config, eval_episodes: int | None = None) -> Algorithm:

@@ -1,7 +1,7 @@
 """Per-seed evaluation figures of a run: return, and what the options do.
 
-Reads the per-episode sums of `rollout.summarize_trace` ([S, E] arrays, S seeds and E episodes)
-and reduces them over episodes. The figures that say whether options are options:
+Reads the per-episode sums of `evaluation_trace.summarize_trace` ([S, E] arrays, S seeds and E
+episodes) and reduces them over episodes. The figures that say whether options are options:
 
 - `eval/option_duration`: steps between option *changes*, a termination that re-draws the same
   option does not end it; `eval/termination_duration` counts every termination as an end instead;

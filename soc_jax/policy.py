@@ -147,7 +147,8 @@ class Policy:
 
 def _act(params, stats, obs, key, state: PolicyState, agent, cfg, greedy: bool):
     # The active option may end at this observation: it is the s' of the previous step.
-    from soc_jax import options, rollout
+    from soc_jax import options
+    from soc_jax.algos.soc import rollout
 
     k_term, k_act = jax.random.split(key)
     beta = rollout.termination_probs(params, stats, obs, agent, cfg)
@@ -173,7 +174,7 @@ def load(
     """The policy of seed index `seed` (0 .. num_seeds-1, i.e. the run's seed + `seed`) at
     checkpoint `step` (None: the newest) of the run in `run_dir`."""
     import envs
-    from soc_jax.algorithm import make_soc
+    from soc_jax.algos.soc.algorithm import make_soc
 
     cfg = read_config(run_dir)
     if cfg.algo != "soc":

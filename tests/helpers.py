@@ -20,7 +20,9 @@ import numpy as np
 import pytest
 
 import envs
-from soc_jax import algorithm, checkpoint, config, networks, rundir, update
+from soc_jax import algorithm, checkpoint, config, rundir
+from soc_jax.algos.soc import algorithm as soc_algorithm
+from soc_jax.algos.soc import networks, update
 from soc_jax.config import Config
 from soc_jax.types import Transition
 
@@ -73,7 +75,7 @@ def bandit_setup(cfg: Config) -> Setup:
         traces.append(1)  # a Python side effect: runs once per trace, never per call
         return update.update_step(state, batch, agent, cfg)
 
-    init = jax.jit(functools.partial(algorithm.init_state, agent=agent, env=env, cfg=cfg))
+    init = jax.jit(functools.partial(soc_algorithm.init_state, agent=agent, env=env, cfg=cfg))
     return Setup(cfg, env, agent, init, jax.jit(counted_update), traces)
 
 

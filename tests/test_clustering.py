@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl.testing import absltest
 
-from soc_jax import clustering
+from soc_jax.algos.soc import clustering
 
 
 def _row_entropy(p: jax.Array) -> jax.Array:

@@ -9,9 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 from absl.testing import absltest
 
-from soc_jax import clustering, losses, networks, targets
+from soc_jax import networks
+from soc_jax.algos.soc import clustering, losses, targets
+from soc_jax.algos.soc.networks import Assigner, make_agent
 from soc_jax.config import Config
-from soc_jax.networks import Assigner
 
 B = 4
 
@@ -71,7 +72,7 @@ def _real_networks(num_options: int, observation_size: int = 3, action_size: int
         agent, policy params, critic params and a differently initialised target critic.
     """
     cfg = dataclasses.replace(Config(), num_options=num_options, hidden_size=8)
-    agent = networks.make_agent(cfg, observation_size, action_size)
+    agent = make_agent(cfg, observation_size, action_size)
 
     @jax.jit
     def init(key):

@@ -9,17 +9,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from soc_jax import options, rollout, targets
+from soc_jax import options
+from soc_jax.algos.soc import policy_over_options, rollout, targets
 
 
 def test_balance_step_hand_computed():
     bias = jnp.zeros(2)
     # Three of four envs run option 0: usage [0.75, 0.25], so b moves by rate * [-0.25, 0.25].
-    new = options.balance_step(bias, jnp.array([0, 0, 0, 1]), 0.1)
+    new = policy_over_options.balance_step(bias, jnp.array([0, 0, 0, 1]), 0.1)
     np.testing.assert_allclose(new, [-0.025, 0.025], rtol=1e-6)
     # Centred: a balanced step from an off-centre bias only removes its mean.
     np.testing.assert_allclose(
-        options.balance_step(jnp.array([1.0, 3.0]), jnp.array([0, 1]), 0.1), [-1.0, 1.0]
+        policy_over_options.balance_step(jnp.array([1.0, 3.0]), jnp.array([0, 1]), 0.1), [-1.0, 1.0]
     )
 
 
@@ -31,7 +32,7 @@ def test_the_bias_balances_usage_where_one_option_dominates_everywhere():
 
     def step(bias, key):
         option = options.choose_options(key, q, t, 0.0, bias)
-        return options.balance_step(bias, option, 0.05), jnp.mean(option == 0)
+        return policy_over_options.balance_step(bias, option, 0.05), jnp.mean(option == 0)
 
     bias, share = jax.lax.scan(step, jnp.zeros(2), jax.random.split(jax.random.key(0), 3000))
     assert float(share[0]) > 0.99
@@ -69,7 +70,7 @@ def test_acting_moves_the_bias_and_updates_leave_it(balanced):
         )
     )
     acted, transition, _ = step(state, jax.random.key(2), np.bool_(True))
-    expected = options.balance_step(state.params.option_bias, transition.option, 0.1)
+    expected = policy_over_options.balance_step(state.params.option_bias, transition.option, 0.1)
     np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-6)
 
 
@@ -81,12 +82,12 @@ def test_no_balance_adds_nothing_to_the_params():
 def test_adjustment_step_hand_computed():
     # From b = 0 (p uniform [0.5, 0.5]) a marginal of [0.9, 0.1] at rate 0.5 gives p = [0.7, 0.3]
     # and b = -(log p - mean log p) = [-0.5, 0.5] * log(0.7 / 0.3).
-    new = options.adjustment_step(jnp.zeros(2), jnp.array([0.9, 0.1]), 0.5, 1.0)
+    new = policy_over_options.adjustment_step(jnp.zeros(2), jnp.array([0.9, 0.1]), 0.5, 1.0)
     half_gap = 0.5 * np.log(0.7 / 0.3)
     np.testing.assert_allclose(new, [-half_gap, half_gap], rtol=1e-5)
     # b holds p: softmax(-b / strength) gives it back, at any strength.
     np.testing.assert_allclose(jax.nn.softmax(-new), [0.7, 0.3], rtol=1e-5)
-    strong = options.adjustment_step(jnp.zeros(2), jnp.array([0.9, 0.1]), 0.5, 2.0)
+    strong = policy_over_options.adjustment_step(jnp.zeros(2), jnp.array([0.9, 0.1]), 0.5, 2.0)
     np.testing.assert_allclose(strong, 2.0 * new, rtol=1e-5)
     np.testing.assert_allclose(jax.nn.softmax(-strong / 2.0), [0.7, 0.3], rtol=1e-5)
 
@@ -103,7 +104,7 @@ def test_adjustment_cancels_a_lead_held_at_every_state():
         marginal = jnp.mean(jax.nn.softmax(q / t, axis=-1), axis=0)
         option = options.choose_options(key, q, t, 0.0, bias)
         usage = jnp.mean(jax.nn.one_hot(option, 3), axis=0)
-        return options.adjustment_step(bias, marginal, 0.05, 1.0), usage
+        return policy_over_options.adjustment_step(bias, marginal, 0.05, 1.0), usage
 
     bias, usage = jax.lax.scan(step, jnp.zeros(3), jax.random.split(jax.random.key(0), 2000))
     assert float(usage[0, 0]) > 0.8  # unadjusted at the start
@@ -117,7 +118,7 @@ def test_adjustment_keeps_what_each_state_prefers():
     already uniform, so the bias stays at 0 and every state keeps its own option."""
     q = jnp.array([[1.0, 0.0]] * 8 + [[0.0, 1.0]] * 8)
     marginal = jnp.mean(jax.nn.softmax(q / 0.1, axis=-1), axis=0)
-    bias = options.adjustment_step(jnp.zeros(2), marginal, 1.0, 1.0)
+    bias = policy_over_options.adjustment_step(jnp.zeros(2), marginal, 1.0, 1.0)
     np.testing.assert_allclose(bias, [0.0, 0.0], atol=1e-6)
     np.testing.assert_array_equal(options.greedy_options(q, 0.1, bias), [0] * 8 + [1] * 8)
 
@@ -150,10 +151,12 @@ def test_acting_adjusts_the_bias_by_the_unbiased_marginal(adjusted):
         adjusted.agent,
         adjusted.cfg,
     )
-    expected = options.adjustment_step(state.params.option_bias, marginal, 0.1, 1.0)
+    expected = policy_over_options.adjustment_step(state.params.option_bias, marginal, 0.1, 1.0)
     np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
     assert not np.allclose(acted.params.option_bias, state.params.option_bias)
     # The warm-up acts uniformly: its marginal is uniform and pulls p towards it.
     warm, _, _ = step(state, jax.random.key(2), np.bool_(False))
-    expected = options.adjustment_step(state.params.option_bias, jnp.full(2, 0.5), 0.1, 1.0)
+    expected = policy_over_options.adjustment_step(
+        state.params.option_bias, jnp.full(2, 0.5), 0.1, 1.0
+    )
     np.testing.assert_allclose(warm.params.option_bias, expected, rtol=1e-5)

@@ -1,4 +1,4 @@
-"""What the evaluation says about options (option_quality.py, rollout.summarize_trace), the
+"""What the evaluation says about options (option_quality.py, evaluation_trace.summarize_trace), the
 silhouette and distinctness measures, and the evaluation's determinism and key hygiene."""
 
 import dataclasses
@@ -10,7 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from soc_jax import algorithm, clustering, rollout, targets
+from soc_jax import algorithm, evaluation_trace
+from soc_jax.algos.soc import algorithm as soc_algorithm
+from soc_jax.algos.soc import clustering, rollout, targets
 from soc_jax.networks import gaussian_sym_kl
 from soc_jax.option_quality import evaluation_metrics
 
@@ -37,7 +39,7 @@ def _hand_made_trace():
 
 
 def test_evaluation_metrics_of_a_hand_made_trace():
-    summary = rollout.summarize_trace(_hand_made_trace(), K)
+    summary = evaluation_trace.summarize_trace(_hand_made_trace(), K)
     ev = evaluation_metrics(jax.tree.map(lambda x: np.asarray(x)[None], summary))  # 1 seed
     # 10 alive steps, 2 episodes, 1 change: 10 / (1 + 2) steps per option. Counting every
     # termination as an end (the old measure): 10 / (2 + 2).
@@ -78,10 +80,12 @@ def test_pairwise_distinctness_is_the_mean_pairwise_symmetric_kl():
     log_std = 0.3 * jax.random.normal(jax.random.fold_in(key, 1), (5, K, 2))
     pair = lambda i, j: gaussian_sym_kl(mu[:, i], log_std[:, i], mu[:, j], log_std[:, j])  # noqa: E731
     expected = (pair(0, 1) + pair(0, 2) + pair(1, 2)) / 3
-    np.testing.assert_allclose(rollout.pairwise_distinctness(mu, log_std), expected, rtol=1e-5)
+    np.testing.assert_allclose(
+        evaluation_trace.pairwise_distinctness(mu, log_std), expected, rtol=1e-5
+    )
     same = jnp.broadcast_to(mu[:, :1], mu.shape)
     np.testing.assert_allclose(
-        rollout.pairwise_distinctness(same, jnp.zeros_like(mu)), jnp.zeros(5), atol=1e-6
+        evaluation_trace.pairwise_distinctness(same, jnp.zeros_like(mu)), jnp.zeros(5), atol=1e-6
     )
 
 
@@ -119,7 +123,7 @@ def test_training_chunk_and_evaluation_pass_the_key_reuse_checker():
     cfg = dataclasses.replace(helpers.tiny_config(), num_seeds=1, termination_option="all")
     env = helpers.bandit_setup(helpers.tiny_config()).env
     with jax.debug_key_reuse(True):
-        algo = algorithm.make_soc(cfg, env, env)
+        algo = soc_algorithm.make_soc(cfg, env, env)
         state = algo.init(algorithm.seed_keys(cfg))
         for t0 in (0, 4, 8):  # through the warm-up, the assigner's start and its first window
             state, metrics = algo.train_chunk(state, jnp.int32(t0 * cfg.chunk_steps))
@@ -130,7 +134,7 @@ def test_training_chunk_and_evaluation_pass_the_key_reuse_checker():
 
 def test_evaluation_is_deterministic_given_the_state(setup):
     cfg = dataclasses.replace(setup.cfg, num_seeds=1)
-    algo = algorithm.make_soc(cfg, setup.env, setup.env)
+    algo = soc_algorithm.make_soc(cfg, setup.env, setup.env)
     state = algo.init(algorithm.seed_keys(cfg))
     first = algo.evaluate(state, jnp.stack([jax.random.key(1)]))
     second = algo.evaluate(state, jnp.stack([jax.random.key(2)]))
@@ -220,7 +224,7 @@ def test_threshold_evaluation_terminations_are_beta_above_one_half(chain_traces)
 
 
 def test_the_trace_records_the_entropy_of_pi_omega_at_each_visited_state(chain_traces):
-    from soc_jax import rollout as rollout_lib
+    from soc_jax.algos.soc import rollout as rollout_lib
 
     cfg, algo, state = chain_traces["sample", "setup"]
     trace = chain_traces["sample", 1]
@@ -230,7 +234,9 @@ def test_the_trace_records_the_entropy_of_pi_omega_at_each_visited_state(chain_t
     pi = jax.nn.softmax(targets.mean_action_values(algo.agent, state.params, x, mu) / 1.0, -1)
     expected = -np.sum(np.asarray(pi) * np.log(np.asarray(pi)), axis=-1)
     np.testing.assert_allclose(trace["option_entropy"][:3].reshape(-1), expected, rtol=1e-4)
-    summary = jax.tree.map(lambda x: np.asarray(x)[None], rollout.summarize_trace(trace, K))
+    summary = jax.tree.map(
+        lambda x: np.asarray(x)[None], evaluation_trace.summarize_trace(trace, K)
+    )
     alive = trace["alive"]
     np.testing.assert_allclose(
         evaluation_metrics(summary)["eval/option_policy_entropy"],

@@ -10,7 +10,8 @@ import numpy as np
 import optax
 import pytest
 
-from soc_jax import losses, options, rollout
+from soc_jax import options
+from soc_jax.algos.soc import losses, rollout
 from soc_jax.config import ConfigError, parse_overrides
 
 
@@ -106,10 +107,11 @@ def test_entropy_targets_outside_the_unit_interval_are_named(value):
 
 def test_learned_temperature_trains_through_a_chunk():
     from soc_jax import algorithm
+    from soc_jax.algos.soc import algorithm as soc_algorithm
 
     cfg = dataclasses.replace(helpers.tiny_config(), num_seeds=1, target_option_entropy=0.5)
     env = helpers.bandit_setup(helpers.tiny_config()).env
-    algo = algorithm.make_soc(cfg, env, env)
+    algo = soc_algorithm.make_soc(cfg, env, env)
     state = algo.init(algorithm.seed_keys(cfg))
     for t0 in (0, 4):
         state, metrics = algo.train_chunk(state, jnp.int32(t0 * cfg.chunk_steps))

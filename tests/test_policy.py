@@ -13,6 +13,7 @@ import pytest
 
 import envs
 from soc_jax import algorithm, checkpoint, policy
+from soc_jax.algos.soc import algorithm as soc_algorithm
 from soc_jax.types import ActingParts
 
 
@@ -22,7 +23,7 @@ def _evaluation_trace(pi: policy.Policy, episodes: int, key: jax.Array):
         pi.cfg.env, backend=pi.cfg.backend, episode_length=pi.cfg.episode_length, num_envs=episodes
     )
     one_seed = dataclasses.replace(pi.cfg, num_seeds=1)
-    algo = algorithm.make_soc(one_seed, env, env)
+    algo = soc_algorithm.make_soc(one_seed, env, env)
     parts = jax.tree.map(lambda x: x[None], ActingParts(params=pi.params, stats=pi.stats))
     return jax.tree.map(lambda x: np.asarray(x[0]), algo.trace(parts, key[None]))
 

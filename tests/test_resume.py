@@ -16,8 +16,9 @@ import jax
 import numpy as np
 import pytest
 
-from soc_jax import checkpoint, config, losses, train
+from soc_jax import checkpoint, config, train
 from soc_jax.algorithm import make_from_config, seed_keys
+from soc_jax.algos.soc import losses
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BASE = helpers.BANDIT_RUN

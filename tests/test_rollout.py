@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from soc_jax import rollout
+from soc_jax.algos.soc import rollout
 from soc_jax.config import ConfigError, parse_overrides
 
 

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl.testing import absltest
 
-from soc_jax import targets
+from soc_jax.algos.soc import targets
 
 B, K, A, O = 4, 2, 1, 3
 GAMMA = 0.9

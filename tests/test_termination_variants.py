@@ -11,9 +11,9 @@ import numpy as np
 import optax
 import pytest
 
-from soc_jax import losses, targets, update
+from soc_jax.algos.soc import losses, targets, update
+from soc_jax.algos.soc.types import DeliberationState
 from soc_jax.config import ConfigError, parse_overrides
-from soc_jax.types import DeliberationState
 
 B, K = 4, 3
 TABLE = lambda p, s: p  # noqa: E731  beta itself is the parameter: termination_apply(p, s') = p
@@ -416,7 +416,9 @@ def test_env_steps_fold_the_acting_options_beta_into_the_deliberation_state(scop
     import functools
 
     import envs
-    from soc_jax import algorithm, config, rollout
+    from soc_jax import algorithm, config
+    from soc_jax.algos.soc import algorithm as soc_algorithm
+    from soc_jax.algos.soc import rollout
 
     cfg, _ = config.parse_overrides(
         [
@@ -428,7 +430,7 @@ def test_env_steps_fold_the_acting_options_beta_into_the_deliberation_state(scop
         ]
     )
     env = envs.make_env("chain", num_envs=cfg.num_envs, episode_length=cfg.episode_length)
-    algo = algorithm.make_soc(cfg, env, env)
+    algo = soc_algorithm.make_soc(cfg, env, env)
     state = jax.tree.map(lambda x: x[0], algo.init(algorithm.seed_keys(cfg)))
     step = jax.jit(functools.partial(rollout.env_step, agent=algo.agent, env=env, cfg=cfg))
     new, transition, _ = step(state, jax.random.key(1), np.bool_(True))

@@ -13,11 +13,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from soc_jax import algorithm, normalization, update
+from soc_jax import algorithm, normalization
 from soc_jax import buffer as buffer_lib
+from soc_jax.algos.soc import algorithm as soc_algorithm
+from soc_jax.algos.soc import update
+from soc_jax.algos.soc.networks import Assigner
+from soc_jax.algos.soc.types import SOCState
 from soc_jax.config import ENV_PRESETS, Config
-from soc_jax.networks import Assigner
-from soc_jax.types import SOCState
 
 B = 4
 
@@ -299,7 +301,7 @@ def test_bandit_critic_learns_the_reward():
     @jax.jit  # one program (init, fill, 2000 updates): compiles faster than three
     def train(key):
         k_init, k_data, k_updates = jax.random.split(key, 3)
-        state = algorithm.init_state(k_init, setup.agent, setup.env, cfg)
+        state = soc_algorithm.init_state(k_init, setup.agent, setup.env, cfg)
         data = helpers.random_bandit_batch(k_data, 1024, cfg.num_options)  # uniform actions
         state = state.replace(buffer=buffer_lib.add(state.buffer, data))
 

@@ -1,7 +1,8 @@
 """The algorithms a run can train (`algo=`), each in its own package with its config section.
 
 Pure Python: `soc_jax.config` validates `algo=` and finds each algorithm's keys here without
-importing JAX. SOC's modules predate this layout and still live at the top of `soc_jax`.
+importing JAX. SOC's package (`soc_jax.algos.soc`) has no section: its keys are the flat fields
+of `Config`, which every algorithm's run reads for the shared settings too.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ SECTIONS: dict[str, str] = {
 }
 # algo -> "module:function" building its `Algorithm` from (cfg, env, eval_env).
 BUILDERS: dict[str, str] = {
-    "soc": "soc_jax.algorithm:make_soc",
+    "soc": "soc_jax.algos.soc.algorithm:make_soc",
     "option_critic": "soc_jax.algos.option_critic.algorithm:make_option_critic",
     "ppoc": "soc_jax.algos.ppoc.algorithm:make_ppoc",
     "adinfohrl": "soc_jax.algos.adinfohrl.algorithm:make_adinfohrl",

@@ -1,4 +1,4 @@
-"""What the algorithms of `soc_jax/algos/` share: the jitted, seed-vmapped `Algorithm` around
+"""What the baselines of `soc_jax/algos/` share: the jitted, seed-vmapped `Algorithm` around
 their unbatched functions, the observation statistics and counters of an env step, and the
 training figures of a chunk's sums (`soc_jax/step_sums.py`)."""
 
@@ -10,7 +10,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import normalization, rollout
+from soc_jax import evaluation_trace, normalization
 from soc_jax.algorithm import Algorithm, over_seeds
 from soc_jax.config import Config
 from soc_jax.option_quality import evaluation_metrics
@@ -19,7 +19,7 @@ from soc_jax.types import ActingParts, Counters, Metrics, RunningStats
 
 def summarize_trace(trace: Metrics, key: jax.Array, num_options: int) -> Metrics:
     del key  # nothing of these algorithms' figures is sampled
-    return rollout.summarize_trace(trace, num_options)
+    return evaluation_trace.summarize_trace(trace, num_options)
 
 
 def assemble(
@@ -31,7 +31,7 @@ def assemble(
 ) -> Algorithm:
     """The `Algorithm` of one seed's init(key), chunk(state, env steps done) and
     trace(state or ActingParts, key): jitted over `cfg.num_seeds` seeds, evaluated by
-    `rollout.summarize_trace` of the trace. `nets` needs `num_options`."""
+    `evaluation_trace.summarize_trace` of the trace. `nets` needs `num_options`."""
     s, k = cfg.num_seeds, nets.num_options
 
     def evaluate(state, key):

@@ -15,7 +15,7 @@ from soc_jax.algos import common
 from soc_jax.algos.adinfohrl import losses
 from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets, AdInfoHRLParams
 from soc_jax.algos.adinfohrl.types import AdInfoHRLState, Step
-from soc_jax.rollout import pairwise_distinctness
+from soc_jax.evaluation_trace import pairwise_distinctness
 from soc_jax.types import Metrics, RunningStats
 
 
@@ -123,10 +123,10 @@ def eval_trace(
     """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): argmax
     gating every `option_period` steps, noiseless actions.
 
-    Returns the per-step [T, N] arrays of SOC's evaluation trace (`soc_jax.rollout.eval_trace`),
-    so that `rollout.summarize_trace` reports options the same way. `beta` is the schedule's
-    termination at s' (1 where the option is due for re-selection, else 0); `distinctness`
-    compares the options' exploration Gaussians N(mu_o(s), noise^2).
+    Returns the per-step [T, N] arrays of every evaluation trace (`soc_jax.evaluation_trace`),
+    so that `evaluation_trace.summarize_trace` reports options the same way. `beta` is the
+    schedule's termination at s' (1 where the option is due for re-selection, else 0);
+    `distinctness` compares the options' exploration Gaussians N(mu_o(s), noise^2).
     """
     k_reset, k_steps = jax.random.split(key)
     n = env.num_envs

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from soc_jax import buffer as buffer_lib
 from soc_jax import normalization, step_sums
-from soc_jax.algorithm import Algorithm, _cond_with_zeros, counter_metrics
+from soc_jax.algorithm import Algorithm, cond_with_zeros, counter_metrics
 from soc_jax.algos import common
 from soc_jax.algos.adinfohrl import acting, update
 from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets, make_nets
@@ -87,7 +87,7 @@ def td3_updates(state: AdInfoHRLState, t: jax.Array, key: jax.Array, nets, cfg: 
             return update.actor_step(state, actor_batch, nets, section, cfg.normalize_observations)
 
         due = (t * u + j) % section.policy_delay == 0
-        state, m_actor = _cond_with_zeros(due, actor, state)
+        state, m_actor = cond_with_zeros(due, actor, state)
         counts = {"count/critic": jnp.ones(()), "count/actor": due.astype(jnp.float32)}
         return state, {**m_critic, **m_actor, **counts}
 
@@ -132,12 +132,12 @@ def train_iteration(state: AdInfoHRLState, t: jax.Array, nets, env: Any, cfg: Co
     )
     state = state.replace(buffer=buffer_lib.add(state.buffer, step))
     learn = done_after >= section.learning_starts
-    state, m_td3 = _cond_with_zeros(
+    state, m_td3 = cond_with_zeros(
         learn, functools.partial(td3_updates, nets=nets, cfg=cfg), state, t, k_update
     )
     window = section.option_window
     new_window = (done_after // window > done_before // window) & learn
-    state, m_option = _cond_with_zeros(
+    state, m_option = cond_with_zeros(
         new_window & (section.option_updates > 0),
         functools.partial(option_updates, nets=nets, cfg=cfg),
         state,

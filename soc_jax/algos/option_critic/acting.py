@@ -18,7 +18,7 @@ from soc_jax.algos import common
 from soc_jax.algos.option_critic.losses import pick
 from soc_jax.algos.option_critic.networks import OptionCriticNets, OptionCriticParams
 from soc_jax.algos.option_critic.types import OptionCriticState, RolloutStep
-from soc_jax.rollout import pairwise_distinctness
+from soc_jax.evaluation_trace import pairwise_distinctness
 from soc_jax.types import Metrics, RunningStats
 
 # (key, params, inputs x [N, O], Q_Omega(x) [N, K]) -> the options to start [N] int32
@@ -125,8 +125,8 @@ def eval_trace(
     """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): `greedy`
     options (argmax Q_Omega), mean actions, terminations by `eval_termination` at s'.
 
-    Returns the per-step [T, N] arrays of SOC's evaluation trace (`soc_jax.rollout.eval_trace`),
-    so that `rollout.summarize_trace` reports options the same way for both.
+    Returns the per-step [T, N] arrays of every evaluation trace (`soc_jax.evaluation_trace`),
+    so that `evaluation_trace.summarize_trace` reports options the same way for both.
     """
     k_reset, k_steps = jax.random.split(key)
     n = env.num_envs

@@ -9,8 +9,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from soc_jax import clustering
-from soc_jax.networks import Assigner, sample_tanh_gaussian
+from soc_jax.algos.soc import clustering
+from soc_jax.algos.soc.networks import Assigner
+from soc_jax.networks import sample_tanh_gaussian
 from soc_jax.types import Metrics
 
 _DIST_EPS = 1e-12  # keeps the gradient of |z_i - z_j| finite at z_i = z_j

@@ -11,10 +11,13 @@ import jax.numpy as jnp
 import optax
 
 from soc_jax import buffer as buffer_lib
-from soc_jax import clustering, losses, normalization, options, targets
+from soc_jax import normalization, options
+from soc_jax.algos.soc import clustering, losses, option_assignment, policy_over_options, targets
+from soc_jax.algos.soc.networks import Agent, Assigner
+from soc_jax.algos.soc.types import AssignerState, DeliberationState, Params, SOCState
 from soc_jax.config import Config
-from soc_jax.networks import Agent, Assigner, gaussian_sym_kl
-from soc_jax.types import AssignerState, DeliberationState, Metrics, Params, SOCState, Transition
+from soc_jax.networks import gaussian_sym_kl
+from soc_jax.types import Metrics, Transition
 
 ADVANTAGE_EMA = 0.01  # rate of the running advantage scale: about the last 100 updates
 ACTING_EMA = 0.01  # rate of the acting options' mean beta: about the last 100 env steps
@@ -48,7 +51,7 @@ def net_inputs(state: SOCState, obs: jax.Array, cfg: Config) -> jax.Array:
 
 def assigner_inputs(state: SOCState, obs: jax.Array, action: jax.Array, cfg: Config) -> jax.Array:
     """x = normalise([s, a]) (or normalise(s), `assigner_input=state`) with the running stats."""
-    return options.assigner_features(state.stats, obs, action, cfg.assigner_input)
+    return option_assignment.assigner_features(state.stats, obs, action, cfg.assigner_input)
 
 
 def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Config) -> jax.Array:
@@ -56,8 +59,8 @@ def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Conf
     if cfg.option_assignment == "executed" or not agent.has_options:
         return batch.option
     x = assigner_inputs(state, batch.obs, batch.action, cfg)
-    dec = options.dec_options(state.assigner.params, agent.assigner, x, cfg.dec_nu)
-    return options.training_options(batch.option, dec, state.assigner.ready)
+    dec = option_assignment.dec_options(state.assigner.params, agent.assigner, x, cfg.dec_nu)
+    return option_assignment.training_options(batch.option, dec, state.assigner.ready)
 
 
 def _termination_targets(batch: Transition, option: jax.Array, cfg: Config):
@@ -139,7 +142,7 @@ def update_step(
     obs, next_obs = net_inputs(state, batch.obs, cfg), net_inputs(state, batch.next_obs, cfg)
     option = training_options(state, batch, agent, cfg)  # [B]
     k = agent.num_options
-    temperature = options.temperature(p, cfg.option_temperature)
+    temperature = policy_over_options.temperature(p, cfg.option_temperature)
 
     # Targets: computed once, shared by the critic and termination losses.
     q_next, pi_next, v_next = targets.agent_option_values(

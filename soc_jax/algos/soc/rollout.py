@@ -1,4 +1,5 @@
-"""Acting with options: one step of every env in a seed's batch, and deterministic evaluation."""
+"""SOC's acting with options: one step of every env in a seed's batch, and its deterministic
+evaluation trace."""
 
 from __future__ import annotations
 
@@ -7,11 +8,14 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import clustering, normalization, options, step_sums, targets
+from soc_jax import normalization, options, step_sums
+from soc_jax.algos.soc import clustering, option_assignment, policy_over_options, targets
+from soc_jax.algos.soc.networks import Agent, Assigner
+from soc_jax.algos.soc.types import AssignerState, Params, SOCState
+from soc_jax.algos.soc.update import observe_acting_beta
 from soc_jax.config import Config
-from soc_jax.networks import Agent, Assigner, gaussian_sym_kl
-from soc_jax.types import AssignerState, Metrics, Params, RunningStats, SOCState, Transition
-from soc_jax.update import observe_acting_beta
+from soc_jax.evaluation_trace import pairwise_distinctness
+from soc_jax.types import Metrics, RunningStats, Transition
 
 
 def _inputs(stats: RunningStats, obs: jax.Array, cfg: Config) -> jax.Array:
@@ -40,7 +44,7 @@ def policy_act(
         marginal = jnp.ones(agent.num_options)
     else:
         q_omega = _online_option_values(agent, params, x, k_values, cfg)
-        temperature = options.temperature(params, cfg.option_temperature)
+        temperature = policy_over_options.temperature(params, cfg.option_temperature)
         fresh = options.choose_options(
             k_option, q_omega, temperature, cfg.option_epsilon, params.option_bias
         )
@@ -67,7 +71,7 @@ def greedy_act(
     where needed, a = tanh(mu_w(s)). Returns (option [N] int32, action [N, A])."""
     x = _inputs(stats, obs, cfg)
     mu, _ = agent.policy.apply(params.policy, x)
-    temperature = options.temperature(params, cfg.option_temperature)
+    temperature = policy_over_options.temperature(params, cfg.option_temperature)
     return greedy_choice(params, x, mu, prev_option, need_option, agent, None, temperature)
 
 
@@ -177,11 +181,13 @@ def env_step(
     params = state.params
     if params.option_bias is not None:
         if cfg.option_usage_rule == "adjust":
-            bias = options.adjustment_step(
+            bias = policy_over_options.adjustment_step(
                 params.option_bias, marginal, cfg.option_usage_balance, 1.0
             )
         else:
-            bias = options.balance_step(params.option_bias, option, cfg.option_usage_balance)
+            bias = policy_over_options.balance_step(
+                params.option_bias, option, cfg.option_usage_balance
+            )
         params = params.replace(option_bias=bias)
     new_state = state.replace(
         params=params,
@@ -237,7 +243,7 @@ def eval_trace(
         mu, log_std = agent.policy.apply(params.policy, x)  # all K: distinctness reads them
         if agent.has_options:
             q_omega = targets.mean_action_values(agent, params, x, mu)
-            temperature = options.temperature(params, cfg.option_temperature)
+            temperature = policy_over_options.temperature(params, cfg.option_temperature)
             logits = options.option_logits(q_omega, temperature, params.option_bias)
             option_entropy = options.entropy(jax.nn.softmax(logits))
         else:
@@ -264,7 +270,9 @@ def eval_trace(
             "action": action,
         }
         if use_dec:
-            x_dec = options.assigner_features(stats, env_state.obs, action, cfg.assigner_input)
+            x_dec = option_assignment.assigner_features(
+                stats, env_state.obs, action, cfg.assigner_input
+            )
             z, centres = agent.assigner.apply(assigner.params, x_dec, method=Assigner.encode)
             cluster = jnp.argmax(clustering.soft_assignment(z, centres, cfg.dec_nu), axis=-1)
             out["cluster"] = jnp.where(assigner.ready, cluster, -1).astype(jnp.int32)
@@ -274,48 +282,6 @@ def eval_trace(
     init = (env.reset(k_reset), jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.ones(n, bool))
     _, trace = jax.lax.scan(step, init, jax.random.split(k_steps, env.episode_length))
     return trace
-
-
-def pairwise_distinctness(mu: jax.Array, log_std: jax.Array) -> jax.Array:
-    """Mean over option pairs w < v of the symmetric KL between their pre-tanh Gaussians at each
-    state (tanh is a bijection, so it leaves the KL unchanged). [N, K, A] -> [N]; 0 at K = 1."""
-    k = mu.shape[-2]
-    if k < 2:
-        return jnp.zeros(mu.shape[:-2])
-    first, second = jnp.triu_indices(k, 1)
-    kl = gaussian_sym_kl(
-        mu[..., first, :], log_std[..., first, :], mu[..., second, :], log_std[..., second, :]
-    )
-    return jnp.mean(kl, axis=-1)
-
-
-def summarize_trace(trace: Metrics, num_options: int) -> Metrics:
-    """Per-episode figures of an `eval_trace`: return, length, option usage counts, terminations
-    (by `eval_termination`), option changes (the option differs from the step before), and the
-    sums behind distinctness and agreement with the DEC cluster."""
-    alive = trace["alive"].astype(jnp.float32)  # [T, N]
-    length = jnp.sum(alive, axis=0)
-    changed = (trace["option"][1:] != trace["option"][:-1]).astype(jnp.float32) * alive[1:]
-    out = {
-        "episode_return": jnp.sum(alive * trace["reward"], axis=0),
-        "episode_length": length,
-        "option_usage": jnp.sum(
-            alive[..., None] * jax.nn.one_hot(trace["option"], num_options), axis=0
-        ),
-        "option_switches": jnp.sum(trace["option_end"].astype(jnp.float32), axis=0),
-        "option_changes": jnp.sum(changed, axis=0),
-        "beta_mean": jnp.sum(alive * trace["beta"], axis=0) / jnp.maximum(length, 1.0),
-        "distinctness_sum": jnp.sum(alive * trace["distinctness"], axis=0),
-    }
-    if "option_entropy" in trace:
-        out["option_entropy_sum"] = jnp.sum(alive * trace["option_entropy"], axis=0)
-    if "cluster" in trace:
-        known = alive * (trace["cluster"] >= 0)
-        out["cluster_steps"] = jnp.sum(known, axis=0)
-        out["cluster_agreement_sum"] = jnp.sum(
-            known * (trace["cluster"] == trace["option"]), axis=0
-        )
-    return out
 
 
 def _online_option_values(
