@@ -4,6 +4,10 @@ Orbax writes each step into a temporary directory and renames it only once compl
 mid-save leaves the previous checkpoints usable and the half-written one invisible to `all_steps`.
 A save that fails (a full disk) removes its temporary directory and raises one CheckpointError.
 Typed PRNG keys are stored as their raw key data and re-wrapped on restore.
+
+A state sharded over several devices (soc_jax/sharding.py) is saved as its global arrays, every
+process writing its own shards; a restore reads each leaf straight into the sharding of the
+template it is given, so one checkpoint restores onto any device count whose mesh fits the shapes.
 """
 
 from __future__ import annotations
@@ -59,20 +63,41 @@ def _uncommitted(x: Any) -> jax.Array:
     return jax.device_put(np.asarray(x))
 
 
+def _spans_devices(x: Any) -> bool:
+    sharding = getattr(x, "sharding", None)
+    return sharding is not None and len(sharding.device_set) > 1
+
+
 def from_storable(stored: dict[str, Any], like: Any) -> Any:
-    """Rebuild the structure of `like`, re-wrapping key data as typed keys where `like` has keys."""
+    """Rebuild the structure of `like`, re-wrapping key data as typed keys where `like` has keys.
+
+    A leaf whose template spans several devices stays as orbax placed it, in that sharding."""
     leaves, treedef = jax.tree.flatten(like)
     out = []
     for i, template in enumerate(leaves):
         name = f"leaf_{i:05d}"
         if name not in stored:
             out.append(template)
-        elif _is_key(template):
-            data = _uncommitted(stored[name])
-            out.append(jax.random.wrap_key_data(data, impl=jax.random.key_impl(template)))
-        else:
-            out.append(_uncommitted(stored[name]))
+            continue
+        data = stored[name] if _spans_devices(template) else _uncommitted(stored[name])
+        if _is_key(template):
+            data = jax.random.wrap_key_data(data, impl=jax.random.key_impl(template))
+        out.append(data)
     return jax.tree.unflatten(treedef, out)
+
+
+def _placed_shapes(like: Any) -> dict[str, jax.ShapeDtypeStruct]:
+    """`to_storable(like)`'s shapes, each with its template's sharding where that spans several
+    devices, else on this process's first device. Orbax restores into exactly these shardings;
+    without them it would look for the devices the checkpoint was written on."""
+    leaves = jax.tree.leaves(like)
+    one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    placed = {}
+    for name, shape in jax.eval_shape(to_storable, like).items():
+        template = leaves[int(name.removeprefix("leaf_"))]
+        sharding = template.sharding if _spans_devices(template) else one
+        placed[name] = jax.ShapeDtypeStruct(shape.shape, shape.dtype, sharding=sharding)
+    return placed
 
 
 def nonfinite_leaves(state: Any) -> list[str]:
@@ -145,7 +170,7 @@ def complete_steps(run_dir: str | pathlib.Path) -> list[int]:
     """The steps of a run's complete checkpoints (none when it has no checkpoint directory)."""
     if not (pathlib.Path(run_dir) / CHECKPOINT_DIR).is_dir():
         return []
-    checkpointer = Checkpointer(run_dir, keep=None, create=False)
+    checkpointer = Checkpointer(run_dir, keep=None, create=False, alone=True)
     try:
         return checkpointer.steps()
     finally:
@@ -156,10 +181,21 @@ class Checkpointer:
     """Saves (state, metadata) as `<run_dir>/checkpoints/<env_steps>`; keeps the newest `keep`
     (all with None)."""
 
-    def __init__(self, run_dir: str | pathlib.Path, keep: int | None, create: bool = True):
+    def __init__(
+        self, run_dir: str | pathlib.Path, keep: int | None, create: bool = True, alone=False
+    ):
+        """`alone`: for this process only (e.g. process 0 listing the steps before the others
+        join), where orbax would otherwise wait for every process of the run at its barriers."""
         self.directory = pathlib.Path(run_dir).resolve() / CHECKPOINT_DIR
+        me = jax.process_index()
+        processes = ocp.options.MultiprocessingOptions(
+            primary_host=me, active_processes={me}, barrier_sync_key_prefix=f"alone{me}"
+        )
         options = ocp.CheckpointManagerOptions(
-            max_to_keep=keep, create=create, enable_async_checkpointing=False
+            max_to_keep=keep,
+            create=create,
+            enable_async_checkpointing=False,
+            **({"multiprocessing_options": processes} if alone and jax.process_count() > 1 else {}),
         )
         self._manager = ocp.CheckpointManager(self.directory, options=options)
 
@@ -193,8 +229,7 @@ class Checkpointer:
         """Restore into the structure of `like` (e.g. a freshly initialised state): the given
         step, or the newest."""
         step = self._pick(step)
-        abstract = jax.eval_shape(to_storable, like)
-        stored, meta = self._read(step, abstract, partial=False)
+        stored, meta = self._read(step, _placed_shapes(like), partial=False)
         return from_storable(stored, like), meta, step
 
     def restore_subset(
@@ -210,7 +245,7 @@ class Checkpointer:
         leaves, treedef = jax.tree.flatten(like)
         indices = jax.tree.leaves(select(jax.tree.unflatten(treedef, range(len(leaves)))))
         wanted = select(like)
-        every = jax.eval_shape(to_storable, like)
+        every = _placed_shapes(like)
         names = [f"leaf_{i:05d}" for i in indices]
         abstract = {name: every[name] for name in names if name in every}
         stored, meta = self._read(step, abstract, partial=True)
@@ -275,12 +310,16 @@ class Checkpointer:
     def set_aside(self, step: int) -> pathlib.Path:
         """Move an unrestorable checkpoint out of the way, so the resumed run can save that step
         again (orbax skips saving a step that exists); nothing is deleted."""
+        from soc_jax import hosts
+
         aside = self.directory.parent / UNRESTORABLE_DIR
-        aside.mkdir(exist_ok=True)
         target, n = aside / str(step), 1
         while target.exists():
             target, n = aside / f"{step}.{n}", n + 1
-        os.replace(self.directory / str(step), target)
+        if hosts.is_primary():  # one move of the shared directory, not one per process
+            aside.mkdir(exist_ok=True)
+            os.replace(self.directory / str(step), target)
+        hosts.barrier(f"set_aside_{step}")
         self._manager.reload()
         return target
 

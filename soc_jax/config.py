@@ -32,6 +32,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "warmup_actions": ("uniform", "policy"),
     "eval_termination": ("sample", "threshold"),
     "assigner_input": ("state_action", "state"),
+    "shard": ("seed", "env"),
 }
 
 
@@ -160,6 +161,27 @@ class Config:
         "also log the metrics to Weights & Biases, offline unless WANDB_MODE says otherwise "
         "(needs `pip install wandb`)",
     )
+    # Scale-out (docs/scaling.md): where the state lives, never what is trained.
+    devices: int = _field(
+        0,
+        "devices the state is sharded over (0 = every device of every process); they must "
+        "divide the sharded axis",
+    )
+    shard: str = _field(
+        "seed",
+        "the state axis split across the devices: whole seeds per device, or each seed's envs",
+    )
+    coordinator_address: str = _field(
+        "",
+        "host:port of process 0 when a run spans processes (jax.distributed); unset: "
+        "JAX_COORDINATOR_ADDRESS or the cluster's own (SLURM, Open MPI)",
+    )
+    num_processes: int = _field(
+        1, "processes of the run, one per host (0 = as the cluster environment says)"
+    )
+    process_id: int = _field(
+        -1, "this process's index in [0, num_processes) (-1 = as the cluster environment says)"
+    )
 
     # The keys of a non-SOC algorithm (`algos.section_class(algo)`), None for SOC. Not a
     # command-line key itself: its fields are.
@@ -231,6 +253,9 @@ SECTION_FIELD = "algo_section"
 FIELDS: dict[str, dataclasses.Field] = {
     f.name: f for f in dataclasses.fields(Config) if f.name != SECTION_FIELD
 }
+# Where the state lives and which processes hold it: read by the one host loop of every algorithm,
+# and free to change on a resume (docs/scaling.md).
+PLACEMENT_KEYS = ("devices", "shard", "coordinator_address", "num_processes", "process_id")
 # The keys every algorithm reads; the other fields of `Config` are SOC's own. Another algorithm's
 # own keys are the fields of its section (`algos.section_class`).
 SHARED_KEYS = (
@@ -258,6 +283,7 @@ SHARED_KEYS = (
     "max_nonfinite",
     "compile_cache",
     "wandb",
+    *PLACEMENT_KEYS,
 )
 
 
@@ -550,7 +576,53 @@ def validate(cfg: Config) -> None:
             f"learning_starts={cfg.learning_starts}: expected at least "
             f"batch_size={cfg.batch_size} so the first minibatch is full"
         )
+    _validate_placement(cfg)
     _validate_section(cfg)
+
+
+def sharded_axis(cfg: Config) -> tuple[str, int]:
+    """The key whose axis `shard` splits across the devices, and its size."""
+    return ("num_seeds", cfg.num_seeds) if cfg.shard == "seed" else ("num_envs", cfg.num_envs)
+
+
+def device_problem(cfg: Config, devices: int, given: str | None = None) -> str | None:
+    """Why `devices` devices cannot split the sharded axis of `cfg` (None when they can); `given`
+    names the value as the command line gave it, when that is not `devices=N` itself."""
+    key, size = sharded_axis(cfg)
+    if size % devices == 0:
+        return None
+    valid = [d for d in range(1, size + 1) if size % d == 0]
+    shown = ", ".join(str(d) for d in valid[:12]) + (", ..." if len(valid) > 12 else "")
+    other = "env" if cfg.shard == "seed" else "seed"
+    return (
+        f"{given or f'devices={devices}'}: {key}={size} is not a multiple of {devices} devices "
+        f"(shard={cfg.shard}); expected devices in {{{shown}}} or shard={other}"
+    )
+
+
+def _validate_placement(cfg: Config) -> None:
+    for key in ("devices", "num_processes"):
+        if getattr(cfg, key) < 0:
+            raise ConfigError(f"{key}={getattr(cfg, key)}: expected an integer >= 0")
+    problem = device_problem(cfg, cfg.devices) if cfg.devices else None
+    if problem:
+        raise ConfigError(problem)
+    if cfg.num_processes > 1 and not 0 <= cfg.process_id < cfg.num_processes:
+        raise ConfigError(
+            f"process_id={cfg.process_id}: expected an index in [0, {cfg.num_processes - 1}] "
+            f"with num_processes={cfg.num_processes}"
+        )
+    if cfg.num_processes != 1 and not (cfg.run_dir or cfg.resume):
+        raise ConfigError(
+            f"num_processes={cfg.num_processes}: a run over several processes needs run_dir=, "
+            "the same directory for all of them (on a filesystem every host sees)"
+        )
+    if cfg.num_processes == 1 and (cfg.process_id not in (-1, 0) or cfg.coordinator_address):
+        bad = "coordinator_address" if cfg.coordinator_address else "process_id"
+        raise ConfigError(
+            f"{bad}={value_of(cfg, bad)!r}: a run of one process takes none; give "
+            "num_processes=N (N > 1, or 0 for the cluster's own count)"
+        )
 
 
 def _validate_section(cfg: Config) -> None:

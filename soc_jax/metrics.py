@@ -106,6 +106,21 @@ class RunLogger:
             self._mirror.close()
 
 
+class NullLogger:
+    """A RunLogger that writes nothing: what the processes of a run other than process 0 log."""
+
+    lines = 0
+
+    def write_config(self, config: dict[str, Any], step: int = 0) -> None:
+        del config, step
+
+    def write(self, step: int, record: dict[str, Any]) -> None:
+        del step, record
+
+    def close(self) -> None:
+        pass
+
+
 def scalars(record: dict[str, Any]) -> dict[str, float]:
     """A record's finite numbers, one tag each: `name`, `name/seed<i>` of a per-seed [S] value,
     `name/option<w>/seed<i>` of a per-seed, per-option [S, K] one."""

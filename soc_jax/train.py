@@ -6,6 +6,7 @@ JAX work; a run never leaves a half-written checkpoint or results file behind.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import importlib.metadata
@@ -60,9 +61,9 @@ class WriteFailedError(RunError):
 # --- Command line and run directory. ---
 
 
-# What a resume may change: the budget, how the machine compiles and where the metrics also go
-# (never what is trained).
-RESUME_MAY_CHANGE = ("resume", "total_steps", "compile_cache", "wandb")
+# What a resume may change: the budget, how the machine compiles, where the metrics also go and
+# which devices and processes hold the state (never what is trained).
+RESUME_MAY_CHANGE = ("resume", "total_steps", "compile_cache", "wandb", *config_lib.PLACEMENT_KEYS)
 
 
 def enable_compile_cache(cfg: Config) -> str | None:
@@ -106,7 +107,12 @@ def resolve_config(argv: list[str]) -> tuple[Config, bool]:
         )
     changed = {k: overrides[k] for k in RESUME_MAY_CHANGE[1:] if k in overrides}
     cfg = dataclasses.replace(saved, **changed, resume=str(run_dir), run_dir=str(run_dir))
-    config_lib.validate(cfg)
+    try:
+        config_lib.validate(cfg)
+    except ConfigError as err:
+        if cfg.devices == saved.devices:
+            raise
+        raise ConfigError(f"{err} (the run was saved with devices={saved.devices})") from None
     return cfg, True
 
 
@@ -116,7 +122,10 @@ def default_run_dir(cfg: Config) -> pathlib.Path:
 
 
 def _warn(text: str) -> None:
-    print(f"warning: {text}", file=sys.stderr, flush=True)
+    from soc_jax import hosts
+
+    if hosts.is_primary():
+        print(f"warning: {text}", file=sys.stderr, flush=True)
 
 
 def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
@@ -192,6 +201,7 @@ class StopFlag:
 
     def __init__(self) -> None:
         self.requested: str | None = None
+        self.signum = 0  # what the processes of a run compare at each chunk boundary
         self._previous = {}
 
     def install(self) -> None:
@@ -205,7 +215,7 @@ class StopFlag:
     def _handle(self, signum: int, _frame: Any) -> None:
         if self.requested is not None and signum == signal.SIGINT:
             raise KeyboardInterrupt
-        self.requested = signal.Signals(signum).name
+        self.requested, self.signum = signal.Signals(signum).name, signum
         print(
             f"\n{self.requested}: finishing the current chunk, then checkpointing "
             "(SIGINT again to exit at once)",
@@ -241,7 +251,8 @@ def eval_keys(cfg: Config, steps: int):
 def _evaluate(programs: Programs, state, cfg: Config, steps: int) -> dict[str, Any]:
     import jax
 
-    sums = jax.device_get(programs.evaluate(state, eval_keys(cfg, steps)))
+    keys = programs.placement.keys(eval_keys(cfg, steps))
+    sums = jax.device_get(programs.evaluate(state, keys))
     return programs.evaluation_metrics(sums)
 
 
@@ -260,26 +271,53 @@ def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
 
     The run directory's lock is taken before anything is written in it and held to the end.
     """
+    from soc_jax import hosts
+
     run_dir = pathlib.Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
+    if not hosts.is_primary():
+        return _train_as_secondary(cfg, argv, run_dir)
     hint = (
         f"make it writable, or copy the run (cp -r {run_dir} NEW) and resume the copy"
         if resuming
         else "choose another run_dir"
     )
-    with rundir.RunLock(run_dir, "soc_jax.train", hint, create=not resuming):
-        try:
-            resuming = start_in_place(run_dir, resuming)
-            cfg = dataclasses.replace(
-                cfg, run_dir=str(run_dir), resume=cfg.resume if resuming else ""
-            )
-            if not resuming:
-                write_run_files(run_dir, cfg, argv)  # before compiling: a crash there can restart
-            _train_locked(cfg, resuming, argv, run_dir)
-        except OSError as err:  # before the loop: nothing of this run's training is lost
-            raise WriteFailedError(
-                f"writing {err.filename or run_dir} failed ({errors.reason(err)}); fix the "
-                "cause, then run the same command again"
-            ) from None
+    verdict = _FAILED
+    try:
+        with rundir.RunLock(run_dir, "soc_jax.train", hint, create=not resuming):
+            try:
+                resuming = start_in_place(run_dir, resuming)
+                cfg = dataclasses.replace(
+                    cfg, run_dir=str(run_dir), resume=cfg.resume if resuming else ""
+                )
+                if not resuming:
+                    write_run_files(run_dir, cfg, argv)  # before compiling: a crash can restart
+                verdict = hosts.from_primary(int(resuming))
+                _train_locked(cfg, resuming, argv, run_dir)
+            except OSError as err:  # before the loop: nothing of this run's training is lost
+                raise WriteFailedError(
+                    f"writing {err.filename or run_dir} failed ({errors.reason(err)}); fix the "
+                    "cause, then run the same command again"
+                ) from None
+    finally:
+        if verdict == _FAILED:  # the other processes wait for the verdict: tell them
+            hosts.from_primary(_FAILED)
+    return run_dir
+
+
+_FAILED = -1  # process 0's verdict when the run cannot start
+
+
+def _train_as_secondary(cfg: Config, argv: list[str], run_dir: pathlib.Path) -> pathlib.Path:
+    """Another process than process 0: it writes nothing of the run directory's own and trains
+    as process 0 decided (fresh or resumed), once process 0 has locked and prepared it."""
+    from soc_jax import hosts
+
+    verdict = hosts.from_primary(_FAILED)
+    if verdict == _FAILED:
+        raise RunError(f"process 0 could not start the run in {run_dir}; its output says why")
+    resuming = bool(verdict)
+    cfg = dataclasses.replace(cfg, run_dir=str(run_dir), resume=cfg.resume if resuming else "")
+    _train_locked(cfg, resuming, argv, run_dir)
     return run_dir
 
 
@@ -347,25 +385,36 @@ def _say(text: str) -> None:
 
 def _train_with_stop(cfg, resuming, argv, run_dir: pathlib.Path, stop: StopFlag) -> None:
     from soc_jax import checkpoint as ckpt_lib
+    from soc_jax import hosts, sharding
     from soc_jax.algorithm import make_from_config, seed_keys
 
     start = time.time()
     _say("building the envs and the initial state ...")
-    algo = make_from_config(cfg)
-    state = algo.init(seed_keys(cfg))
+    placement = sharding.make(cfg)
+    algo = sharding.place(make_from_config(cfg), placement, cfg)
+    state = algo.init(placement.keys(seed_keys(cfg)))
     _say(f"  ready in {time.time() - start:.0f} s")
+    if placement.devices > 1:
+        _say(
+            f"  sharded over {placement.devices} devices by {cfg.shard} "
+            f"({hosts.count()} process(es))"
+        )
     checkpointer = ckpt_lib.Checkpointer(run_dir, cfg.keep_checkpoints)
     try:
         start_steps, last_eval = 0, None
         if resuming:
             state, meta, start_steps = _restore(checkpointer, state, run_dir)
+            saved_on = meta.get("devices", 1)
+            if saved_on != placement.devices:
+                _say(f"  resharded from {saved_on} device(s) onto {placement.devices}")
             if cfg.total_steps <= start_steps:
                 _say_nothing_to_train(cfg, run_dir, start_steps)
                 return
-            _reconcile_metrics(run_dir, meta, start_steps)
+            if hosts.is_primary():
+                _reconcile_metrics(run_dir, meta, start_steps)
+                write_run_files(run_dir, cfg, argv)
             last_eval = meta.get("last_eval")
-            write_run_files(run_dir, cfg, argv)
-        programs = _compile(algo, state, cfg)
+        programs = _compile(algo, state, cfg, placement)
         try:
             _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, stop)
         except ckpt_lib.CheckpointError as err:
@@ -388,22 +437,22 @@ class Programs(NamedTuple):
     evaluate: Any  # (state, keys [S]) -> per-seed episode sums
     evaluation_metrics: Any  # per-seed episode sums -> the logged eval/* figures
     compile_seconds: float  # both together, logged with the first chunk
+    placement: Any  # sharding.Placement: how the host's inputs of both are placed
 
 
-def _compile(algo, state, cfg: Config) -> Programs:
+def _compile(algo, state, cfg: Config, placement) -> Programs:
     """Compile the chunk and the evaluation up front, each announced with its duration, so
     that the minutes of compilation are neither silent nor counted in the training speed."""
-    import jax.numpy as jnp
-
     first = start = time.time()
     _say("compiling the training chunk ...")
-    chunk = algo.train_chunk.lower(state, jnp.int32(0)).compile()
+    chunk = algo.train_chunk.lower(state, placement.steps(0)).compile()
     _say(f"  compiled in {time.time() - start:.0f} s")
     start = time.time()
     _say("compiling the evaluation ...")
-    evaluate = algo.evaluate.lower(state, eval_keys(cfg, 0)).compile()
+    evaluate = algo.evaluate.lower(state, placement.keys(eval_keys(cfg, 0))).compile()
     _say(f"  compiled in {time.time() - start:.0f} s")
-    return Programs(chunk, algo.chunk_steps, evaluate, algo.evaluation_metrics, time.time() - first)
+    seconds = time.time() - first
+    return Programs(chunk, algo.chunk_steps, evaluate, algo.evaluation_metrics, seconds, placement)
 
 
 def _say_nothing_to_train(cfg: Config, run_dir: pathlib.Path, done: int) -> None:
@@ -419,21 +468,37 @@ def _say_nothing_to_train(cfg: Config, run_dir: pathlib.Path, done: int) -> None
     print(f"run directory: {run_dir}")
 
 
-def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, stop) -> None:
-    import jax
-    import jax.numpy as jnp
-
+def _logger(cfg: Config, run_dir: pathlib.Path, start_steps: int):
+    """Process 0's metrics.jsonl and TensorBoard (and W&B mirror); nothing on the others."""
+    from soc_jax import hosts
     from soc_jax import metrics as metrics_lib
 
-    resuming = start_steps > 0
+    if not hosts.is_primary():
+        return metrics_lib.NullLogger()
     mirror = None
     if cfg.wandb:
         from soc_jax import wandb_mirror
 
         mirror = wandb_mirror.WandbMirror(run_dir, config_lib.to_dict(cfg))
-    logger = metrics_lib.RunLogger(
-        run_dir, purge_step=start_steps if resuming else None, mirror=mirror
-    )
+    purge_step = start_steps if start_steps > 0 else None
+    return metrics_lib.RunLogger(run_dir, purge_step=purge_step, mirror=mirror)
+
+
+def _stop_signal(stop: StopFlag) -> str | None:
+    """The stop signal any process of the run got (None: none did), the same on all of them,
+    so that all stop at this chunk boundary."""
+    from soc_jax import hosts
+
+    signum = hosts.largest(stop.signum)
+    return signal.Signals(signum).name if signum else None
+
+
+def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, stop) -> None:
+    import jax
+
+    from soc_jax import metrics as metrics_lib
+
+    logger = _logger(cfg, run_dir, start_steps)
     logger.write_config(config_lib.to_dict(cfg), start_steps)
     # Started after compiling: its rate and ETA count only chunks and evaluations.
     progress = metrics_lib.Progress(cfg.total_steps, start_steps)
@@ -441,7 +506,7 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
     try:
         while steps < cfg.total_steps:
             t0 = time.time()
-            state, metrics = programs.chunk(state, jnp.int32(steps))
+            state, metrics = programs.chunk(state, programs.placement.steps(steps))
             metrics = _per_seed(jax.device_get(metrics))
             elapsed = time.time() - t0
             before, steps = steps, steps + programs.chunk_steps
@@ -464,13 +529,18 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
                 logger.write(steps, {"kind": "eval", **evaluation})
                 last_eval = [float(r) for r in evaluation["eval/episode_return"]]
             progress.update(steps, record["perf/env_steps_per_s"], last_eval)
-            done = steps >= cfg.total_steps
-            if done or stop.requested or _crossed(before, steps, cfg.checkpoint_every):
-                meta = {"env_steps": steps, "metrics_lines": logger.lines, "last_eval": last_eval}
+            done, stopping = steps >= cfg.total_steps, _stop_signal(stop)
+            if done or stopping or _crossed(before, steps, cfg.checkpoint_every):
+                meta = {
+                    "env_steps": steps,
+                    "metrics_lines": logger.lines,
+                    "last_eval": last_eval,
+                    "devices": programs.placement.devices,
+                }
                 checkpointer.save(steps, state, meta)
-            if stop.requested and not done:
+            if stopping and not done:
                 progress.message(
-                    f"stopped by {stop.requested} at {steps:,} steps; checkpoint "
+                    f"stopped by {stopping} at {steps:,} steps; checkpoint "
                     f"saved. Resume with: python -m soc_jax.train resume={run_dir}"
                 )
                 break
@@ -496,12 +566,19 @@ def main(argv: list[str] | None = None) -> int:
             from soc_jax import wandb_mirror
 
             wandb_mirror.require()
+        from soc_jax import hosts, sharding
+
+        hosts.initialize(cfg)  # before JAX's first use of a device
+        sharding.device_count(cfg)
     except (ConfigError, RunError, rundir.RunDirError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     enable_compile_cache(cfg)
+    # Process 0 alone speaks; errors (stderr) still come from every process.
+    quiet = open(os.devnull, "w") if not hosts.is_primary() else None
     try:
-        train(cfg, resuming, argv)
+        with contextlib.redirect_stdout(quiet) if quiet else contextlib.nullcontext():
+            train(cfg, resuming, argv)
     except KeyboardInterrupt:  # a second Ctrl-C: out at once, the newest checkpoint kept
         print(
             f"\nerror: interrupted; resume from the newest checkpoint with `python -m "
@@ -515,6 +592,9 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(err, NonFiniteError):
             return EXIT_NONFINITE
         return EXIT_WRITE_FAILED if isinstance(err, WriteFailedError) else EXIT_BAD_INPUT
+    finally:
+        if quiet:
+            quiet.close()
     return 0
 
 

@@ -1,0 +1,73 @@
+"""The processes of one run (`jax.distributed`): joining them, which one speaks, and the values
+they agree on at a chunk boundary.
+
+Every process runs the same host loop on its part of the global arrays. Process 0 alone writes
+the run directory's own files (metrics.jsonl, TensorBoard, config.json) and the console; all of
+them take part in each checkpoint, as orbax requires. With one process every function here is
+the identity and costs nothing.
+"""
+
+from __future__ import annotations
+
+from soc_jax.config import Config, ConfigError
+
+
+def initialize(cfg: Config) -> None:
+    """Join the run's other processes when the config (or JAX_COORDINATOR_ADDRESS with a
+    cluster's environment) says the run spans several; must come before JAX's first device use.
+    """
+    if cfg.num_processes == 1:
+        return
+    import jax
+
+    try:
+        jax.distributed.initialize(
+            coordinator_address=cfg.coordinator_address or None,
+            num_processes=cfg.num_processes or None,
+            process_id=None if cfg.process_id < 0 else cfg.process_id,
+        )
+    except ValueError as err:  # what the cluster's environment did not say
+        raise ConfigError(
+            f"num_processes={cfg.num_processes}: {err} (give coordinator_address=HOST:PORT and "
+            "process_id=I, or run under SLURM / Open MPI)"
+        ) from None
+
+
+def count() -> int:
+    import jax
+
+    return jax.process_count()
+
+
+def is_primary() -> bool:
+    import jax
+
+    return jax.process_index() == 0
+
+
+def from_primary(value: int) -> int:
+    """Process 0's `value`, on every process."""
+    if count() == 1:
+        return value
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    return int(multihost_utils.broadcast_one_to_all(np.int32(value)))
+
+
+def largest(value: int) -> int:
+    """The largest `value` of all processes, on every process: e.g. the signal one of them got."""
+    if count() == 1:
+        return value
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    return int(np.max(multihost_utils.process_allgather(np.int32(value))))
+
+
+def barrier(name: str) -> None:
+    """Wait until every process reaches the barrier called `name`."""
+    if count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
