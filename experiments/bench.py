@@ -7,6 +7,7 @@ what an earlier row left behind; the persistent compilation cache is off in the 
 
     python experiments/bench.py                       # hopper and ant, about 15 min on 2 cores
     python experiments/bench.py --envs hopper --chunks 4
+    python experiments/bench.py --envs hopper --algos --seeds --sharding 2   # the sharding row only
     BENCH_OUT=runs/bench.json make bench
 
 Protocol (same for every algorithm): env, backend, `num_envs`, `batch_size`, gradient updates per
@@ -14,6 +15,11 @@ env-batch step and 256x256 networks are equal. A chunk (SOC) or epoch (Brax) is 
 steps per seed; the first is compiled, the second warms up, and steps/s is the total env steps of
 chunks 3.. divided by their wall time. SOC's compile time is the ahead-of-time compile of its
 chunk; Brax's, which compiles inside `train`, is its first epoch's time minus a steady epoch's.
+
+`--sharding N` (opt-in: two more compiles) adds a row on the first env: K = 4's N seeds sharded
+over N devices, forced CPU devices in a worker of its own since JAX fixes the count when it starts,
+against the same N seeds vmapped on one device, timed chunk by chunk in turn in that one worker.
+Its ratio `seedsN-shardedN/vmap` is the sharded speed over the vmapped one.
 """
 
 from __future__ import annotations
@@ -108,14 +114,16 @@ def _soc_config(s: Setting, num_options: int, num_seeds: int, estimator: str = "
     return cfg
 
 
-def _time_chunks(compiled, state, cfg, first_chunk: int, count: int):
-    """Runs `count` chunks from chunk index `first_chunk`; returns (state, seconds)."""
+def _time_chunks(compiled, state, cfg, first_chunk: int, count: int, steps=None):
+    """Runs `count` chunks from chunk index `first_chunk`; returns (state, seconds). `steps`
+    places the chunk's step input (a sharded program's `Placement.steps`)."""
     import jax
     import jax.numpy as jnp
 
+    steps = steps or jnp.int32
     start = time.perf_counter()
     for c in range(first_chunk, first_chunk + count):
-        state, metrics = compiled(state, jnp.int32(c * cfg.chunk_steps))
+        state, metrics = compiled(state, steps(c * cfg.chunk_steps))
         jax.block_until_ready(metrics)
     return state, time.perf_counter() - start
 
@@ -169,6 +177,48 @@ def soc_worker(
     del state
     row["peak_rss_mb"] = _peak_rss_mb()
     return row
+
+
+def sharded_worker(s: Setting, num_seeds: int, devices: int) -> dict[str, Any]:
+    """Steady env steps/s of K = 4's `num_seeds` seeds vmapped on one device and sharded over
+    `devices` (forced CPU devices when there is no accelerator), in one process: both compiled,
+    warmed up, then timed chunk by chunk in turn, so that a busy machine slows both alike."""
+    from soc_jax import algorithm, sharding
+
+    cfg = _soc_config(s, 4, num_seeds)
+    base = algorithm.make_from_config(cfg, eval_episodes=1)
+    runs = []
+    for n in (1, devices):
+        placement = sharding.make(dataclasses.replace(cfg, devices=n))
+        algo = sharding.place(base, placement, cfg)
+        state = algo.init(placement.keys(algorithm.seed_keys(cfg)))
+        start = time.perf_counter()
+        compiled = algo.train_chunk.lower(state, placement.steps(0)).compile()
+        compile_s = time.perf_counter() - start
+        state, _ = _time_chunks(compiled, state, cfg, 0, 2, placement.steps)
+        runs.append({"compiled": compiled, "state": state, "steps": placement.steps})
+        runs[-1].update(compile_s=compile_s, seconds=0.0)
+    for c in range(2, s.chunks):
+        for run in runs:
+            run["state"], seconds = _time_chunks(
+                run["compiled"], run["state"], cfg, c, 1, run["steps"]
+            )
+            run["seconds"] += seconds
+    timed_steps = cfg.chunk_steps * (s.chunks - 2) * num_seeds
+    vmapped, sharded = runs
+    return {
+        "algo": "soc-k4",
+        "num_seeds": num_seeds,
+        "steps_per_s": timed_steps / vmapped["seconds"],
+        "compile_s": vmapped["compile_s"],
+        "updates_per_s": timed_steps / cfg.num_envs * cfg.updates_per_step / vmapped["seconds"],
+        "sharded": {
+            "devices": devices,
+            "steps_per_s": timed_steps / sharded["seconds"],
+            "compile_s": sharded["compile_s"],
+        },
+        "peak_rss_mb": _peak_rss_mb(),
+    }
 
 
 def update_flops(algo, state, cfg, updates: int = 200, repeats: int = 5) -> dict[str, float]:
@@ -349,7 +399,9 @@ def adinfohrl_worker(s: Setting, num_options: int = 4) -> dict[str, Any]:
 
 def run_worker(spec: dict[str, Any]) -> dict[str, Any]:
     s = Setting(**spec["setting"])
-    if spec["algo"] == "brax-sac":
+    if spec.get("sharded"):
+        row = sharded_worker(s, spec["num_seeds"], spec["sharded"])
+    elif spec["algo"] == "brax-sac":
         row = brax_sac_worker(s)
     elif spec["algo"] in ROLLOUT_ALGOS:
         row = rollout_worker(s, spec["algo"])
@@ -411,6 +463,9 @@ def plan(args: argparse.Namespace) -> list[dict[str, Any]]:
                 for n in args.seeds:
                     if n > 1:
                         specs.append({"setting": setting, "algo": algo, "num_seeds": n})
+        if i == 0 and args.sharding:
+            n = args.sharding
+            specs.append({"setting": setting, "algo": "soc-k4", "num_seeds": n, "sharded": n})
     return specs
 
 
@@ -419,6 +474,8 @@ def spawn(spec: dict[str, Any], cache_dir: str | None) -> dict[str, Any]:
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     if cache_dir:
         env["JAX_COMPILATION_CACHE_DIR"] = cache_dir
+    if spec.get("sharded"):  # the device count is fixed when JAX starts: the worker's own
+        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={spec['sharded']}"
     cmd = [sys.executable, __file__, "--worker", json.dumps(spec)]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if done.returncode != 0:
@@ -445,6 +502,10 @@ def ratios(rows: list[dict[str, Any]], peak: float) -> dict[str, dict[str, float
             mine["soc-k4-learned/soc-k4"] = (
                 solo["soc-k4-learned"]["steps_per_s"] / solo["soc-k4"]["steps_per_s"]
             )
+        for r in rows:
+            if r["env"] == env and "sharded" in r:
+                key = f"seeds{r['num_seeds']}-sharded{r['sharded']['devices']}/vmap"
+                mine[key] = r["sharded"]["steps_per_s"] / r["steps_per_s"]
         seq = solo.get("soc-k4", {}).get("sequential")
         for r in rows:
             if seq and r["env"] == env and r["algo"] == "soc-k4" and r["num_seeds"] > 1:
@@ -467,6 +528,12 @@ def print_table(rows: list[dict[str, Any]], peak: float, ratio_table: dict[str, 
         if "update_gflop" in r:
             line += f"{r['update_gflop']:>11.3f}{r['update_gflops_per_s']:>9.1f}"
         print(line)
+        if "sharded" in r:
+            sharded = r["sharded"]
+            print(
+                f"{'':<12}{'  ...':<10}{r['num_seeds']:>6}{sharded['steps_per_s']:>10.0f}"
+                f"{sharded['compile_s']:>11.1f}  (sharded over {sharded['devices']} devices)"
+            )
         if "sequential" in r:
             seq = r["sequential"]
             print(
@@ -485,7 +552,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--envs", nargs="+", default=["hopper", "ant"], choices=envs.ENV_NAMES)
-    p.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
+    p.add_argument("--algos", nargs="*", default=list(ALGOS), choices=ALGOS)
     p.add_argument("--backend", default="mjx", choices=envs.ENV_INFO["hopper"]["backends"])
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--batch-size", type=int, default=256)
@@ -505,6 +572,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         type=int,
         default=[1, 2, 4],
         help="vmapped seed counts for the scaling rows (empty: none)",
+    )
+    p.add_argument(
+        "--sharding",
+        type=int,
+        default=0,
+        metavar="N",
+        help="add a row on the first env: N seeds sharded over N forced CPU devices against the "
+        "same N seeds vmapped on one device, timed side by side (0: no such row)",
     )
     p.add_argument("--out", default=os.environ.get("BENCH_OUT") or DEFAULT_OUT)
     p.add_argument(

@@ -57,6 +57,26 @@ def test_ratios_divide_matched_rows():
     }
 
 
+def test_the_sharded_row_is_divided_by_its_vmapped_twin():
+    rows = [
+        {"env": "hopper", "algo": "soc-k4", "num_seeds": 2, "steps_per_s": 200.0,
+         "sharded": {"devices": 2, "steps_per_s": 190.0}},
+        {"env": "hopper", "algo": "soc-k4", "num_seeds": 2, "steps_per_s": 400.0},
+    ]  # fmt: skip
+    assert bench.ratios(rows, peak=1.0) == {"hopper": {"seeds2-sharded2/vmap": 0.95}}
+
+
+def test_the_sharding_row_is_opt_in_and_on_the_first_env_only():
+    def specs(*argv: str) -> list[dict]:
+        return bench.plan(bench.parse_args(["--envs", "hopper", "ant", "--seeds", *argv]))
+
+    assert not [s for s in specs() if s.get("sharded")]
+    sharded = specs("--algos", "--sharding", "2")
+    assert [(s["setting"]["env"], s["num_seeds"], s["sharded"]) for s in sharded] == [
+        ("hopper", 2, 2)
+    ]
+
+
 def test_too_few_chunks_is_refused():
     done = subprocess.run(
         [sys.executable, str(SCRIPT), "--chunks", "2"], capture_output=True, text=True
