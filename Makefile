@@ -5,19 +5,23 @@ STAMP := $(VENV)/.installed
 ENV ?= hopper
 STEPS ?=
 ARGS ?=
+# Install extras beside dev: `make install EXTRA=cuda` for NVIDIA GPUs (pyproject.toml).
+EXTRA ?=
+comma := ,
+EXTRAS := dev$(if $(EXTRA),$(comma)$(EXTRA),)
 BENCH_OUT ?= runs/bench.json
 TRAIN_OVERRIDES := env=$(ENV) $(if $(STEPS),total_steps=$(STEPS),) $(ARGS)
 
-.PHONY: install test train quickstart smoke bench compare lint clean
+.PHONY: FORCE install test train quickstart smoke bench compare lint clean
 
-# Re-running is a no-op unless pyproject.toml changed.
+# Re-running is a no-op unless pyproject.toml changed (or EXTRA is given).
 install: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(if $(EXTRA),FORCE,)
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) (set PYTHON=...)"; exit 1; }
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet -e ".[$(EXTRAS)]"
 	touch $(STAMP)
 
 test: install
