@@ -24,9 +24,12 @@ import pytest
 from soc_jax import checkpoint, config, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-# Four seeds of the tiny config; a chunk is 8 steps, evaluations and checkpoints every 16.
+# Four seeds of the tiny config; a chunk is 8 steps, evaluations and checkpoints every 16. The
+# options train on the tuples they executed: no DEC assigner, whose programs would take most of
+# each run's compile time (it shards like every other per-seed leaf).
 TINY_SWEEP = [
     *(f"{k}={v}" for k, v in helpers.TINY.items()),
+    "option_assignment=executed",
     "num_seeds=4",
     "eval_episodes=2",
     "eval_every=16",
@@ -64,12 +67,16 @@ def _ok(result: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, pathlib.Path]:
-    """Four seeds for 24 steps: on one device, sharded over four (straight, and stopped at 16 and
-    resumed), and stopped at 16 on four devices, then resumed on two."""
+    """Four seeds for 24 steps: on one device; sharded over four by seed (straight, and stopped at
+    16 and resumed) and by env; stopped at 16 on four devices, then resumed on two."""
     root = tmp_path_factory.mktemp("sharded")
-    out = {name: root / name for name in ("one", "four", "split", "regrouped", "refused")}
+    names = ("one", "four", "envs", "split", "regrouped", "refused")
+    out = {name: root / name for name in names}
     _ok(_train("total_steps=24", "devices=1", f"run_dir={out['one']}"))
     _ok(_train("total_steps=24", "devices=4", f"run_dir={out['four']}"))
+    out["envs_log"] = _ok(
+        _train("total_steps=24", "devices=4", "shard=env", f"run_dir={out['envs']}")
+    ).stdout
     _ok(_train("total_steps=16", "devices=4", f"run_dir={out['split']}"))
     shutil.copytree(out["split"], out["regrouped"])
     shutil.copytree(out["split"], out["refused"])
@@ -106,6 +113,11 @@ def test_seeds_sharded_over_four_devices_equal_the_one_device_sweep(runs):
     assert len(returns) == 4 and len(set(returns)) == 4  # four seeds, each its own
     saved = json.loads((runs["four"] / "config.json").read_text())
     assert saved["devices"] == 4 and saved["shard"] == "seed"
+
+
+def test_each_seed_s_envs_split_over_four_devices_equal_the_one_device_sweep(runs):
+    assert "sharded over 4 devices by env" in runs["envs_log"]
+    _close(helpers.run_lines(runs["envs"]), helpers.run_lines(runs["one"]))
 
 
 def test_a_sharded_checkpoint_resumes_exactly_and_restores_on_one_device(runs):
