@@ -196,8 +196,15 @@ def sharded_worker(s: Setting, num_seeds: int, devices: int) -> dict[str, Any]:
         compiled = algo.train_chunk.lower(state, placement.steps(0)).compile()
         compile_s = time.perf_counter() - start
         state, _ = _time_chunks(compiled, state, cfg, 0, 2, placement.steps)
-        runs.append({"compiled": compiled, "state": state, "steps": placement.steps})
-        runs[-1].update(compile_s=compile_s, seconds=0.0)
+        runs.append(
+            {
+                "compiled": compiled,
+                "state": state,
+                "steps": placement.steps,
+                "compile_s": compile_s,
+                "seconds": 0.0,
+            }
+        )
     for c in range(2, s.chunks):
         for run in runs:
             run["state"], seconds = _time_chunks(

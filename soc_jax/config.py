@@ -164,8 +164,8 @@ class Config:
     # Scale-out (docs/scaling.md): where the state lives, never what is trained.
     devices: int = _field(
         0,
-        "devices the state is sharded over (0 = every device of every process); they must "
-        "divide the sharded axis",
+        "devices the state is sharded over (0 = every device of every process); the sharded "
+        "axis (num_seeds, or num_envs with shard=env) must be a multiple of their count",
     )
     shard: str = _field(
         "seed",
