@@ -302,8 +302,8 @@ def test_observe_acting_beta_hand_computed():
 
 def test_observe_acting_beta_per_option_hand_computed():
     d = _deliberation(acting_beta=jnp.zeros(3), acting_weight=jnp.zeros(3))
-    # Envs run options 0, 0, 2, 1; env 3's episode ended at s'. Option 0 sees (0.2 + 0.4) / 2,
-    # option 2 sees 0.5, option 1 runs only in the ended env and keeps its mean.
+    # Envs run options 0, 0, 2, 1; env 3's episode ended at s', so 3 envs are live. Option 0
+    # has 2/3 of them and mean beta (0.2 + 0.4) / 2, option 2 has 1/3 and 0.5, option 1 none.
     d = update.observe_acting_beta(
         d,
         jnp.array([0.2, 0.4, 0.5, 0.9]),
@@ -311,19 +311,40 @@ def test_observe_acting_beta_per_option_hand_computed():
         jnp.array([0, 0, 2, 1]),
     )
     rate = update.ACTING_EMA
-    np.testing.assert_allclose(d.acting_beta, [rate * 0.3, 0.0, rate * 0.5], rtol=1e-6)
-    np.testing.assert_allclose(d.acting_weight, [rate, 0.0, rate], rtol=1e-6)
+    np.testing.assert_allclose(d.acting_weight, [rate * 2 / 3, 0.0, rate / 3], rtol=1e-6)
+    np.testing.assert_allclose(d.acting_beta, [rate * 0.2, 0.0, rate * 0.5 / 3], rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(update.acting_mean_beta(d))[[0, 2]], [0.3, 0.5], rtol=1e-5
+    )
+    # A step where only option 2 runs: option 0's weight fades, its mean stays.
+    d = update.observe_acting_beta(d, jnp.array([0.5]), jnp.array([True]), jnp.array([2]))
+    np.testing.assert_allclose(d.acting_weight[0], (1 - rate) * rate * 2 / 3, rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(update.acting_mean_beta(d))[[0, 2]], [0.3, 0.5], rtol=1e-5
+    )
 
 
-def test_per_option_xi_may_turn_into_a_bonus():
+def test_per_option_xi_may_turn_into_a_bonus_and_stops_where_the_option_stops_running():
     cfg = dataclasses.replace(
         helpers.tiny_config(), target_option_duration=2.0, option_duration_scope="each"
     )
-    # Option 0 never ends (its xi falls below 0, a bonus for ending); option 1 always ends (its
-    # xi, the cost of ending, rises).
-    d = _deliberation(xi=jnp.zeros(2), acting_beta=jnp.array([0.0, 1.0]), acting_weight=jnp.ones(2))
+    lr = cfg.deliberation_lr
+    # Equal shares (K * share = 1): option 0 never ends (its xi falls below 0, a bonus for
+    # ending); option 1 always ends (its xi, the cost of ending, rises).
+    d = _deliberation(
+        xi=jnp.zeros(2), acting_beta=jnp.array([0.0, 0.5]), acting_weight=jnp.full(2, 0.5)
+    )
     out = update.deliberation_step(d, 1.0, cfg)
-    np.testing.assert_allclose(out.xi, [-0.5 * cfg.deliberation_lr, 0.5 * cfg.deliberation_lr])
+    np.testing.assert_allclose(out.xi, [-0.5 * lr, 0.5 * lr], rtol=1e-6)
+    # Option 1 ran last with beta 1 but has faded to a share of 1e-4: its xi barely moves,
+    # while option 0, running everywhere, moves at K times its share.
+    d = _deliberation(
+        xi=jnp.zeros(2),
+        acting_beta=jnp.array([0.0, 1e-4]),
+        acting_weight=jnp.array([1.0, 1e-4]),
+    )
+    out = update.deliberation_step(d, 1.0, cfg)
+    np.testing.assert_allclose(out.xi, [-2 * 0.5 * lr, 2 * 1e-4 * 0.5 * lr], rtol=1e-5)
 
 
 def test_per_option_xi_gives_every_option_the_target_duration():
@@ -381,8 +402,8 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         deliberation=_deliberation(
             xi=jnp.zeros(2),
             adv_weight=0.0,
-            acting_beta=jnp.array([0.5, 0.1]),
-            acting_weight=jnp.ones(2),
+            acting_beta=jnp.array([0.25, 0.05]),
+            acting_weight=jnp.full(2, 0.5),
         )
     )
     batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
@@ -451,10 +472,11 @@ def test_env_steps_fold_the_acting_options_beta_into_the_deliberation_state(scop
     assert d.xi.shape == d.acting_beta.shape == (3,)
     for w in range(3):
         runs = live & (option == w)
+        share = runs.sum() / live.sum()
+        np.testing.assert_allclose(
+            float(d.acting_weight[w]), update.ACTING_EMA * share, rtol=1e-6, atol=1e-9
+        )
         if runs.any():
-            np.testing.assert_allclose(float(d.acting_weight[w]), update.ACTING_EMA, rtol=1e-6)
             np.testing.assert_allclose(
                 float(d.acting_beta[w] / d.acting_weight[w]), beta_w[runs].mean(), rtol=1e-5
             )
-        else:
-            assert float(d.acting_weight[w]) == 0.0

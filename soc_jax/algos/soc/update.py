@@ -85,16 +85,25 @@ def observe_acting_beta(
 ) -> DeliberationState:
     """Fold one env step into the running mean of the acting option's beta(s'): beta_w [N] of
     each env's active option at s', live [N] where the episode goes on past s' (only there can
-    the option end by its beta). With one mean per option (`option_duration_scope=each`,
-    acting_beta [K]), `option` [N] says which mean each env's beta joins; an option that no
-    live env runs keeps its mean."""
+    the option end by its beta).
+
+    With one mean per option (`option_duration_scope=each`, acting_beta [K]), `option` [N] says
+    which option each env runs, and every option's EMA moves at every step with a live env:
+    acting_weight_w follows w's share of the live envs, acting_beta_w the share-weighted beta,
+    so their ratio is w's mean beta over the steps it ran and acting_weight_w how much it runs
+    now (an option that stops running fades to weight 0 instead of keeping a stale mean)."""
     live = live.astype(beta_w.dtype)
-    if d.acting_beta.ndim == 1:
-        live = live[:, None] * jax.nn.one_hot(option, d.acting_beta.shape[0])  # [N, K]
-        beta_w = beta_w[:, None]
-    n = jnp.sum(live, axis=0)
-    mean = jnp.sum(live * beta_w, axis=0) / jnp.maximum(n, 1.0)
+    n = jnp.sum(live)
     rate = jnp.where(n > 0, ACTING_EMA, 0.0)
+    if d.acting_beta.ndim == 1:
+        members = live[:, None] * jax.nn.one_hot(option, d.acting_beta.shape[0])  # [N, K]
+        share = jnp.sum(members, axis=0) / jnp.maximum(n, 1.0)
+        weighted = jnp.sum(members * beta_w[:, None], axis=0) / jnp.maximum(n, 1.0)
+        return d.replace(
+            acting_beta=(1.0 - rate) * d.acting_beta + rate * weighted,
+            acting_weight=(1.0 - rate) * d.acting_weight + rate * share,
+        )
+    mean = jnp.sum(live * beta_w) / jnp.maximum(n, 1.0)
     return d.replace(
         acting_beta=(1.0 - rate) * d.acting_beta + rate * mean,
         acting_weight=(1.0 - rate) * d.acting_weight + rate,
@@ -120,6 +129,12 @@ def deliberation_step(
     """
     seen = d.acting_weight > 0
     step = jnp.where(seen, acting_mean_beta(d) - 1.0 / cfg.target_option_duration, 0.0)
+    if cfg.option_duration_scope == "each":
+        # The dual of sum_w share_w (beta_w - 1/D) = 0, times K: at equal shares each xi_w moves
+        # as the shared xi would, and an option that has stopped running stops moving. Without
+        # the share, an unused option's stale mean drove its xi without bound (to 77 advantage
+        # stds on hopper), and it ran for hundreds of steps once chosen again.
+        step = step * d.acting_weight * d.acting_weight.shape[0]
     xi = d.xi + cfg.deliberation_lr * step
     # One cost for all options is a cost of ending (>= 0, the paper's xi). Per option it may
     # turn into a bonus: an option that leads V_Omega wherever it runs never ends at xi = 0,
