@@ -7,8 +7,8 @@ where an option baseline stands against SOC's 200k-step return from the comparis
 
 Reads the run's metrics.jsonl (mean over seeds of each evaluation's return) and the reference
 file's SOC `final_return`; writes the curve, the reference, the first step whose mean return
-reaches it (null if none does), the best mean and the run's wall time (first to last line of
-metrics.jsonl, plus the compile before the first) atomically.
+reaches it (null if none does), the best mean and the run's wall time (from config.json's
+modification, when the run started, to metrics.jsonl's, its last line) atomically.
 """
 
 from __future__ import annotations

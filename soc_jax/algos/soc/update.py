@@ -95,18 +95,18 @@ def observe_acting_beta(
     live = live.astype(beta_w.dtype)
     n = jnp.sum(live)
     rate = jnp.where(n > 0, ACTING_EMA, 0.0)
-    if d.acting_beta.ndim == 1:
-        members = live[:, None] * jax.nn.one_hot(option, d.acting_beta.shape[0])  # [N, K]
-        share = jnp.sum(members, axis=0) / jnp.maximum(n, 1.0)
-        weighted = jnp.sum(members * beta_w[:, None], axis=0) / jnp.maximum(n, 1.0)
-        return d.replace(
-            acting_beta=(1.0 - rate) * d.acting_beta + rate * weighted,
-            acting_weight=(1.0 - rate) * d.acting_weight + rate * share,
-        )
-    mean = jnp.sum(live * beta_w) / jnp.maximum(n, 1.0)
+    # One shared mean is the case of a single option that every env runs (share 1).
+    per_option = d.acting_beta.ndim == 1
+    k = d.acting_beta.shape[0] if per_option else 1
+    which = option if per_option else jnp.zeros(beta_w.shape, jnp.int32)
+    members = live[:, None] * jax.nn.one_hot(which, k)  # [N, K]
+    share = jnp.sum(members, axis=0) / jnp.maximum(n, 1.0)
+    weighted = jnp.sum(members * beta_w[:, None], axis=0) / jnp.maximum(n, 1.0)
+    if not per_option:
+        share, weighted = share[0], weighted[0]
     return d.replace(
-        acting_beta=(1.0 - rate) * d.acting_beta + rate * mean,
-        acting_weight=(1.0 - rate) * d.acting_weight + rate,
+        acting_beta=(1.0 - rate) * d.acting_beta + rate * weighted,
+        acting_weight=(1.0 - rate) * d.acting_weight + rate * share,
     )
 
 
