@@ -1,15 +1,99 @@
-"""What every algorithm's evaluation trace shares: the per-step [T, N] arrays of one (option,
-beta of the active option at s', reward, alive, option_end, distinctness, obs, action; SOC adds
-option_entropy, cluster and latent), the distinctness of the options at a state, and a trace's
-per-episode sums, which `option_quality.evaluation_metrics` reduces."""
+"""The evaluation trace every algorithm runs: the scan of `env.num_envs` first episodes around an
+algorithm's deterministic acting and option ends, the per-step [T, N] arrays it emits (option,
+beta of the active option at s', reward, alive, option_end, distinctness, obs, action, and the
+algorithm's own: SOC's option_entropy, cluster and latent, AdInfoHRL's option_entropy), the
+distinctness of the options at a state, and a trace's per-episode sums, which
+`option_quality.evaluation_metrics` reduces."""
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from soc_jax import options
 from soc_jax.networks import gaussian_sym_kl
 from soc_jax.types import Metrics
+
+
+class Acted(NamedTuple):
+    """What an evaluation policy does at s."""
+
+    option: jax.Array  # [N] int32, the option active at s (chosen afresh where one was needed)
+    action: jax.Array  # [N, A], that option's deterministic action
+    mu: jax.Array  # [N, K, A], every option's Gaussian mean at s (pre-tanh where actions squash)
+    log_std: jax.Array  # [N, K, A], its log std: distinctness compares these Gaussians
+    extras: Metrics  # the algorithm's own per-step fields [N, ...]
+
+
+# (obs s [N, O], the option active before s [N] int32, where a new one is needed [N] bool)
+Act = Callable[[jax.Array, jax.Array, jax.Array], Acted]
+# (memory, s' [N, O], the option active at s [N] int32, the episode done at s' [N] bool, key or
+# None) -> (beta of that option at s' [N], whether it ends there [N] bool, the next memory)
+End = Callable[
+    [Any, jax.Array, jax.Array, jax.Array, jax.Array | None], tuple[jax.Array, jax.Array, Any]
+]
+
+
+def run_trace(
+    key: jax.Array, env: Any, act: Act, end: End, memory: Any = None, end_draws: bool = True
+) -> Metrics:
+    """`env.num_envs` evaluation episodes in parallel for `env.episode_length` steps, each env's
+    first episode only (`alive` marks its steps): `act` at s, env.step, `end` at s'.
+
+    A new option is needed at the start and wherever the active one ended or the episode did.
+    `memory` is what `end` carries from step to step (AdInfoHRL's option age), None where it
+    carries nothing. With `end_draws`, each step's key is split between env.step and `end`;
+    otherwise env.step takes it whole and `end` gets None (a schedule draws nothing).
+
+    Returns:
+        Per-step arrays [T, N]: option, beta, reward, alive, option_end (the active option ended
+        at s', the episode going on), distinctness (mean pairwise symmetric KL between the
+        options' action distributions at s), obs [T, N, O], action [T, N, A], and `act`'s extras.
+    """
+    k_reset, k_steps = jax.random.split(key)
+    n = env.num_envs
+
+    def step(carry, k):
+        env_state, option, need_option, alive, memory = carry
+        acted = act(env_state.obs, option, need_option)
+        k_env, k_end = jax.random.split(k) if end_draws else (k, None)
+        next_env = env.step(env_state, acted.action, k_env)
+        done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
+        beta, ended, memory = end(memory, next_env.next_obs, acted.option, done, k_end)
+        option_end = ended & ~done
+        out = {
+            "option": acted.option,
+            "beta": beta,
+            "reward": next_env.reward,
+            "alive": alive,
+            "option_end": option_end & alive,
+            "distinctness": pairwise_distinctness(acted.mu, acted.log_std),
+            "obs": env_state.obs,
+            "action": acted.action,
+            **acted.extras,
+        }
+        return (next_env, acted.option, option_end | done, alive & ~done, memory), out
+
+    ones = jnp.ones(n, bool)
+    init = (env.reset(k_reset), jnp.zeros(n, jnp.int32), ones, ones, memory)
+    _, trace = jax.lax.scan(step, init, jax.random.split(k_steps, env.episode_length))
+    return trace
+
+
+def end_by_beta(beta_at: Callable[[jax.Array], jax.Array], mode: str) -> End:
+    """The `end` of options with a termination head: beta(s') [N, K] by `beta_at`, the active
+    option ending by `options.evaluation_termination` in `mode` (`eval_termination`)."""
+
+    def end(memory, next_obs, option, done, key):
+        del done  # an episode's end is the runner's to add
+        beta = beta_at(next_obs)
+        ended = options.evaluation_termination(key, beta, option, mode)
+        return jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0], ended, memory
+
+    return end
 
 
 def pairwise_distinctness(mu: jax.Array, log_std: jax.Array) -> jax.Array:

@@ -10,12 +10,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import normalization, step_sums
+from soc_jax import evaluation_trace, normalization, step_sums
 from soc_jax.algos import common
 from soc_jax.algos.adinfohrl import losses
 from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets, AdInfoHRLParams
 from soc_jax.algos.adinfohrl.types import AdInfoHRLState, Step
-from soc_jax.evaluation_trace import pairwise_distinctness
 from soc_jax.types import Metrics, RunningStats
 
 
@@ -123,39 +122,29 @@ def eval_trace(
     """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): argmax
     gating every `option_period` steps, noiseless actions.
 
-    Returns the per-step [T, N] arrays of every evaluation trace (`soc_jax.evaluation_trace`),
-    so that `evaluation_trace.summarize_trace` reports options the same way. `beta` is the
+    Returns the per-step [T, N] arrays of `evaluation_trace.run_trace`, so that
+    `evaluation_trace.summarize_trace` reports options the same way. `beta` is the
     schedule's termination at s' (1 where the option is due for re-selection, else 0);
     `distinctness` compares the options' exploration Gaussians N(mu_o(s), noise^2).
     """
-    k_reset, k_steps = jax.random.split(key)
-    n = env.num_envs
     log_std = math.log(max(exploration_noise, 1e-6))
 
-    def step(carry, k_env):
-        env_state, option, age, alive = carry
-        x = network_inputs(stats, env_state.obs, normalize)
+    def act(obs, option, need_option):
+        # The runner needs an option where the schedule ended one or the episode ended: exactly
+        # where `reselect` of the age `end` carries holds.
+        x = network_inputs(stats, obs, normalize)
         mu, q = option_actions_and_values(nets, params, x)
         greedy = jnp.argmax(q[0], axis=-1).astype(jnp.int32)
-        option = jnp.where(reselect(age), greedy, option)
-        action = losses.pick_action(mu, option)
-        next_env = env.step(env_state, action, k_env)
-        done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
-        due = (age + 1) % option_period == 0
-        out = {
-            "option": option,
-            "beta": due.astype(jnp.float32),
-            "reward": next_env.reward,
-            "alive": alive,
-            "option_end": due & ~done & alive,
-            "distinctness": pairwise_distinctness(mu, jnp.full_like(mu, log_std)),
-            "option_entropy": losses.entropy(jax.nn.softmax(q[0], axis=-1)),
-            "obs": env_state.obs,
-            "action": action,
-        }
-        new_age = next_age(age, done, option_period)
-        return (next_env, option, new_age, alive & ~done), out
+        option = jnp.where(need_option, greedy, option)
+        extras = {"option_entropy": losses.entropy(jax.nn.softmax(q[0], axis=-1))}
+        return evaluation_trace.Acted(
+            option, losses.pick_action(mu, option), mu, jnp.full_like(mu, log_std), extras
+        )
 
-    init = (env.reset(k_reset), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.int32), jnp.ones(n, bool))
-    _, trace = jax.lax.scan(step, init, jax.random.split(k_steps, env.episode_length))
-    return trace
+    def end(age, next_obs, option, done, key):
+        del next_obs, option, key  # the schedule reads only the age
+        due = (age + 1) % option_period == 0
+        return due.astype(jnp.float32), due, next_age(age, done, option_period)
+
+    age = jnp.zeros(env.num_envs, jnp.int32)
+    return evaluation_trace.run_trace(key, env, act, end, age, end_draws=False)

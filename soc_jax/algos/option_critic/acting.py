@@ -13,12 +13,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import normalization, options, step_sums
+from soc_jax import evaluation_trace, normalization, options, step_sums
 from soc_jax.algos import common
 from soc_jax.algos.option_critic.losses import pick
 from soc_jax.algos.option_critic.networks import OptionCriticNets, OptionCriticParams
 from soc_jax.algos.option_critic.types import OptionCriticState, RolloutStep
-from soc_jax.evaluation_trace import pairwise_distinctness
 from soc_jax.types import Metrics, RunningStats
 
 # (key, params, inputs x [N, O], Q_Omega(x) [N, K]) -> the options to start [N] int32
@@ -125,38 +124,21 @@ def eval_trace(
     """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): `greedy`
     options (argmax Q_Omega), mean actions, terminations by `eval_termination` at s'.
 
-    Returns the per-step [T, N] arrays of every evaluation trace (`soc_jax.evaluation_trace`),
-    so that `evaluation_trace.summarize_trace` reports options the same way for both.
+    Returns the per-step [T, N] arrays of `evaluation_trace.run_trace`, so that
+    `evaluation_trace.summarize_trace` reports options the same way for every algorithm.
     """
-    k_reset, k_steps = jax.random.split(key)
-    n = env.num_envs
 
-    def step(carry, k):
-        env_state, option, need_option, alive = carry
-        x = network_inputs(stats, env_state.obs, normalize)
+    def act(obs, option, need_option):
+        x = network_inputs(stats, obs, normalize)
         q, _, mu, log_std = nets.apply(params, x)
         option = jnp.where(need_option, greedy(params, x, q), option)
         action = jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
-        k_env, k_term = jax.random.split(k)
-        next_env = env.step(env_state, action, k_env)
-        beta = nets.termination.apply(
-            params.termination, network_inputs(stats, next_env.next_obs, normalize)
-        )
-        done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
-        ended = options.evaluation_termination(k_term, beta, option, eval_termination)
-        option_end = ended & ~done
-        out = {
-            "option": option,
-            "beta": pick(beta, option),
-            "reward": next_env.reward,
-            "alive": alive,
-            "option_end": option_end & alive,
-            "distinctness": pairwise_distinctness(mu, log_std),
-            "obs": env_state.obs,
-            "action": action,
-        }
-        return (next_env, option, option_end | done, alive & ~done), out
+        return evaluation_trace.Acted(option, action, mu, log_std, {})
 
-    init = (env.reset(k_reset), jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.ones(n, bool))
-    _, trace = jax.lax.scan(step, init, jax.random.split(k_steps, env.episode_length))
-    return trace
+    def beta_at(next_obs):
+        return nets.termination.apply(
+            params.termination, network_inputs(stats, next_obs, normalize)
+        )
+
+    end = evaluation_trace.end_by_beta(beta_at, eval_termination)
+    return evaluation_trace.run_trace(key, env, act, end)

@@ -8,13 +8,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import normalization, options, step_sums
+from soc_jax import evaluation_trace, normalization, options, step_sums
 from soc_jax.algos.soc import clustering, option_assignment, policy_over_options, targets
 from soc_jax.algos.soc.networks import Agent, Assigner
 from soc_jax.algos.soc.types import AssignerState, Params, SOCState
 from soc_jax.algos.soc.update import observe_acting_beta
 from soc_jax.config import Config
-from soc_jax.evaluation_trace import pairwise_distinctness
 from soc_jax.types import Metrics, RunningStats, Transition
 
 
@@ -226,20 +225,16 @@ def eval_trace(
     Each env runs its first episode only; `alive` marks the steps that belong to it.
 
     Returns:
-        Per-step arrays [T, N]: option, beta (of the active option at s'), reward, alive,
-        option_end (the active option terminated at s', the episode going on), distinctness (mean
-        pairwise symmetric KL between the options' action distributions at s), option_entropy
-        (of pi_Omega(. | s) on the deterministic Q_Omega, at the agent's temperature),
-        obs [T, N, O] and action [T, N, A]; with a ready `assigner`, also cluster (the DEC
-        cluster of (s, a), -1 before the assigner is ready) and latent [T, N, d].
+        The per-step [T, N] arrays of `evaluation_trace.run_trace`, beta being the termination
+        head's, with option_entropy (of pi_Omega(. | s) on the deterministic Q_Omega, at the
+        agent's temperature); with an `assigner`, also cluster (the DEC cluster of (s, a), -1
+        before the assigner is ready) and latent [T, N, d].
     """
-    k_reset, k_steps = jax.random.split(key)
     n = env.num_envs
     use_dec = assigner is not None and agent.has_options and cfg.option_assignment == "dec"
 
-    def step(carry, k_env):
-        env_state, option, need_option, alive = carry
-        x = _inputs(stats, env_state.obs, cfg)
+    def act(obs, option, need_option):
+        x = _inputs(stats, obs, cfg)
         mu, log_std = agent.policy.apply(params.policy, x)  # all K: distinctness reads them
         if agent.has_options:
             q_omega = targets.mean_action_values(agent, params, x, mu)
@@ -251,37 +246,20 @@ def eval_trace(
         option, action = greedy_choice(
             params, x, mu, option, need_option, agent, q_omega, temperature
         )
-        k_env, k_term = jax.random.split(k_env)
-        next_env = env.step(env_state, action, k_env)
-        beta = termination_probs(params, stats, next_env.next_obs, agent, cfg)
-        beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
-        done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
-        ended = options.evaluation_termination(k_term, beta, option, cfg.eval_termination)
-        option_end = ended & ~done
-        out = {
-            "option": option,
-            "beta": beta_w,
-            "reward": next_env.reward,
-            "alive": alive,
-            "option_end": option_end & alive,
-            "distinctness": pairwise_distinctness(mu, log_std),
-            "option_entropy": option_entropy,
-            "obs": env_state.obs,
-            "action": action,
-        }
+        extras = {"option_entropy": option_entropy}
         if use_dec:
-            x_dec = option_assignment.assigner_features(
-                stats, env_state.obs, action, cfg.assigner_input
-            )
+            x_dec = option_assignment.assigner_features(stats, obs, action, cfg.assigner_input)
             z, centres = agent.assigner.apply(assigner.params, x_dec, method=Assigner.encode)
             cluster = jnp.argmax(clustering.soft_assignment(z, centres, cfg.dec_nu), axis=-1)
-            out["cluster"] = jnp.where(assigner.ready, cluster, -1).astype(jnp.int32)
-            out["latent"] = z
-        return (next_env, option, option_end | done, alive & ~done), out
+            extras["cluster"] = jnp.where(assigner.ready, cluster, -1).astype(jnp.int32)
+            extras["latent"] = z
+        return evaluation_trace.Acted(option, action, mu, log_std, extras)
 
-    init = (env.reset(k_reset), jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.ones(n, bool))
-    _, trace = jax.lax.scan(step, init, jax.random.split(k_steps, env.episode_length))
-    return trace
+    end = evaluation_trace.end_by_beta(
+        lambda next_obs: termination_probs(params, stats, next_obs, agent, cfg),
+        cfg.eval_termination,
+    )
+    return evaluation_trace.run_trace(key, env, act, end)
 
 
 def _online_option_values(
