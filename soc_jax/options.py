@@ -36,8 +36,9 @@ def choose_options(
 def greedy_options(
     q_omega: jax.Array, temperature: Any = 1.0, bias: jax.Array | None = None
 ) -> jax.Array:
-    """argmax_w of pi_Omega's logits, the evaluation-time option choice: argmax_w Q_Omega(s, w)
-    without a usage-balance bias. [N, K] -> [N]."""
+    """argmax_w of pi_Omega's logits, the evaluation-time option choice: argmax_w of
+    Q_Omega(s, w) / T + b, the usage bias b included (it is part of the option policy that
+    training runs). [N, K] -> [N]."""
     return jnp.argmax(option_logits(q_omega, temperature, bias), axis=-1).astype(jnp.int32)
 
 
