@@ -91,7 +91,7 @@ def end_by_beta(beta_at: Callable[[jax.Array], jax.Array], mode: str) -> End:
         del done  # an episode's end is the runner's to add
         beta = beta_at(next_obs)
         ended = options.evaluation_termination(key, beta, option, mode)
-        return jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0], ended, memory
+        return options.active(beta, option), ended, memory
 
     return end
 

@@ -42,16 +42,21 @@ def greedy_options(
     return jnp.argmax(option_logits(q_omega, temperature, bias), axis=-1).astype(jnp.int32)
 
 
+def active(values: jax.Array, option: jax.Array) -> jax.Array:
+    """Each row's value for its active option, e.g. beta_w(s'). [N, K], [N] -> [N]."""
+    return jnp.take_along_axis(values, option[:, None], axis=1)[:, 0]
+
+
 def sample_termination(key: jax.Array, beta: jax.Array, option: jax.Array) -> jax.Array:
     """Ends the active option with probability beta_w(s'). beta [N, K], option [N] -> [N] bool."""
-    beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
+    beta_w = active(beta, option)
     return jax.random.uniform(key, beta_w.shape) < beta_w
 
 
 def deterministic_termination(beta: jax.Array, option: jax.Array) -> jax.Array:
     """Ends the active option where beta_w(s') > 0.5: the deterministic counterpart of sampling.
     beta [N, K], option [N] -> [N] bool."""
-    return jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0] > 0.5
+    return active(beta, option) > 0.5
 
 
 def evaluation_termination(

@@ -159,8 +159,9 @@ def env_step(
     episode_return = state.episode_return + next_env.reward
     deliberation = state.deliberation
     if deliberation is not None:
-        beta_w = jnp.take_along_axis(beta, option[:, None], axis=1)[:, 0]
-        deliberation = observe_acting_beta(deliberation, beta_w, ~episode_end, option)
+        deliberation = observe_acting_beta(
+            deliberation, options.active(beta, option), ~episode_end, option
+        )
 
     ends = episode_end.astype(jnp.float32)
     # s' of an ended episode is never an s_t (the env resets), but the critic target reads it: its
