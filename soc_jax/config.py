@@ -34,6 +34,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "assigner_input": ("state_action", "state"),
     "option_usage_rule": ("dual", "adjust"),
     "option_duration_scope": ("all", "each"),
+    "option_duration_steps": ("all", "preferred"),
     "shard": ("seed", "env"),
 }
 
@@ -133,6 +134,12 @@ class Config:
         "each option (one xi per option, of either sign), so that no option runs longer or "
         "shorter than the others by its termination alone",
     )
+    option_duration_steps: str = _field(
+        "all",
+        "which env steps the duration target's running mean of beta(s') reads: every live step, "
+        "or only those where the running option is pi_Omega's argmax at s, the options that "
+        "greedy evaluation runs",
+    )
     deliberation_lr: float = _field(1e-3, "dual-ascent rate of the learned deliberation cost xi")
     option_assignment: str = _field("dec", "which option each tuple trains: dec | executed")
     critic_heads: str = _field("all", "critic heads trained per tuple: all | assigned")
@@ -152,6 +159,12 @@ class Config:
     kmeans_every: int = _field(100, "assigner updates between k-means re-fits of the centres")
     kmeans_iters: int = _field(10, "Lloyd iterations per k-means fit")
     dec_nu: float = _field(1.0, "Student-t degrees of freedom of the soft assignment")
+    dec_balance_iterations: int = _field(
+        0,
+        "0: DEC's target q^2/f and each tuple's cluster argmax q (the paper). n > 0: n "
+        "Sinkhorn-Knopp iterations make the target's clusters, and the clusters of each update "
+        "batch, equal in mass, so that no option is left without training data",
+    )
     lambda_kl: float = _field(1.0, "weight of KL(P||Q)")
     lambda_rec: float = _field(1.0, "weight of the reconstruction loss")
     lambda_vat: float = _field(1.0, "weight of the VAT smoothness loss")
@@ -541,6 +554,7 @@ def validate(cfg: Config) -> None:
         "deliberation_lr",
         "option_temperature_lr",
         "option_usage_balance",
+        "dec_balance_iterations",
     ]
     for key in non_negative:
         if getattr(cfg, key) < 0:

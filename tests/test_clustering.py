@@ -71,6 +71,45 @@ class SoftAssignmentTest(chex.TestCase):
         np.testing.assert_allclose(d2, jnp.array([[1.0, 0.0, 25.0], [4.0, 5.0, 8.0]]))
 
 
+class BalancedTargetTest(chex.TestCase):
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_hand_computed_two_points_two_centres(self):
+        q = jnp.array([[5 / 6, 1 / 6], [0.5, 0.5]])
+        p = self.variant(lambda q: clustering.balanced_target(q, 60))(q)
+        # Sinkhorn scales rows and columns of q^2, so the cross ratio p00 p11 / (p01 p10) stays
+        # (25/36 * 1/4) / (1/36 * 1/4) = 25. Rows and columns summing to 1 make p = [[a, 1 - a],
+        # [1 - a, a]] with a^2 / (1 - a)^2 = 25: a = 5/6. The point between the centres goes to
+        # the cluster that the first point leaves empty; DEC's target gives it [1/3, 2/3].
+        np.testing.assert_allclose(p, jnp.array([[5 / 6, 1 / 6], [1 / 6, 5 / 6]]), rtol=1e-5)
+
+    def test_every_cluster_gets_equal_mass_and_rows_stay_distributions(self):
+        z = 0.5 * jax.random.normal(jax.random.key(5), (48, 2)) + jnp.array([3.0, 0.0])
+        centres = jnp.array([[3.0, 0.0], [-3.0, 0.0], [0.0, 3.0], [0.0, -3.0]])
+        q = clustering.soft_assignment(z, centres)  # every point near centre 0
+        assert float(jnp.min(jnp.sum(q, axis=0))) < 0.5 * 48 / 4  # q itself is unbalanced
+        p = clustering.balanced_target(q, 50)
+        np.testing.assert_allclose(jnp.sum(p, axis=1), jnp.ones(48), rtol=1e-5)
+        np.testing.assert_allclose(jnp.sum(p, axis=0), jnp.full(4, 12.0), rtol=1e-3)
+        # DEC's one division by f leaves the small clusters small.
+        dec = clustering.target_distribution(q)
+        self.assertGreater(float(jnp.std(jnp.sum(dec, axis=0))), 1.0)
+
+    def test_balanced_input_gives_the_dec_target(self):
+        # Mirrored rows make every column mass of q^2 (and of q) equal: nothing to balance, so
+        # the balanced target is the row-normalised q^2, which is DEC's target here.
+        q_half = jax.nn.softmax(jax.random.normal(jax.random.key(6), (8, 2)), axis=-1)
+        q = jnp.concatenate([q_half, q_half[:, ::-1]])
+        np.testing.assert_allclose(
+            clustering.balanced_target(q, 10), clustering.target_distribution(q), rtol=1e-5
+        )
+
+    def test_zero_probabilities_stay_finite(self):
+        q = jnp.array([[1.0, 0.0], [1.0, 0.0], [0.5, 0.5], [1.0, 0.0]])
+        p = clustering.balanced_target(q, 20)
+        self.assertTrue(bool(jnp.all(jnp.isfinite(p))))
+        np.testing.assert_allclose(jnp.sum(p, axis=1), jnp.ones(4), rtol=1e-5)
+
+
 class KMeansTest(chex.TestCase):
     TRUE_CENTRES = jnp.array([[0.0, 0.0], [6.0, 0.0], [0.0, 6.0]])
 

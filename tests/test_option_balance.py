@@ -141,7 +141,7 @@ def test_acting_adjusts_the_bias_by_the_unbiased_marginal(adjusted):
     acted, _, _ = step(state, jax.random.key(2), np.bool_(True))
     # The marginal acting saw: the same key split as env_step's, the same one-draw Q_Omega.
     k_act = jax.random.split(jax.random.key(2), 3)[0]
-    _, _, marginal = rollout.policy_act(
+    _, _, marginal, _ = rollout.policy_act(
         state.params,
         state.stats,
         state.env.obs,

@@ -425,6 +425,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         ("target_option_duration=-3", "target_option_duration=-3"),
         ("option_duration_scope=some", "option_duration_scope='some'.*all, each"),
         ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust"),
+        ("option_duration_steps=some", "option_duration_steps='some'.*all, preferred"),
     ],
 )
 def test_bad_variant_values_are_named(arg, message):
@@ -480,3 +481,54 @@ def test_env_steps_fold_the_acting_options_beta_into_the_deliberation_state(scop
             np.testing.assert_allclose(
                 float(d.acting_beta[w] / d.acting_weight[w]), beta_w[runs].mean(), rtol=1e-5
             )
+
+
+def test_preferred_steps_fold_only_where_the_running_option_is_the_argmax():
+    import functools
+
+    import envs
+    from soc_jax import algorithm, config, options
+    from soc_jax.algos.soc import algorithm as soc_algorithm
+    from soc_jax.algos.soc import rollout
+
+    cfg, _ = config.parse_overrides(
+        [
+            "env=chain",
+            "num_options=3",
+            "num_seeds=1",
+            "target_option_duration=5",
+            "option_duration_steps=preferred",
+        ]
+    )
+    env = envs.make_env("chain", num_envs=cfg.num_envs, episode_length=cfg.episode_length)
+    algo = soc_algorithm.make_soc(cfg, env, env)
+    state = jax.tree.map(lambda x: x[0], algo.init(algorithm.seed_keys(cfg)))
+    key = jax.random.key(1)
+    new, transition, _ = jax.jit(
+        functools.partial(rollout.env_step, agent=algo.agent, env=env, cfg=cfg)
+    )(state, key, np.bool_(True))
+    # What acting saw: env_step's own key split, the same one-draw Q_Omega.
+    k_act = jax.random.split(key, 3)[0]
+    need = state.option_steps == 0
+    args = (state.params, state.stats, state.env.obs, state.option, need, k_act)
+    option, _, _, preferred = rollout.policy_act(*args, algo.agent, cfg)
+    np.testing.assert_array_equal(option, transition.option)
+    # preferred: the running option is the argmax of the one-draw Q_Omega acting sampled from.
+    k_values = jax.random.split(k_act, 3)[0]
+    x = rollout._inputs(state.stats, state.env.obs, cfg)
+    q = rollout._online_option_values(algo.agent, state.params, x, k_values, cfg)
+    np.testing.assert_array_equal(preferred, np.asarray(option) == np.argmax(q, axis=1))
+    beta = rollout.termination_probs(
+        state.params, state.stats, transition.next_obs, algo.agent, cfg
+    )
+    beta_w = np.asarray(options.active(beta, option))
+    live = ~np.asarray((transition.terminal + transition.truncated) > 0)
+    counted = live & np.asarray(preferred)
+    assert 0 < counted.sum() < live.sum()  # a near-uniform pi_Omega samples both kinds
+    d = new.deliberation
+    # The shared mean (one xi): a step with counted envs has weight 1 in the EMA.
+    np.testing.assert_allclose(float(d.acting_weight), update.ACTING_EMA, rtol=1e-6)
+    np.testing.assert_allclose(
+        float(d.acting_beta / d.acting_weight), beta_w[counted].mean(), rtol=1e-5
+    )
+    assert not np.isclose(beta_w[counted].mean(), beta_w[live].mean(), rtol=1e-5)

@@ -232,6 +232,24 @@ def test_training_options_follow_the_assigner_once_ready(setup, state0, batch):
         )
 
 
+def test_balanced_assignment_gives_every_option_an_equal_share_of_the_batch(setup, state0, batch):
+    agent = setup.agent
+    x = update.assigner_inputs(state0, batch.obs, batch.action, setup.cfg)
+    z, _ = agent.assigner.apply(state0.assigner.params, x, method=Assigner.encode)
+    # Centre 0 on the first latent point, centre 1 far away: argmax q puts every tuple in 0.
+    params = update._set_centres(state0.assigner.params, jnp.stack([z[0], z[0] + 100.0]))
+    ready = state0.replace(assigner=state0.assigner.replace(params=params, ready=jnp.bool_(True)))
+    plain = update.training_options(ready, batch, agent, setup.cfg)
+    np.testing.assert_array_equal(plain, jnp.zeros(B))
+    balanced_cfg = dataclasses.replace(setup.cfg, dec_balance_iterations=20)
+    balanced = update.training_options(ready, batch, agent, balanced_cfg)
+    # Balance is of the target's mass (tests/test_clustering.py); its argmax need not split a
+    # batch of 4 exactly, but leaves no option without tuples.
+    assert set(np.asarray(balanced).tolist()) == {0, 1}
+    # The tuple nearest centre 0 keeps it: the first latent point sits on it.
+    assert int(balanced[0]) == 0
+
+
 def test_a_state_only_assigner_gives_every_action_at_a_state_the_same_option(batch):
     state_only = helpers.bandit_setup(helpers.tiny_config(assigner_input="state"))
     agent, cfg = state_only.agent, state_only.cfg

@@ -23,6 +23,27 @@ def target_distribution(q: jax.Array) -> jax.Array:
     return weight / jnp.sum(weight, axis=1, keepdims=True)
 
 
+def balanced_target(q: jax.Array, iterations: int) -> jax.Array:
+    """A target whose clusters carry equal mass: Sinkhorn-Knopp on q^2. [N, K] -> [N, K]
+
+    Alternately makes every cluster's total mass N/K and every row a distribution, `iterations`
+    times (rows last, so each row sums to 1 exactly and the columns to N/K to the method's
+    tolerance). DEC's `target_distribution` divides q^2 once by the soft frequency f_w, which
+    leaves a cluster that owns few points small; the iterations remove that imbalance. Computed
+    in logs, so a q of 1e-30 stays finite.
+    """
+    n, k = q.shape
+    log_column_mass = jnp.log(n / k)
+
+    def normalise(log_p: jax.Array, _: None) -> tuple[jax.Array, None]:
+        log_p = log_p - jax.nn.logsumexp(log_p, axis=0, keepdims=True) + log_column_mass
+        return log_p - jax.nn.logsumexp(log_p, axis=1, keepdims=True), None
+
+    log_p = 2.0 * jnp.log(jnp.maximum(q, 1e-30))
+    log_p = log_p - jax.nn.logsumexp(log_p, axis=1, keepdims=True)
+    return jnp.exp(jax.lax.scan(normalise, log_p, None, length=iterations)[0])
+
+
 def kmeans_plus_plus(key: jax.Array, x: jax.Array, k: int) -> jax.Array:
     """k-means++ seeding: each new centre drawn with probability proportional to D(x)^2. [k, d]."""
     keys = jax.random.split(key, k)

@@ -22,10 +22,17 @@ def assigner_features(
     return normalization.normalize(stats, x)
 
 
-def dec_options(assigner_params: Any, assigner: Assigner, x: jax.Array, nu: float) -> jax.Array:
-    """argmax_w q(w | s, a): the cluster of each normalised [s, a]. x [B, D] -> [B] int32."""
+def dec_options(
+    assigner_params: Any, assigner: Assigner, x: jax.Array, nu: float, balance_iterations: int = 0
+) -> jax.Array:
+    """The cluster of each normalised [s, a]: argmax_w q(w | s, a), or with
+    `balance_iterations` > 0 the argmax of the batch's `clustering.balanced_target`, so that
+    each option trains on about 1/K of the batch. x [B, D] -> [B] int32."""
     z, centres = assigner.apply(assigner_params, x, method=Assigner.encode)
-    return jnp.argmax(clustering.soft_assignment(z, centres, nu), axis=-1).astype(jnp.int32)
+    q = clustering.soft_assignment(z, centres, nu)
+    if balance_iterations > 0:
+        q = clustering.balanced_target(q, balance_iterations)
+    return jnp.argmax(q, axis=-1).astype(jnp.int32)
 
 
 def training_options(executed: jax.Array, dec: jax.Array, use_dec: jax.Array) -> jax.Array:

@@ -59,7 +59,9 @@ def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Conf
     if cfg.option_assignment == "executed" or not agent.has_options:
         return batch.option
     x = assigner_inputs(state, batch.obs, batch.action, cfg)
-    dec = option_assignment.dec_options(state.assigner.params, agent.assigner, x, cfg.dec_nu)
+    dec = option_assignment.dec_options(
+        state.assigner.params, agent.assigner, x, cfg.dec_nu, cfg.dec_balance_iterations
+    )
     return option_assignment.training_options(batch.option, dec, state.assigner.ready)
 
 
@@ -390,7 +392,11 @@ def assigner_step(
     """
     x, data = _window_inputs(state, cfg)
     z, centres = agent.assigner.apply(state.assigner.params, x, method=Assigner.encode)
-    p_window = clustering.target_distribution(clustering.soft_assignment(z, centres, cfg.dec_nu))
+    q_window = clustering.soft_assignment(z, centres, cfg.dec_nu)
+    if cfg.dec_balance_iterations > 0:
+        p_window = clustering.balanced_target(q_window, cfg.dec_balance_iterations)
+    else:
+        p_window = clustering.target_distribution(q_window)
     weights = losses.AssignerWeights(
         cfg.lambda_kl,
         cfg.lambda_rec,
