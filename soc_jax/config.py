@@ -35,6 +35,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "option_usage_rule": ("dual", "adjust"),
     "option_duration_scope": ("all", "each"),
     "option_duration_steps": ("all", "preferred"),
+    "termination_gradient": ("vanilla", "natural"),
     "shard": ("seed", "env"),
 }
 
@@ -141,6 +142,11 @@ class Config:
         "greedy evaluation runs",
     )
     deliberation_lr: float = _field(1e-3, "dual-ascent rate of the learned deliberation cost xi")
+    termination_gradient: str = _field(
+        "vanilla",
+        "the termination loss's gradient on beta's logit: beta (1 - beta) times the advantage "
+        "(the paper), or the advantage itself (natural: a saturated beta still moves)",
+    )
     option_assignment: str = _field("dec", "which option each tuple trains: dec | executed")
     critic_heads: str = _field("all", "critic heads trained per tuple: all | assigned")
     # DEC option assigner.

@@ -56,6 +56,41 @@ def test_all_options_gradient_lowers_the_expected_beta_for_every_tuple_at_xi_pos
     chex.assert_trees_all_equal(g[3], jnp.zeros(K))
 
 
+def test_natural_termination_gradient_moves_a_saturated_beta_as_much_as_any_other():
+    q_next, pi_next, v_next = _random_option_values(jax.random.key(2))
+    terminal = jnp.array([0.0, 0.0, 1.0, 0.0])
+    xi = 0.3
+    logits = jnp.array([[-12.0, 0.0, 2.0], [-3.0, 4.0, 0.5], [0.0, 1.0, -1.0], [12.0, -0.5, 3.0]])
+    sigmoid = lambda p, obs: jax.nn.sigmoid(p)  # noqa: E731
+
+    def grad_on_logits(natural):
+        def loss(p):
+            return losses.termination_loss(
+                p,
+                sigmoid,
+                jnp.zeros((B, 2)),
+                None,
+                terminal,
+                q_next,
+                v_next,
+                xi,
+                pi_next=pi_next,
+                natural=natural,
+            )[0]
+
+        return jax.grad(loss)(logits)
+
+    weighted = (1.0 - terminal)[:, None] * pi_next * (q_next - v_next[:, None] + xi) / B
+    beta = jax.nn.sigmoid(logits)
+    # The paper's gradient on a logit: beta (1 - beta) times the weighted advantage, about 6e-6
+    # of it at a logit of -12; the natural one: the weighted advantage itself.
+    np.testing.assert_allclose(
+        grad_on_logits(False), beta * (1 - beta) * weighted, rtol=1e-4, atol=1e-10
+    )
+    np.testing.assert_allclose(grad_on_logits(True), weighted, rtol=1e-4, atol=1e-8)
+    assert abs(float(weighted[0, 0])) > 1e-4  # the saturated entry has a gradient to lose
+
+
 def test_termination_option_picks_whose_beta_is_trained():
     batch = helpers.bandit_batch(jnp.zeros((B, 1)), jnp.array([0, 1, 0, 1]))
     assigned = jnp.array([1, 1, 0, 0])
@@ -426,6 +461,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         ("option_duration_scope=some", "option_duration_scope='some'.*all, each"),
         ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust"),
         ("option_duration_steps=some", "option_duration_steps='some'.*all, preferred"),
+        ("termination_gradient=fisher", "termination_gradient='fisher'.*vanilla, natural"),
     ],
 )
 def test_bad_variant_values_are_named(arg, message):

@@ -146,6 +146,7 @@ def termination_loss(
     relative: bool = False,
     pi_next: jax.Array | None = None,
     advantage_scale: float | jax.Array = 1.0,
+    natural: bool = False,
 ) -> tuple[jax.Array, Metrics]:
     """Option-critic termination loss (paper 4.7, eq 20, with the regulariser xi):
 
@@ -163,6 +164,10 @@ def termination_loss(
     absolute xi that is tiny next to the gaps between option values has no effect.
     `advantage_scale`: a running std of the advantage, so that a learned xi is scale-free.
     `termination_reg` may be [K], one cost per option (`option_duration_scope=each`).
+    `natural`: each beta's term is divided by the constant beta (1 - beta), the Fisher
+    information of a Bernoulli in its logit, so the gradient on the logit is the weighted
+    advantage itself instead of beta (1 - beta) times it: a beta near 0 or 1 still moves (down
+    to beta (1 - beta) = 1e-6, a logit of about -13.8, where it fades as before).
 
     Returns:
         loss and metrics (means over non-terminal tuples); metrics["termination/beta_all"] [B, K]
@@ -178,7 +183,10 @@ def termination_loss(
     else:
         weights = jax.nn.one_hot(option, q_next.shape[-1])
     alive = 1.0 - terminal
-    loss = jnp.mean(alive * jnp.sum(weights * beta * advantage, axis=-1))
+    trained = beta
+    if natural:
+        trained = beta / jax.lax.stop_gradient(jnp.maximum(beta * (1.0 - beta), 1e-6))
+    loss = jnp.mean(alive * jnp.sum(weights * trained * advantage, axis=-1))
     return loss, {
         "termination/loss": loss,
         "termination/xi": jax.lax.stop_gradient(jnp.asarray(xi, jnp.float32)),

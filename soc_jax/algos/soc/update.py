@@ -197,6 +197,7 @@ def update_step(
             relative,
             pi_next,
             scale,
+            cfg.termination_gradient == "natural",
         )
         beta_next = m_b.pop("termination/beta_all")  # [B, K], the same forward pass
         advantage_sq = m_b.pop("termination/advantage_sq")
