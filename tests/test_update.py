@@ -232,7 +232,7 @@ def test_training_options_follow_the_assigner_once_ready(setup, state0, batch):
         )
 
 
-def test_balanced_assignment_gives_every_option_an_equal_share_of_the_batch(setup, state0, batch):
+def test_balanced_assignment_leaves_no_option_without_tuples(setup, state0, batch):
     agent = setup.agent
     x = update.assigner_inputs(state0, batch.obs, batch.action, setup.cfg)
     z, _ = agent.assigner.apply(state0.assigner.params, x, method=Assigner.encode)

@@ -30,7 +30,7 @@ def policy_act(
     key: jax.Array,
     agent: Agent,
     cfg: Config,
-) -> tuple[jax.Array, jax.Array]:
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Steps 1-2 of acting: w ~ pi_Omega(. | s) where needed (online critics), a ~ pi(. | s, w).
 
     Returns (option [N] int32, action [N, A], marginal [K]: softmax(Q_Omega / T) without the
@@ -111,7 +111,7 @@ def termination_probs(
 
 def random_act(
     prev_option: jax.Array, need_option: jax.Array, key: jax.Array, agent: Agent
-) -> tuple[jax.Array, jax.Array, jax.Array]:
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Warm-up: uniform options (re-drawn where needed) and uniform actions in [-1, 1]; the
     option marginal is uniform, and every option counts as preferred (no values rank them)."""
     k_option, k_action = jax.random.split(key)
