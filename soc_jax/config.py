@@ -26,7 +26,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "option_assignment": ("dec", "executed"),
     "critic_heads": ("assigned", "all"),
     "termination_reg_mode": ("absolute", "relative"),
-    "termination_option": ("assigned", "executed", "all"),
+    "termination_option": ("assigned", "executed", "all", "uniform"),
     "option_value_estimator": ("single", "double", "learned"),
     "vat_mode": ("gaussian", "adversarial"),
     "warmup_actions": ("uniform", "policy"),
@@ -117,7 +117,7 @@ class Config:
     termination_option: str = _field(
         "assigned",
         "whose beta(s') the termination loss trains: the tuple's assigned option, the executed "
-        "one, or all options weighted by pi_Omega(w | s')",
+        "one, all options weighted by pi_Omega(w | s'), or all options weighted equally",
     )
     option_value_estimator: str = _field(
         "single",

@@ -24,7 +24,7 @@ TABLE = lambda p, s: p  # noqa: E731  beta itself is the parameter: termination_
 
 def _all_options_loss(beta, q_next, pi_next, v_next, terminal, xi):
     return losses.termination_loss(
-        beta, TABLE, jnp.zeros((B, 2)), None, terminal, q_next, v_next, xi, pi_next=pi_next
+        beta, TABLE, jnp.zeros((B, 2)), None, terminal, q_next, v_next, xi, option_weights=pi_next
     )
 
 
@@ -74,7 +74,7 @@ def test_natural_termination_gradient_moves_a_saturated_beta_as_much_as_any_othe
                 q_next,
                 v_next,
                 xi,
-                pi_next=pi_next,
+                option_weights=pi_next,
                 natural=natural,
             )[0]
 
@@ -94,14 +94,57 @@ def test_natural_termination_gradient_moves_a_saturated_beta_as_much_as_any_othe
 def test_termination_option_picks_whose_beta_is_trained():
     batch = helpers.bandit_batch(jnp.zeros((B, 1)), jnp.array([0, 1, 0, 1]))
     assigned = jnp.array([1, 1, 0, 0])
+    pi_next = jax.nn.softmax(jnp.arange(B * K, dtype=jnp.float32).reshape(B, K) / 5.0)
 
     def targets_of(mode):
         cfg = dataclasses.replace(helpers.tiny_config(), termination_option=mode)
-        return update._termination_targets(batch, assigned, cfg)
+        return update._termination_targets(batch, assigned, pi_next, cfg)
 
-    np.testing.assert_array_equal(targets_of("assigned"), assigned)
-    np.testing.assert_array_equal(targets_of("executed"), batch.option)
-    assert targets_of("all") is None
+    for mode, option in (("assigned", assigned), ("executed", batch.option)):
+        trained, weights = targets_of(mode)
+        np.testing.assert_array_equal(trained, option)
+        assert weights is None
+    trained, weights = targets_of("all")
+    assert trained is None
+    np.testing.assert_array_equal(weights, pi_next)
+    trained, weights = targets_of("uniform")
+    assert trained is None
+    np.testing.assert_array_equal(weights, jnp.full((B, K), 1.0 / K))
+
+
+def test_uniform_weights_raise_an_unlikely_worse_options_beta_that_pi_weights_leave():
+    # Option 2 is 4 behind the others at every s', so pi_Omega (T = 0.5) almost never picks it
+    # there: pi_2 = e^-8 / (2 + e^-8), about 1.7e-4. With pi weights its beta hardly moves,
+    # however far behind it is; with uniform ones its gradient is its advantage / (K B), as for
+    # every other option.
+    q_next = jnp.tile(jnp.array([[1.0, 1.0, -3.0]]), (B, 1))
+    pi_next, v_next = targets.option_distribution(q_next, q_next, 0.5)
+    terminal = jnp.zeros(B)
+    beta = jnp.full((B, K), 0.5)
+
+    def grad_with(weights):
+        return jax.grad(
+            lambda b: losses.termination_loss(
+                b,
+                TABLE,
+                jnp.zeros((B, 2)),
+                None,
+                terminal,
+                q_next,
+                v_next,
+                0.0,
+                option_weights=weights,
+            )[0]
+        )(beta)
+
+    advantage = q_next - v_next[:, None]
+    uniform = grad_with(jnp.full((B, K), 1.0 / K))
+    np.testing.assert_allclose(uniform, advantage / (K * B), rtol=1e-5, atol=1e-9)
+    assert float(jnp.min(-uniform[:, 2])) > 0.3  # descent raises beta_2, by about 4 / (K B)
+    pi_weighted = grad_with(pi_next)
+    assert float(jnp.max(jnp.abs(pi_weighted[:, 2]))) < 1e-3 * float(
+        jnp.min(jnp.abs(uniform[:, 2]))
+    )
 
 
 def test_termination_metrics_skip_terminal_tuples():
@@ -454,7 +497,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
 @pytest.mark.parametrize(
     "arg,message",
     [
-        ("termination_option=some", "termination_option='some'.*assigned, executed, all"),
+        ("termination_option=some", "termination_option='some'.*assigned, executed, all, uniform"),
         ("option_value_estimator=triple", "option_value_estimator='triple'.*single, double"),
         ("target_option_duration=0.5", "target_option_duration=0.5"),
         ("target_option_duration=-3", "target_option_duration=-3"),

@@ -144,7 +144,7 @@ def termination_loss(
     v_next: jax.Array,
     termination_reg: float | jax.Array,
     relative: bool = False,
-    pi_next: jax.Array | None = None,
+    option_weights: jax.Array | None = None,
     advantage_scale: float | jax.Array = 1.0,
     natural: bool = False,
 ) -> tuple[jax.Array, Metrics]:
@@ -155,10 +155,12 @@ def termination_loss(
 
     Gradient descent lowers beta where the option is still better than V_Omega(s') - xi and raises
     it where it is worse. Args: next_obs [B, O]; q_next [B, K]; v_next [B].
-    `option` [B]: the option whose beta each tuple trains. `option=None` with `pi_next` [B, K]:
-    every option's beta, weighted by pi_Omega(w | s'); since sum_w pi_w A_w = 0 for every tuple,
-    the pi-weighted gradient is then exactly xi, so neither estimation noise nor a mismatch
-    between the trained and the running option can raise beta on average.
+    `option` [B]: the option whose beta each tuple trains. `option=None` with `option_weights`
+    [B, K]: every option's beta, each weighted. With pi_Omega(w | s') as the weights
+    (`termination_option=all`), sum_w pi_w A_w = 0 for every tuple, so the weighted gradient is
+    then exactly xi, and neither estimation noise nor a mismatch between the trained and the
+    running option can raise beta on average. With 1/K (`uniform`) an option's beta is trained
+    as much where pi_Omega would not pick it as where it would.
     `relative`: xi = termination_reg * mean_B |V_Omega(s')|, a deliberation cost in units of the
     return scale. Adam makes beta follow the sign of the mean advantage, not its size, so an
     absolute xi that is tiny next to the gaps between option values has no effect.
@@ -179,7 +181,7 @@ def termination_loss(
     raw = q_next - v_next[:, None]  # [B, K]
     advantage = jax.lax.stop_gradient(raw / advantage_scale + xi)  # [B, K], a constant
     if option is None:
-        weights = jax.lax.stop_gradient(pi_next)
+        weights = jax.lax.stop_gradient(option_weights)
     else:
         weights = jax.nn.one_hot(option, q_next.shape[-1])
     alive = 1.0 - terminal

@@ -65,11 +65,16 @@ def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Conf
     return option_assignment.training_options(batch.option, dec, state.assigner.ready)
 
 
-def _termination_targets(batch: Transition, option: jax.Array, cfg: Config):
-    """The `option` argument of the termination loss: whose beta(s') each tuple trains."""
+def _termination_targets(
+    batch: Transition, option: jax.Array, pi_next: jax.Array, cfg: Config
+) -> tuple[jax.Array | None, jax.Array | None]:
+    """The termination loss's (option, option_weights): whose beta(s') each tuple trains, one
+    option per tuple or every option with a weight (pi_Omega(. | s'), or 1/K each)."""
     if cfg.termination_option == "all":
-        return None
-    return batch.option if cfg.termination_option == "executed" else option
+        return None, pi_next
+    if cfg.termination_option == "uniform":
+        return None, jnp.full_like(pi_next, 1.0 / pi_next.shape[-1])
+    return (batch.option if cfg.termination_option == "executed" else option), None
 
 
 def _advantage_scale(d: DeliberationState) -> jax.Array:
@@ -185,17 +190,18 @@ def update_step(
             xi, relative, scale = cfg.termination_reg, cfg.termination_reg_mode == "relative", 1.0
         else:
             xi, relative, scale = deliberation.xi, False, _advantage_scale(deliberation)
+        trained_option, trained_weights = _termination_targets(batch, option, pi_next, cfg)
         (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
             p.termination,
             agent.termination.apply,
             next_obs,
-            _termination_targets(batch, option, cfg),
+            trained_option,
             batch.terminal,
             q_next,
             v_next,
             xi,
             relative,
-            pi_next,
+            trained_weights,
             scale,
             cfg.termination_gradient == "natural",
         )
