@@ -32,7 +32,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "warmup_actions": ("uniform", "policy"),
     "eval_termination": ("sample", "threshold"),
     "assigner_input": ("state_action", "state"),
-    "option_usage_rule": ("dual", "adjust"),
+    "option_usage_rule": ("dual", "adjust", "greedy"),
     "option_duration_scope": ("all", "each"),
     "option_duration_steps": ("all", "preferred"),
     "termination_gradient": ("vanilla", "natural"),
@@ -107,7 +107,8 @@ class Config:
         "dual",
         "how option_usage_balance sets b: dual ascent on the executed options' usage, or "
         "adjust: b = -log of the running marginal of softmax(Q_Omega / T) over visited states "
-        "(logit adjustment), which cancels a lead an option has at every state",
+        "(logit adjustment), which cancels a lead an option has at every state, or greedy: dual "
+        "ascent on the shares of the visited states where each option is pi_Omega's argmax",
     )
     option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
     termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")

@@ -160,3 +160,60 @@ def test_acting_adjusts_the_bias_by_the_unbiased_marginal(adjusted):
         state.params.option_bias, jnp.full(2, 0.5), 0.1, 1.0
     )
     np.testing.assert_allclose(warm.params.option_bias, expected, rtol=1e-5)
+
+
+def test_greedy_rule_gives_each_option_half_the_argmax_states_where_one_leads_at_all():
+    """Option 0 leads at every state, by a gap spread evenly over (0, 2): the argmax is option 0
+    everywhere, and so is every greedy evaluation. Dual ascent on the argmax shares sets
+    b_1 - b_0 to the median gap over T, where option 1 wins the half of the states with the
+    smaller gaps."""
+    n, t = 400, 1.0
+    gap = jnp.linspace(0.0, 2.0, n + 2)[1:-1]
+    q = jnp.stack([gap, jnp.zeros(n)], axis=-1)
+
+    def step(bias, _):
+        greedy = options.greedy_options(q, t, bias)
+        return policy_over_options.balance_step(bias, greedy, 0.01), jnp.mean(greedy == 0)
+
+    bias, share = jax.lax.scan(step, jnp.zeros(2), None, length=3000)
+    assert float(share[0]) == 1.0
+    np.testing.assert_allclose(float(jnp.mean(share[-500:])), 0.5, atol=0.02)
+    np.testing.assert_allclose(float(bias[1] - bias[0]), 1.0, atol=0.05)
+    # Where the gap is small option 1 now wins, where it is large option 0 still does.
+    final = options.greedy_options(q, t, bias)
+    assert int(final[0]) == 1 and int(final[-1]) == 0
+
+
+@pytest.fixture(scope="module")
+def greedy_balanced():
+    return helpers.bandit_setup(
+        helpers.tiny_config(option_usage_balance=0.1, option_usage_rule="greedy")
+    )
+
+
+def test_acting_moves_the_bias_by_the_greedy_options_not_the_executed_ones(greedy_balanced):
+    setup = greedy_balanced
+    state = setup.init(jax.random.key(0))
+    state = state.replace(params=state.params.replace(option_bias=jnp.array([-0.2, 0.2])))
+    step = jax.jit(
+        functools.partial(rollout.env_step, agent=setup.agent, env=setup.env, cfg=setup.cfg)
+    )
+    key = jax.random.key(3)
+    acted, transition, _ = step(state, key, np.bool_(True))
+    k_act = jax.random.split(key, 3)[0]
+    option, _, _, greedy = rollout.policy_act(
+        state.params,
+        state.stats,
+        state.env.obs,
+        state.option,
+        state.option_steps == 0,
+        k_act,
+        setup.agent,
+        setup.cfg,
+    )
+    np.testing.assert_array_equal(option, transition.option)
+    old = state.params.option_bias
+    expected = policy_over_options.balance_step(old, greedy, 0.1)
+    np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
+    # The executed options' shares (the dual rule) would move it elsewhere.
+    assert not np.allclose(policy_over_options.balance_step(old, option, 0.1), expected)

@@ -502,7 +502,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         ("target_option_duration=0.5", "target_option_duration=0.5"),
         ("target_option_duration=-3", "target_option_duration=-3"),
         ("option_duration_scope=some", "option_duration_scope='some'.*all, each"),
-        ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust"),
+        ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust, greedy"),
         ("option_duration_steps=some", "option_duration_steps='some'.*all, preferred"),
         ("termination_gradient=fisher", "termination_gradient='fisher'.*vanilla, natural"),
     ],
@@ -590,13 +590,14 @@ def test_preferred_steps_fold_only_where_the_running_option_is_the_argmax():
     k_act = jax.random.split(key, 3)[0]
     need = state.option_steps == 0
     args = (state.params, state.stats, state.env.obs, state.option, need, k_act)
-    option, _, _, preferred = rollout.policy_act(*args, algo.agent, cfg)
+    option, _, _, greedy = rollout.policy_act(*args, algo.agent, cfg)
     np.testing.assert_array_equal(option, transition.option)
-    # preferred: the running option is the argmax of the one-draw Q_Omega acting sampled from.
+    # greedy: the argmax of the one-draw Q_Omega acting sampled from; preferred where it runs.
     k_values = jax.random.split(k_act, 3)[0]
     x = rollout._inputs(state.stats, state.env.obs, cfg)
     q = rollout._online_option_values(algo.agent, state.params, x, k_values, cfg)
-    np.testing.assert_array_equal(preferred, np.asarray(option) == np.argmax(q, axis=1))
+    np.testing.assert_array_equal(greedy, np.argmax(q, axis=1))
+    preferred = np.asarray(option) == np.asarray(greedy)
     beta = rollout.termination_probs(
         state.params, state.stats, transition.next_obs, algo.agent, cfg
     )
