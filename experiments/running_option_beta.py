@@ -8,7 +8,11 @@ pi_Omega's logits there (the option greedy evaluation would pick afresh). Per se
 share of steps whose running option is not preferred, the running option's mean beta(s) on each
 side, its mean pi_Omega(w | s) on each side, and the median advantage (Q_Omega(s, w) -
 V_Omega(s)) / T of a non-preferred running option, all on the deterministic Q_Omega of the mean
-actions that evaluation chooses with. With `--out`, writes the rows as JSON (atomically).
+actions that evaluation chooses with. The split by the running option depends on where options
+run (a state right after a switch always has a preferred running option), so it also reports, over
+the same states and every option, the mean beta of the argmax option and of the others, and the
+correlation of each option's advantage with its beta (negative: options end where they fall
+behind). With `--out`, writes the rows as JSON (atomically).
 
     python experiments/running_option_beta.py runs/screen/hopper-* --out <file>
 """
@@ -61,7 +65,11 @@ def split_by_preference(
     preferred = np.argmax(logits, 1) == option
     behind = ~preferred
     beta_run, pi_run = beta[rows, option], pi[rows, option]
-    advantage = (q - np.sum(pi * q, 1, keepdims=True))[rows, option] / temperature
+    advantages = q - np.sum(pi * q, 1, keepdims=True)  # [T, K]
+    advantage = advantages[rows, option] / temperature
+    argmax = np.argmax(logits, 1)
+    others = np.ones_like(beta, dtype=bool)
+    others[rows, argmax] = False
     return {
         "steps": int(len(option)),
         "not_preferred_share": float(np.mean(behind)),
@@ -72,6 +80,10 @@ def split_by_preference(
         "median_advantage_over_t_not_preferred": (
             float(np.median(advantage[behind])) if behind.any() else None
         ),
+        # The same states, every option: free of which states the running option visits.
+        "beta_argmax": float(np.mean(beta[rows, argmax])),
+        "beta_others": float(np.mean(beta[others])),
+        "advantage_beta_correlation": float(np.corrcoef(advantages.ravel(), beta.ravel())[0, 1]),
     }
 
 
@@ -111,9 +123,9 @@ def main(argv: list[str] | None = None) -> None:
     results = [seed_rows(run, args.episodes, args.step) for run in args.run_dirs]
     print(
         "| run | step | seed | not preferred | beta: preferred / not | pi: preferred / not |"
-        " median A / T, not preferred |"
+        " median A / T, not preferred | beta: argmax / others | corr(A, beta) |"
     )
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in results:
         for s in r["seeds"]:
             print(
@@ -121,7 +133,9 @@ def main(argv: list[str] | None = None) -> None:
                 f"{s['not_preferred_share']:.2f} | {_fmt(s['beta_preferred'])} / "
                 f"{_fmt(s['beta_not_preferred'])} | {_fmt(s['pi_preferred'])} / "
                 f"{_fmt(s['pi_not_preferred'])} | "
-                f"{_fmt(s['median_advantage_over_t_not_preferred'])} |"
+                f"{_fmt(s['median_advantage_over_t_not_preferred'])} | "
+                f"{s['beta_argmax']:.3f} / {s['beta_others']:.3f} | "
+                f"{s['advantage_beta_correlation']:.2f} |"
             )
     if args.out:
         files.write_json_atomic(args.out, {"rows": results})

@@ -29,6 +29,14 @@ def test_running_option_split_by_preference_hand_computed():
     assert math.isclose(row["pi_not_preferred"], 1 / (1 + e))
     assert math.isclose(row["pi_preferred"], e / (1 + e))
     assert math.isclose(row["median_advantage_over_t_not_preferred"], -e / (1 + e))
+    # Over every option at every state: the argmax options' betas [0.1, 0.3, 0.2, 0.4] all hold
+    # the advantage 1 - e/(1+e), the others' [0.9, 0.9, 0.8, 0.5] the advantage -e/(1+e), so the
+    # correlation is the point-biserial (M_argmax - M_others) / std(beta) * sqrt(1/2 * 1/2).
+    assert math.isclose(row["beta_argmax"], 0.25)
+    assert math.isclose(row["beta_others"], 0.775)
+    betas = np.array([0.1, 0.3, 0.2, 0.4, 0.9, 0.9, 0.8, 0.5])
+    std = math.sqrt(np.mean(betas**2) - np.mean(betas) ** 2)
+    assert math.isclose(row["advantage_beta_correlation"], (0.25 - 0.775) / std * 0.5)
     halved = running_option_beta.split_by_preference(OPTION, Q, 0.5, None, BETA)
     # Logits [0, 2] at step 2: V = e^2 / (1 + e^2), and the advantage is reported in units of T.
     v = math.exp(2) / (1 + math.exp(2))
