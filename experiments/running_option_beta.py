@@ -26,7 +26,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from soc_jax import evaluate, files, normalization
+from soc_jax import evaluate, files, normalization, options
 from soc_jax.algorithm import seed_keys
 from soc_jax.algos.soc import policy_over_options, targets
 
@@ -58,16 +58,16 @@ def split_by_preference(
 
     option [T]: the running option at each visited state; q [T, K]: Q_Omega there; bias [K] or
     None: the usage bias on pi_Omega's logits; beta [T, K]: every option's beta there."""
-    logits = q / temperature + (0.0 if bias is None else bias)
+    logits = np.asarray(options.option_logits(q, temperature, bias))
     pi = np.exp(logits - logits.max(1, keepdims=True))
     pi /= pi.sum(1, keepdims=True)
     rows = np.arange(len(option))
-    preferred = np.argmax(logits, 1) == option
+    argmax = np.argmax(logits, 1)
+    preferred = argmax == option
     behind = ~preferred
     beta_run, pi_run = beta[rows, option], pi[rows, option]
     advantages = q - np.sum(pi * q, 1, keepdims=True)  # [T, K]
     advantage = advantages[rows, option] / temperature
-    argmax = np.argmax(logits, 1)
     others = np.ones_like(beta, dtype=bool)
     others[rows, argmax] = False
     return {

@@ -123,6 +123,21 @@ def test_adjustment_keeps_what_each_state_prefers():
     np.testing.assert_array_equal(options.greedy_options(q, 0.1, bias), [0] * 8 + [1] * 8)
 
 
+def _acting_of_env_step(setup, state, key):
+    """`policy_act` as `rollout.env_step(state, key, learning=True)` calls it: its own key split."""
+    k_act = jax.random.split(key, 3)[0]
+    return rollout.policy_act(
+        state.params,
+        state.stats,
+        state.env.obs,
+        state.option,
+        state.option_steps == 0,
+        k_act,
+        setup.agent,
+        setup.cfg,
+    )
+
+
 @pytest.fixture(scope="module")
 def adjusted():
     return helpers.bandit_setup(
@@ -140,17 +155,7 @@ def test_acting_adjusts_the_bias_by_the_unbiased_marginal(adjusted):
     )
     acted, _, _ = step(state, jax.random.key(2), np.bool_(True))
     # The marginal acting saw: the same key split as env_step's, the same one-draw Q_Omega.
-    k_act = jax.random.split(jax.random.key(2), 3)[0]
-    _, _, marginal, _ = rollout.policy_act(
-        state.params,
-        state.stats,
-        state.env.obs,
-        state.option,
-        state.option_steps == 0,
-        k_act,
-        adjusted.agent,
-        adjusted.cfg,
-    )
+    _, _, marginal, _ = _acting_of_env_step(adjusted, state, jax.random.key(2))
     expected = policy_over_options.adjustment_step(state.params.option_bias, marginal, 0.1, 1.0)
     np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
     assert not np.allclose(acted.params.option_bias, state.params.option_bias)
@@ -200,17 +205,7 @@ def test_acting_moves_the_bias_by_the_greedy_options_not_the_executed_ones(greed
     )
     key = jax.random.key(3)
     acted, transition, _ = step(state, key, np.bool_(True))
-    k_act = jax.random.split(key, 3)[0]
-    option, _, _, greedy = rollout.policy_act(
-        state.params,
-        state.stats,
-        state.env.obs,
-        state.option,
-        state.option_steps == 0,
-        k_act,
-        setup.agent,
-        setup.cfg,
-    )
+    option, _, _, greedy = _acting_of_env_step(setup, state, key)
     np.testing.assert_array_equal(option, transition.option)
     old = state.params.option_bias
     expected = policy_over_options.balance_step(old, greedy, 0.1)
