@@ -35,6 +35,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "option_usage_rule": ("dual", "adjust", "greedy"),
     "option_duration_scope": ("all", "each"),
     "option_duration_steps": ("all", "preferred"),
+    "option_duration_rate": ("share", "ramp"),
     "termination_gradient": ("vanilla", "natural"),
     "shard": ("seed", "env"),
 }
@@ -141,6 +142,13 @@ class Config:
         "which env steps the duration target's running mean of beta(s') reads: every live step, "
         "or only those where the running option is pi_Omega's argmax at s, the options that "
         "greedy evaluation runs",
+    )
+    option_duration_rate: str = _field(
+        "share",
+        "with option_duration_scope=each, how fast each option's cost moves: at K times its "
+        "share of the running envs, or ramp: at the full rate from a quarter of an equal share "
+        "up, and in proportion below it, so that a rare option that ends too often is not also "
+        "the slowest to learn its cost",
     )
     deliberation_lr: float = _field(1e-3, "dual-ascent rate of the learned deliberation cost xi")
     termination_gradient: str = _field(

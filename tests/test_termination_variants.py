@@ -425,6 +425,24 @@ def test_per_option_xi_may_turn_into_a_bonus_and_stops_where_the_option_stops_ru
     np.testing.assert_allclose(out.xi, [-2 * 0.5 * lr, 2 * 1e-4 * 0.5 * lr], rtol=1e-5)
 
 
+def test_ramp_moves_a_rare_options_cost_at_the_full_rate_and_a_faded_one_hardly():
+    """Three options at shares 0.1, 0.8 and 0.004 (K x share 0.3, 2.4, 0.012), each 0.2 from
+    its target beta. `share` moves them by lr x 0.2 x K share; `ramp` by lr x 0.2 x min(1, K
+    share / 0.25): the full rate for the rare option and the dominant one, 0.048 of it for the
+    faded one."""
+    base = dataclasses.replace(
+        helpers.tiny_config(), target_option_duration=5.0, option_duration_scope="each"
+    )
+    weight = jnp.array([0.1, 0.8, 0.004])
+    d = _deliberation(xi=jnp.zeros(3), acting_beta=0.4 * weight, acting_weight=weight)
+    lr = base.deliberation_lr
+    share = update.deliberation_step(d, 1.0, base)
+    np.testing.assert_allclose(share.xi, lr * 0.2 * np.array([0.3, 2.4, 0.012]), rtol=1e-5)
+    ramp_cfg = dataclasses.replace(base, option_duration_rate="ramp")
+    ramp = update.deliberation_step(d, 1.0, ramp_cfg)
+    np.testing.assert_allclose(ramp.xi, lr * 0.2 * np.array([1.0, 1.0, 0.048]), rtol=1e-5)
+
+
 def test_per_option_xi_gives_every_option_the_target_duration():
     """Option 0 leads V_Omega at every state of the table and option 1 trails it: with one
     shared xi option 0 would run long and option 1 end early. One xi per option brings both
@@ -504,6 +522,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         ("option_duration_scope=some", "option_duration_scope='some'.*all, each"),
         ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust, greedy"),
         ("option_duration_steps=some", "option_duration_steps='some'.*all, preferred"),
+        ("option_duration_rate=fast", "option_duration_rate='fast'.*share, ramp"),
         ("termination_gradient=fisher", "termination_gradient='fisher'.*vanilla, natural"),
     ],
 )

@@ -21,6 +21,8 @@ from soc_jax.types import Metrics, Transition
 
 ADVANTAGE_EMA = 0.01  # rate of the running advantage scale: about the last 100 updates
 ACTING_EMA = 0.01  # rate of the acting options' mean beta: about the last 100 env steps
+# option_duration_rate=ramp: K x share from which an option's cost moves at the full rate.
+RAMP_SHARE = 0.25
 
 
 def _all_finite(tree) -> jax.Array:
@@ -141,7 +143,15 @@ def deliberation_step(
         # as the shared xi would, and an option that has stopped running stops moving. Without
         # the share, an unused option's stale mean drove its xi without bound (to 77 advantage
         # stds on hopper), and it ran for hundreds of steps once chosen again.
-        step = step * d.acting_weight * d.acting_weight.shape[0]
+        relative_share = d.acting_weight * d.acting_weight.shape[0]
+        if cfg.option_duration_rate == "ramp":
+            # K x share slows exactly the options that end too often, since ending often is
+            # what makes them rare: on hopper (100k) the rarest option of each seed, at 9-12 %
+            # of the envs, ended with mean beta 0.14-0.24 for a target of 0.1 while its cost
+            # rose at 0.36-0.46 of the rate. The ramp keeps the stop for an option that no
+            # longer runs.
+            relative_share = jnp.minimum(1.0, relative_share / RAMP_SHARE)
+        step = step * relative_share
     xi = d.xi + cfg.deliberation_lr * step
     # One cost for all options is a cost of ending (>= 0, the paper's xi). Per option it may
     # turn into a bonus: an option that leads V_Omega wherever it runs never ends at xi = 0,
