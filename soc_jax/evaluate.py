@@ -260,6 +260,19 @@ def format_quality(quality: dict[str, Any]) -> str:
     return ", ".join(shown)
 
 
+def format_per_option(quality: dict[str, Any]) -> str:
+    """Each option's usage, share of the runs and mean run length, 'a/b/...' per figure."""
+
+    def joined(values, fmt):
+        return "/".join("-" if v is None else fmt.format(v) for v in values)
+
+    return (
+        f"usage {joined(quality['option_usage'], '{:.2f}')}, "
+        f"runs {joined(quality['option_run_share'], '{:.2f}')}, "
+        f"mean run {joined(quality['option_run_length'], '{:.1f}')} steps"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = cli.arguments_unless_help(argv, __doc__)
     if argv is None:
@@ -288,6 +301,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{len(returns)} episodes: " + " ".join(f"{r:.1f}" for r in returns)
         )
         print("  options: " + format_quality(seed["option_quality"]))
+        print("  per option: " + format_per_option(seed["option_quality"]))
     print(f"wrote {out / TRACE_FILE}, {out / TIMELINE_FILE} and {out / EMBEDDING_FILE}")
     return 0
 

@@ -111,17 +111,20 @@ def pairwise_distinctness(mu: jax.Array, log_std: jax.Array) -> jax.Array:
 
 def summarize_trace(trace: Metrics, num_options: int) -> Metrics:
     """Per-episode figures of an `eval_trace`: return, length, option usage counts, terminations
-    (by `eval_termination`), option changes (the option differs from the step before), and the
-    sums behind distinctness and agreement with the DEC cluster."""
+    (by `eval_termination`), option changes (the option differs from the step before), each
+    option's number of runs (uninterrupted stretches), and the sums behind distinctness and
+    agreement with the DEC cluster."""
     alive = trace["alive"].astype(jnp.float32)  # [T, N]
     length = jnp.sum(alive, axis=0)
     changed = (trace["option"][1:] != trace["option"][:-1]).astype(jnp.float32) * alive[1:]
+    # An option's run starts at the episode's first step and at every change.
+    starts = jnp.concatenate([alive[:1], changed], axis=0)
+    one_hot = jax.nn.one_hot(trace["option"], num_options)
     out = {
         "episode_return": jnp.sum(alive * trace["reward"], axis=0),
         "episode_length": length,
-        "option_usage": jnp.sum(
-            alive[..., None] * jax.nn.one_hot(trace["option"], num_options), axis=0
-        ),
+        "option_usage": jnp.sum(alive[..., None] * one_hot, axis=0),
+        "option_runs": jnp.sum(starts[..., None] * one_hot, axis=0),
         "option_switches": jnp.sum(trace["option_end"].astype(jnp.float32), axis=0),
         "option_changes": jnp.sum(changed, axis=0),
         "beta_mean": jnp.sum(alive * trace["beta"], axis=0) / jnp.maximum(length, 1.0),

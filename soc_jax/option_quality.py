@@ -7,6 +7,10 @@ episodes) and reduces them over episodes. The figures that say whether options a
   option does not end it; `eval/termination_duration` counts every termination as an end instead;
 - `eval/switches_per_1000`: option changes per 1000 steps;
 - `eval/option_usage` [S, K] and its smallest entry `eval/option_usage_min`;
+- `eval/option_run_share` [S, K]: each option's share of the runs (uninterrupted stretches of
+  one option), and `eval/option_run_length` [S, K]: its mean run length (NaN if it never ran).
+  Usage is their product up to a constant, so they say whether a rare option is rarely chosen
+  or chosen and soon ended;
 - `eval/cluster_agreement`: fraction of steps whose executed option is the DEC cluster of (s, a);
 - `eval/distinctness`: mean pairwise symmetric KL between the options' action distributions at
   the visited states;
@@ -36,6 +40,8 @@ def evaluation_metrics(ev: dict[str, Any]) -> dict[str, np.ndarray]:
     total = lengths.sum(axis=1)  # [S]
     usage = ev["option_usage"].sum(axis=1) / np.maximum(total, 1)[:, None]  # [S, K]
     changes = ev["option_changes"].sum(axis=1)
+    steps = ev["option_usage"].sum(axis=1)  # [S, K]
+    runs = ev["option_runs"].sum(axis=1)  # [S, K]
     terminations = ev["option_switches"].sum(axis=1)
     out = {
         "eval/episode_return": returns.mean(axis=1),
@@ -43,6 +49,8 @@ def evaluation_metrics(ev: dict[str, Any]) -> dict[str, np.ndarray]:
         "eval/episode_length": lengths.mean(axis=1),
         "eval/option_usage": usage,
         "eval/option_usage_min": usage.min(axis=1),
+        "eval/option_run_share": runs / np.maximum(runs.sum(axis=1, keepdims=True), 1),
+        "eval/option_run_length": _ratio(steps, runs),
         # Each episode opens an option, so n changes in it make n + 1 options.
         "eval/option_duration": total / (changes + episodes),
         "eval/termination_duration": total / (terminations + episodes),

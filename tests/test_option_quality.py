@@ -48,12 +48,35 @@ def test_evaluation_metrics_of_a_hand_made_trace():
     np.testing.assert_allclose(ev["eval/switches_per_1000"], [100.0])
     np.testing.assert_allclose(ev["eval/option_usage"], [[0.3, 0.3, 0.4]])
     np.testing.assert_allclose(ev["eval/option_usage_min"], [0.3])
+    # Runs: env 0's option 0 (steps 0-2) and option 1 (3-5); env 1's option 2 (0-3). Env 1's
+    # switch to option 0 at step 4 is after its episode ended and starts no run.
+    np.testing.assert_allclose(ev["eval/option_run_share"], [[1 / 3, 1 / 3, 1 / 3]])
+    np.testing.assert_allclose(ev["eval/option_run_length"], [[3.0, 3.0, 4.0]])
     # Distinctness: mean over the alive steps, env 0's 0, 2, .., 10 and env 1's 1, 3, 5, 7.
     np.testing.assert_allclose(ev["eval/distinctness"], [(30 + 16) / 10])
     # Agreement: of the alive steps with a cluster (env 0's six, env 1's two), the executed
     # option is its cluster at env 0 steps 0, 1, 3, 4 and env 1 steps 2, 3: 6 of 8.
     np.testing.assert_allclose(ev["eval/cluster_agreement"], [6 / 8])
     np.testing.assert_allclose(ev["eval/episode_length"], [5.0])
+
+
+def test_a_rare_option_chosen_as_often_as_another_but_ended_sooner():
+    """One env runs 0, 0, 0, 0, 0, 1, 0, 1: options 0 and 1 each start two runs, but option 0's
+    last 3 steps on average and option 1's 1, so usage is 3 to 1; option 2 never runs."""
+    trace = {
+        "option": jnp.array([0, 0, 0, 0, 0, 1, 0, 1])[:, None],
+        "alive": jnp.ones((8, 1), bool),
+        "option_end": jnp.zeros((8, 1), bool),
+        "beta": jnp.zeros((8, 1)),
+        "reward": jnp.zeros((8, 1)),
+        "distinctness": jnp.zeros((8, 1)),
+    }
+    summary = evaluation_trace.summarize_trace(trace, K)
+    ev = evaluation_metrics(jax.tree.map(lambda x: np.asarray(x)[None], summary))
+    np.testing.assert_allclose(ev["eval/option_usage"], [[0.75, 0.25, 0.0]])
+    np.testing.assert_allclose(ev["eval/option_run_share"], [[0.5, 0.5, 0.0]])
+    np.testing.assert_allclose(ev["eval/option_run_length"][:, :2], [[3.0, 1.0]])
+    assert np.isnan(ev["eval/option_run_length"][0, 2])
 
 
 def test_silhouette_hand_computed():

@@ -254,8 +254,14 @@ def test_evaluate_writes_trace_and_timeline(sweep_run, capsys):
     # One-step bandit episodes: one option each, so options last exactly one step.
     quality = trace["seeds"][0]["option_quality"]
     assert quality["option_duration"] == 1.0 and quality["switches_per_1000"] == 0.0
+    # ... and every run is one step long, so each option's share of the runs is its usage.
+    assert all(n in (1.0, None) for n in quality["option_run_length"])
+    np.testing.assert_allclose(quality["option_run_share"], quality["option_usage"])
     printed = capsys.readouterr().out
     assert "seed 0: mean return" in printed and "options: duration 1.0 steps" in printed
+    per_option = next(line for line in printed.splitlines() if "per option: usage " in line)
+    lengths = per_option.split("mean run ")[1].removesuffix(" steps").split("/")
+    assert set(lengths) <= {"1.0", "-"} and "1.0" in lengths
 
 
 def test_evaluate_termination_overrides_the_run_and_a_bad_one_is_named(sweep_run, capsys):
