@@ -38,9 +38,9 @@ def evaluation_metrics(ev: dict[str, Any]) -> dict[str, np.ndarray]:
     returns, lengths = ev["episode_return"], ev["episode_length"]
     episodes = returns.shape[1]
     total = lengths.sum(axis=1)  # [S]
-    usage = ev["option_usage"].sum(axis=1) / np.maximum(total, 1)[:, None]  # [S, K]
-    changes = ev["option_changes"].sum(axis=1)
     steps = ev["option_usage"].sum(axis=1)  # [S, K]
+    usage = steps / np.maximum(total, 1)[:, None]
+    changes = ev["option_changes"].sum(axis=1)
     runs = ev["option_runs"].sum(axis=1)  # [S, K]
     terminations = ev["option_switches"].sum(axis=1)
     out = {
