@@ -32,11 +32,12 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "warmup_actions": ("uniform", "policy"),
     "eval_termination": ("sample", "threshold"),
     "assigner_input": ("state_action", "state"),
-    "option_usage_rule": ("dual", "adjust", "greedy"),
+    "option_usage_rule": ("dual", "adjust", "greedy", "sinkhorn"),
     "option_duration_scope": ("all", "each"),
     "option_duration_steps": ("all", "preferred"),
     "option_duration_rate": ("share", "ramp"),
     "termination_gradient": ("vanilla", "natural"),
+    "termination_advantage": ("raw", "adjusted"),
     "shard": ("seed", "env"),
 }
 
@@ -102,14 +103,18 @@ class Config:
         0.0,
         "rate > 0 learns a bias b_w on pi_Omega's logits Q/T + b by dual ascent until every "
         "option runs 1/K of the steps (acting and the greedy evaluation read it); 0 = off. "
-        "With option_usage_rule=adjust: the rate of the running marginal that b divides out",
+        "With option_usage_rule=adjust: the rate of the running marginal that b divides out; "
+        "with sinkhorn: the rate of b's running mean of the balancing potentials",
     )
     option_usage_rule: str = _field(
         "dual",
         "how option_usage_balance sets b: dual ascent on the executed options' usage, or "
         "adjust: b = -log of the running marginal of softmax(Q_Omega / T) over visited states "
         "(logit adjustment), which cancels a lead an option has at every state, or greedy: dual "
-        "ascent on the shares of the visited states where each option is pi_Omega's argmax",
+        "ascent on the shares of the visited states where each option is pi_Omega's argmax, or "
+        "sinkhorn: b = a running mean of the potentials that give every option 1/K of "
+        "softmax(Q_Omega / T + b) over the envs' current states, leads that vary by state "
+        "included",
     )
     option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
     termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")
@@ -155,6 +160,13 @@ class Config:
         "vanilla",
         "the termination loss's gradient on beta's logit: beta (1 - beta) times the advantage "
         "(the paper), or the advantage itself (natural: a saturated beta still moves)",
+    )
+    termination_advantage: str = _field(
+        "raw",
+        "the option advantage that trains beta: Q_Omega(s', w) - V_Omega(s'), or adjusted: "
+        "on the values pi_Omega chooses by, T b_w added to each option's (needs "
+        "option_usage_balance > 0), so that an option the usage bias holds back is not also "
+        "the one that never ends",
     )
     option_assignment: str = _field("dec", "which option each tuple trains: dec | executed")
     critic_heads: str = _field("all", "critic heads trained per tuple: all | assigned")
@@ -594,6 +606,11 @@ def validate(cfg: Config) -> None:
         raise ConfigError(
             f"target_option_duration={cfg.target_option_duration}: expected 0 (off) or a "
             "duration of at least 1 step"
+        )
+    if cfg.termination_advantage == "adjusted" and cfg.option_usage_balance <= 0:
+        raise ConfigError(
+            "termination_advantage=adjusted: expected option_usage_balance > 0, whose bias it "
+            f"adds to the option values (got option_usage_balance={cfg.option_usage_balance})"
         )
     if cfg.log_std_min >= cfg.log_std_max:
         raise ConfigError(f"log_std_min={cfg.log_std_min} must be < log_std_max={cfg.log_std_max}")

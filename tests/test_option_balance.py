@@ -138,24 +138,38 @@ def _acting_of_env_step(setup, state, key):
     )
 
 
-@pytest.fixture(scope="module")
-def adjusted():
-    return helpers.bandit_setup(
-        helpers.tiny_config(option_usage_balance=0.1, option_usage_rule="adjust")
-    )
-
-
-def test_acting_adjusts_the_bias_by_the_unbiased_marginal(adjusted):
-    state = adjusted.init(jax.random.key(0))
-    state = state.replace(params=state.params.replace(option_bias=jnp.array([-0.2, 0.2])))
+def _biased_state_and_env_step(setup, bias):
+    """The setup's initial state with `bias` on pi_Omega's logits, and its jitted env step."""
+    state = setup.init(jax.random.key(0))
+    state = state.replace(params=state.params.replace(option_bias=jnp.array(bias)))
     step = jax.jit(
-        functools.partial(
-            rollout.env_step, agent=adjusted.agent, env=adjusted.env, cfg=adjusted.cfg
-        )
+        functools.partial(rollout.env_step, agent=setup.agent, env=setup.env, cfg=setup.cfg)
     )
+    return state, step
+
+
+@pytest.fixture(scope="module")
+def balanced_by():
+    """rule -> a bandit setup that balances usage by that `option_usage_rule`, built once."""
+    setups = {}
+
+    def setup(rule):
+        if rule not in setups:
+            setups[rule] = helpers.bandit_setup(
+                helpers.tiny_config(option_usage_balance=0.1, option_usage_rule=rule)
+            )
+        return setups[rule]
+
+    return setup
+
+
+def test_acting_adjusts_the_bias_by_the_unbiased_marginal(balanced_by):
+    adjusted = balanced_by("adjust")
+    state, step = _biased_state_and_env_step(adjusted, [-0.2, 0.2])
     acted, _, _ = step(state, jax.random.key(2), np.bool_(True))
     # The marginal acting saw: the same key split as env_step's, the same one-draw Q_Omega.
-    _, _, marginal, _ = _acting_of_env_step(adjusted, state, jax.random.key(2))
+    _, _, logits, _ = _acting_of_env_step(adjusted, state, jax.random.key(2))
+    marginal = jnp.mean(jax.nn.softmax(logits, axis=-1), axis=0)
     expected = policy_over_options.adjustment_step(state.params.option_bias, marginal, 0.1, 1.0)
     np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
     assert not np.allclose(acted.params.option_bias, state.params.option_bias)
@@ -189,20 +203,9 @@ def test_greedy_rule_gives_each_option_half_the_argmax_states_where_one_leads_at
     assert int(final[0]) == 1 and int(final[-1]) == 0
 
 
-@pytest.fixture(scope="module")
-def greedy_balanced():
-    return helpers.bandit_setup(
-        helpers.tiny_config(option_usage_balance=0.1, option_usage_rule="greedy")
-    )
-
-
-def test_acting_moves_the_bias_by_the_greedy_options_not_the_executed_ones(greedy_balanced):
-    setup = greedy_balanced
-    state = setup.init(jax.random.key(0))
-    state = state.replace(params=state.params.replace(option_bias=jnp.array([-0.2, 0.2])))
-    step = jax.jit(
-        functools.partial(rollout.env_step, agent=setup.agent, env=setup.env, cfg=setup.cfg)
-    )
+def test_acting_moves_the_bias_by_the_greedy_options_not_the_executed_ones(balanced_by):
+    setup = balanced_by("greedy")
+    state, step = _biased_state_and_env_step(setup, [-0.2, 0.2])
     key = jax.random.key(3)
     acted, transition, _ = step(state, key, np.bool_(True))
     option, _, _, greedy = _acting_of_env_step(setup, state, key)
@@ -212,3 +215,83 @@ def test_acting_moves_the_bias_by_the_greedy_options_not_the_executed_ones(greed
     np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
     # The executed options' shares (the dual rule) would move it elsewhere.
     assert not np.allclose(policy_over_options.balance_step(old, option, 0.1), expected)
+
+
+# --- option_usage_rule=sinkhorn: the potentials that balance the current states' logits. ---
+
+
+def test_the_first_sinkhorn_step_is_the_logit_adjustment():
+    logits = 2.0 * jax.random.normal(jax.random.key(0), (16, 3))
+    marginal = jnp.mean(jax.nn.softmax(logits, axis=-1), axis=0)
+    np.testing.assert_allclose(
+        policy_over_options.balancing_potentials(logits, iterations=1),
+        policy_over_options.adjustment_step(jnp.zeros(3), marginal, 1.0, 1.0),
+        rtol=1e-5,
+        atol=1e-6,
+    )
+
+
+def test_sinkhorn_balances_a_lead_that_varies_by_state_where_the_adjustment_does_not():
+    """Option 0 leads at every state by a gap spread evenly over (0, 4) temperatures. Equal soft
+    shares need b_1 - b_0 = 2, the gap's centre (sigmoid(x) - 1/2 is odd), and then option 1 is
+    the argmax at the half of the states with the smaller gaps. One adjustment step sets
+    b_1 - b_0 = log(p_0 / p_1), p_0 = mean sigmoid(gap) = (log(1 + e^4) - log 2) / 4 = 0.8313,
+    so b_1 - b_0 = 1.595 and option 0 keeps (log(1 + e^2.405) - log(1 + e^-1.595)) / 4 = 0.577 of
+    the soft choice and the argmax at the 60 % of the states whose gap exceeds 1.595."""
+    n = 400
+    gap = jnp.linspace(0.0, 4.0, n + 2)[1:-1]
+    logits = jnp.stack([gap, jnp.zeros(n)], axis=-1)
+    g = policy_over_options.balancing_potentials(logits)
+    np.testing.assert_allclose(float(g[1] - g[0]), 2.0, atol=1e-3)
+    soft = jnp.mean(jax.nn.softmax(logits + g, axis=-1), axis=0)
+    np.testing.assert_allclose(soft, [0.5, 0.5], atol=1e-3)
+    greedy = options.greedy_options(logits, 1.0, g)
+    np.testing.assert_allclose(float(jnp.mean(greedy == 0)), 0.5, atol=0.01)
+    assert int(greedy[0]) == 1 and int(greedy[-1]) == 0
+    adjusted = policy_over_options.balancing_potentials(logits, iterations=1)
+    np.testing.assert_allclose(float(adjusted[1] - adjusted[0]), 1.595, atol=2e-3)
+    soft = jnp.mean(jax.nn.softmax(logits + adjusted, axis=-1), axis=0)
+    np.testing.assert_allclose(float(soft[0]), 0.577, atol=2e-3)
+    greedy = options.greedy_options(logits, 1.0, adjusted)
+    np.testing.assert_allclose(float(jnp.mean(greedy == 0)), 0.601, atol=0.01)
+
+
+def test_sinkhorn_potentials_answer_only_differences_between_options():
+    """A constant added to one state's logits changes nothing (at any iteration count); c_w
+    added to option w's logits at every state moves the converged g_w by -c_w (centred)."""
+    logits = 3.0 * jax.random.normal(jax.random.key(1), (32, 4))
+    g = policy_over_options.balancing_potentials(logits)
+    per_state = 5.0 * jax.random.normal(jax.random.key(2), (32, 1))
+    np.testing.assert_allclose(
+        policy_over_options.balancing_potentials(logits + per_state), g, atol=1e-4
+    )
+    c = jnp.array([4.0, 0.0, -1.0, 0.5])
+    converged = policy_over_options.balancing_potentials(logits, iterations=300)
+    np.testing.assert_allclose(
+        policy_over_options.balancing_potentials(logits + c, iterations=300),
+        converged - (c - jnp.mean(c)),
+        atol=1e-4,
+    )
+
+
+def test_sinkhorn_step_is_a_running_mean_of_the_potentials():
+    logits = jax.random.normal(jax.random.key(3), (8, 2))
+    bias = jnp.array([0.4, -0.4])
+    g = policy_over_options.balancing_potentials(logits)
+    np.testing.assert_allclose(
+        policy_over_options.sinkhorn_step(bias, logits, 0.25), 0.75 * bias + 0.25 * g, rtol=1e-6
+    )
+
+
+def test_acting_sets_the_bias_from_the_unbiased_logits_sinkhorn_potentials(balanced_by):
+    setup = balanced_by("sinkhorn")
+    state, step = _biased_state_and_env_step(setup, [-0.3, 0.3])
+    acted, _, _ = step(state, jax.random.key(4), np.bool_(True))
+    _, _, logits, _ = _acting_of_env_step(setup, state, jax.random.key(4))
+    old = state.params.option_bias
+    expected = policy_over_options.sinkhorn_step(old, logits, 0.1)
+    np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(expected, old)
+    # The warm-up's uniform choice has potentials 0: b decays towards 0.
+    warm, _, _ = step(state, jax.random.key(4), np.bool_(False))
+    np.testing.assert_allclose(warm.params.option_bias, 0.9 * old, rtol=1e-5)

@@ -276,6 +276,63 @@ def test_learned_option_values_are_deterministic_and_feed_acting(learned):
     np.testing.assert_allclose(v1, jnp.sum(pi1 * q1, -1), rtol=1e-6)
 
 
+# --- termination_advantage=adjusted: the advantage on the values pi_Omega chooses by. ---
+
+
+def test_adjusted_advantage_removes_a_lead_that_the_bias_cancels():
+    """Option 0 leads by 1.5 (3 temperatures at T = 0.5) and b = (-1.5, 1.5) cancels it: pi_Omega
+    is uniform, V_Omega = 0.75, the raw advantages are +-0.75 (option 0 would never end, option
+    1 always), the adjusted ones 0 for both."""
+    q = jnp.array([[1.5, 0.0]])
+    bias, t = jnp.array([-1.5, 1.5]), 0.5
+    pi, v = targets.option_distribution(q, q, t, bias)
+    np.testing.assert_allclose(pi, [[0.5, 0.5]], rtol=1e-6)
+    np.testing.assert_allclose(q - v[:, None], [[0.75, -0.75]], rtol=1e-6)
+    q_adj, v_adj = targets.chosen_by_values(q, v, pi, bias, t)
+    np.testing.assert_allclose(q_adj - v_adj[:, None], [[0.0, 0.0]], atol=1e-6)
+
+
+def test_adjusted_advantage_keeps_the_pi_weighted_sum_of_the_raw_one():
+    """With the double estimator V_Omega is not sum_w pi_w Q_w of the same draw; the adjusted
+    advantages' pi-weighted sum still equals the raw ones', so `termination_option=all` keeps
+    whatever centring it had, and the adjusted values differ from the raw ones."""
+    k1, k2, k3 = jax.random.split(jax.random.key(4), 3)
+    q_weights, q_values = jax.random.normal(k1, (B, K)), jax.random.normal(k2, (B, K))
+    bias = jax.random.normal(k3, (K,))
+    pi, v = targets.option_distribution(q_weights, q_values, 0.7, bias)
+    q_adj, v_adj = targets.chosen_by_values(q_values, v, pi, bias, 0.7)
+    np.testing.assert_allclose(
+        jnp.sum(pi * (q_adj - v_adj[:, None]), -1),
+        jnp.sum(pi * (q_values - v[:, None]), -1),
+        atol=1e-5,
+    )
+    assert not np.allclose(q_adj - v_adj[:, None], q_values - v[:, None], atol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def biased_setups():
+    base = dict(option_usage_balance=0.1, option_usage_rule="adjust", termination_option="uniform")
+    return {
+        mode: helpers.bandit_setup(helpers.tiny_config(termination_advantage=mode, **base))
+        for mode in ("raw", "adjusted")
+    }
+
+
+def test_update_trains_beta_on_the_adjusted_advantage_only_where_asked(biased_setups):
+    state = biased_setups["raw"].init(jax.random.key(0))
+    batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
+    batch = batch._replace(terminal=jnp.zeros(4))
+
+    def advantage(mode, bias):
+        s = state.replace(params=state.params.replace(option_bias=bias))
+        return float(biased_setups[mode].update(s, batch)[1]["termination/advantage"])
+
+    zero = jnp.zeros(2)
+    np.testing.assert_allclose(advantage("adjusted", zero), advantage("raw", zero), rtol=1e-6)
+    bias = jnp.array([-2.0, 2.0])
+    assert abs(advantage("adjusted", bias) - advantage("raw", bias)) > 1e-3
+
+
 def test_runs_without_the_new_features_keep_their_checkpoint_layout():
     plain = helpers.bandit_setup(helpers.tiny_config()).init(jax.random.key(0))
     assert plain.params.option_value is None and plain.target_option_value is None
@@ -520,7 +577,9 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         ("target_option_duration=0.5", "target_option_duration=0.5"),
         ("target_option_duration=-3", "target_option_duration=-3"),
         ("option_duration_scope=some", "option_duration_scope='some'.*all, each"),
-        ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust, greedy"),
+        ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust, greedy, sinkhorn"),
+        ("termination_advantage=biased", "termination_advantage='biased'.*raw, adjusted"),
+        ("termination_advantage=adjusted", "termination_advantage=adjusted.*option_usage_balance"),
         ("option_duration_steps=some", "option_duration_steps='some'.*all, preferred"),
         ("option_duration_rate=fast", "option_duration_rate='fast'.*share, ramp"),
         ("termination_gradient=fisher", "termination_gradient='fisher'.*vanilla, natural"),

@@ -33,17 +33,17 @@ def policy_act(
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Steps 1-2 of acting: w ~ pi_Omega(. | s) where needed (online critics), a ~ pi(. | s, w).
 
-    Returns (option [N] int32, action [N, A], marginal [K]: softmax(Q_Omega / T) without the
-    usage bias, averaged over the N states, which `option_usage_rule=adjust` divides out,
-    greedy [N] int32: the argmax of pi_Omega's logits at s, the choice greedy evaluation would
-    make there, whose shares `option_usage_rule=greedy` balances; where the running option is
-    that argmax, `option_duration_steps=preferred` reads its beta).
+    Returns (option [N] int32, action [N, A], logits [N, K]: Q_Omega / T without the usage
+    bias, from which `option_usage_rule=adjust|sinkhorn` set it, greedy [N] int32: the argmax
+    of pi_Omega's logits at s, the choice greedy evaluation would make there, whose shares
+    `option_usage_rule=greedy` balances; where the running option is that argmax,
+    `option_duration_steps=preferred` reads its beta).
     """
     k_values, k_option, k_action = jax.random.split(key, 3)
     x = _inputs(stats, obs, cfg)
     if not agent.has_options:  # nothing to choose: skip the K critic evaluations
         option = jnp.zeros_like(prev_option)
-        marginal = jnp.ones(agent.num_options)
+        logits = jnp.zeros(prev_option.shape + (agent.num_options,))
         greedy = option
     else:
         q_omega = _online_option_values(agent, params, x, k_values, cfg)
@@ -52,14 +52,14 @@ def policy_act(
             k_option, q_omega, temperature, cfg.option_epsilon, params.option_bias
         )
         option = jnp.where(need_option, fresh, prev_option)
-        marginal = jnp.mean(jax.nn.softmax(q_omega / temperature, axis=-1), axis=0)
+        logits = q_omega / temperature
         greedy = options.greedy_options(q_omega, temperature, params.option_bias)
     mu, log_std = agent.policy.apply(params.policy, x)  # [N, K, A]
     idx = option[:, None, None]
     mu_w = jnp.take_along_axis(mu, idx, axis=1)[:, 0]
     log_std_w = jnp.take_along_axis(log_std, idx, axis=1)[:, 0]
     action = jnp.tanh(mu_w + jnp.exp(log_std_w) * jax.random.normal(k_action, mu_w.shape))
-    return option, action, marginal, greedy
+    return option, action, logits, greedy
 
 
 def greedy_act(
@@ -114,14 +114,14 @@ def random_act(
     prev_option: jax.Array, need_option: jax.Array, key: jax.Array, agent: Agent
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Warm-up: uniform options (re-drawn where needed) and uniform actions in [-1, 1]; the
-    option marginal is uniform, and each env's greedy option is its running one (no values rank
-    them: every running option counts as preferred)."""
+    option logits are all 0 (a uniform choice), and each env's greedy option is its running
+    one (no values rank them: every running option counts as preferred)."""
     k_option, k_action = jax.random.split(key)
     n, k = prev_option.shape[0], agent.num_options
     fresh = jax.random.randint(k_option, (n,), 0, k, jnp.int32)
     action = jax.random.uniform(k_action, (n, agent.action_size), minval=-1.0, maxval=1.0)
     option = jnp.where(need_option, fresh, prev_option)
-    return option, action, jnp.full((k,), 1.0 / k), option
+    return option, action, jnp.zeros((n, k)), option
 
 
 def env_step(
@@ -142,9 +142,9 @@ def env_step(
         )
 
     if cfg.warmup_actions == "policy":  # Brax's prefill: the (untrained) policy acts throughout
-        option, action, marginal, greedy = act_with_policy()
+        option, action, logits, greedy = act_with_policy()
     else:
-        option, action, marginal, greedy = jax.lax.cond(
+        option, action, logits, greedy = jax.lax.cond(
             learning, act_with_policy, lambda: random_act(state.option, need_option, k_act, agent)
         )
     next_env = env.step(env_state, action, k_env)
@@ -191,8 +191,13 @@ def env_step(
     params = state.params
     if params.option_bias is not None:
         if cfg.option_usage_rule == "adjust":
+            marginal = jnp.mean(jax.nn.softmax(logits, axis=-1), axis=0)
             bias = policy_over_options.adjustment_step(
                 params.option_bias, marginal, cfg.option_usage_balance, 1.0
+            )
+        elif cfg.option_usage_rule == "sinkhorn":
+            bias = policy_over_options.sinkhorn_step(
+                params.option_bias, logits, cfg.option_usage_balance
             )
         else:  # dual ascent on the shares of the executed options, or of the greedy ones
             balanced = greedy if cfg.option_usage_rule == "greedy" else option

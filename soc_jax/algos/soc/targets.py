@@ -148,6 +148,24 @@ def mean_action_values(agent: Any, params: Any, obs: jax.Array, mu: jax.Array) -
     return jnp.min(per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(mu)), axis=0)
 
 
+def chosen_by_values(
+    q_omega: jax.Array,
+    v_omega: jax.Array,
+    pi_omega: jax.Array,
+    bias: jax.Array,
+    temperature: jax.Array | float,
+) -> tuple[jax.Array, jax.Array]:
+    """(Q_Omega + T b, V_Omega + T sum_w pi_w b_w): the values on which pi_Omega = softmax(Q_Omega
+    / T + b) chooses, b being a usage bias on its logits (`termination_advantage=adjusted`).
+
+    pi_Omega [B, K] is the biased policy, so sum_w pi_w (Q'_w - V') = sum_w pi_w Q_w - V_Omega:
+    whatever centres the raw advantage under pi_Omega centres this one. Where b cancels a lead
+    an option holds at every state, its advantage is that lead less, and it ends as often as
+    the options that b favours. [B, K], [B]."""
+    shift = temperature * bias  # [K]
+    return q_omega + shift, v_omega + jnp.sum(pi_omega * shift, axis=-1)
+
+
 def arrival_value(beta: jax.Array, q_omega: jax.Array, v_omega: jax.Array) -> jax.Array:
     """U(s', w) = (1 - beta_w(s')) Q_Omega(s', w) + beta_w(s') V_Omega(s'). [B, K]."""
     return (1.0 - beta) * q_omega + beta * v_omega[:, None]

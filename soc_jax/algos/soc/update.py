@@ -201,14 +201,19 @@ def update_step(
         else:
             xi, relative, scale = deliberation.xi, False, _advantage_scale(deliberation)
         trained_option, trained_weights = _termination_targets(batch, option, pi_next, cfg)
+        q_term, v_term = q_next, v_next
+        if cfg.termination_advantage == "adjusted":
+            q_term, v_term = targets.chosen_by_values(
+                q_next, v_next, pi_next, p.option_bias, temperature
+            )
         (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
             p.termination,
             agent.termination.apply,
             next_obs,
             trained_option,
             batch.terminal,
-            q_next,
-            v_next,
+            q_term,
+            v_term,
             xi,
             relative,
             trained_weights,
