@@ -161,6 +161,12 @@ class Config:
         "the termination loss's gradient on beta's logit: beta (1 - beta) times the advantage "
         "(the paper), or the advantage itself (natural: a saturated beta still moves)",
     )
+    termination_entropy: float = _field(
+        0.0,
+        "tau >= 0: a bonus tau H(beta) in the termination loss, so that beta settles at "
+        "sigmoid(-(A + xi) / tau) instead of at 0 or 1 (A in running stds with "
+        "target_option_duration); 0 = off (the paper)",
+    )
     termination_advantage: str = _field(
         "raw",
         "the option advantage that trains beta: Q_Omega(s', w) - V_Omega(s'), or adjusted: "
@@ -582,6 +588,7 @@ def validate(cfg: Config) -> None:
         "option_temperature_lr",
         "option_usage_balance",
         "dec_balance_iterations",
+        "termination_entropy",
     ]
     for key in non_negative:
         if getattr(cfg, key) < 0:

@@ -91,6 +91,66 @@ def test_natural_termination_gradient_moves_a_saturated_beta_as_much_as_any_othe
     assert abs(float(weighted[0, 0])) > 1e-4  # the saturated entry has a gradient to lose
 
 
+# --- termination_entropy: a Bernoulli entropy bonus on beta. ---
+
+
+def _entropy_loss(logits, q_next, v_next, xi, tau, natural=False):
+    return losses.termination_loss(
+        logits,
+        lambda p, obs: jax.nn.sigmoid(p),
+        None,
+        None,
+        jnp.zeros(q_next.shape[0]),
+        q_next,
+        v_next,
+        xi,
+        option_weights=jnp.full_like(q_next, 1.0 / q_next.shape[-1]),
+        natural=natural,
+        entropy=tau,
+    )[0]
+
+
+def test_termination_entropy_adds_tau_logit_beta_to_the_gradient():
+    """d/dbeta of beta (A + xi) - tau H(beta) is A + xi + tau logit(beta): on the logit, beta
+    (1 - beta) times that, or (natural) that itself; metrics keep the advantage A + xi."""
+    q_next, _, v_next = _random_option_values(jax.random.key(5))
+    logits = jnp.array([[-3.0, 0.0, 2.0], [1.0, -1.0, 0.5], [0.0, 4.0, -2.0], [2.5, 0.2, -0.7]])
+    xi, tau = 0.3, 0.8
+    signal = (q_next - v_next[:, None] + xi + tau * logits) / (K * B)
+    beta = jax.nn.sigmoid(logits)
+    np.testing.assert_allclose(
+        jax.grad(_entropy_loss)(logits, q_next, v_next, xi, tau),
+        beta * (1 - beta) * signal,
+        rtol=1e-4,
+        atol=1e-7,
+    )
+    np.testing.assert_allclose(
+        jax.grad(_entropy_loss)(logits, q_next, v_next, xi, tau, True), signal, rtol=1e-4
+    )
+
+
+def test_termination_entropy_settles_beta_at_the_sigmoid_of_minus_the_advantage():
+    """Trained on a fixed table, beta settles at sigmoid(-(A + xi) / tau); without the bonus it
+    goes to 0 where A + xi > 0 and to 1 where it is < 0."""
+    q_next = jnp.stack([jnp.linspace(-2.0, 2.0, 9), jnp.linspace(1.0, -1.0, 9)], axis=-1)
+    v_next, xi = jnp.zeros(9), 0.2  # no entry with A + xi = 0
+    tx = optax.adam(0.05)
+
+    def train(tau):
+        def step(carry, _):
+            logits, opt = carry
+            g = jax.grad(_entropy_loss)(logits, q_next, v_next, xi, tau)
+            updates, opt = tx.update(g, opt)
+            return (optax.apply_updates(logits, updates), opt), None
+
+        logits = jnp.zeros_like(q_next)
+        return jax.nn.sigmoid(jax.lax.scan(step, (logits, tx.init(logits)), None, 3000)[0][0])
+
+    np.testing.assert_allclose(train(0.5), jax.nn.sigmoid(-(q_next + xi) / 0.5), atol=2e-3)
+    hard = train(0.0)
+    assert bool(jnp.all(jnp.where(q_next + xi > 0, hard < 0.02, hard > 0.98)))
+
+
 def test_termination_option_picks_whose_beta_is_trained():
     batch = helpers.bandit_batch(jnp.zeros((B, 1)), jnp.array([0, 1, 0, 1]))
     assigned = jnp.array([1, 1, 0, 0])
@@ -579,6 +639,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         ("option_duration_scope=some", "option_duration_scope='some'.*all, each"),
         ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust, greedy, sinkhorn"),
         ("termination_advantage=biased", "termination_advantage='biased'.*raw, adjusted"),
+        ("termination_entropy=-1", "termination_entropy=-1"),
         ("termination_advantage=adjusted", "termination_advantage=adjusted.*option_usage_balance"),
         ("option_duration_steps=some", "option_duration_steps='some'.*all, preferred"),
         ("option_duration_rate=fast", "option_duration_rate='fast'.*share, ramp"),

@@ -147,6 +147,7 @@ def termination_loss(
     option_weights: jax.Array | None = None,
     advantage_scale: float | jax.Array = 1.0,
     natural: bool = False,
+    entropy: float = 0.0,
 ) -> tuple[jax.Array, Metrics]:
     """Option-critic termination loss (paper 4.7, eq 20, with the regulariser xi):
 
@@ -170,6 +171,10 @@ def termination_loss(
     information of a Bernoulli in its logit, so the gradient on the logit is the weighted
     advantage itself instead of beta (1 - beta) times it: a beta near 0 or 1 still moves (down
     to beta (1 - beta) = 1e-6, a logit of about -13.8, where it fades as before).
+    `entropy` tau: the loss gains -tau H(beta_w(s')) per term, whose gradient on beta is tau
+    logit(beta); it is folded into the constant, A + xi + tau logit(beta), so that `natural`
+    divides the whole gradient. The loss is linear in beta without it, so beta goes to 0 or 1
+    by the sign of A + xi; with it, each beta settles at sigmoid(-(A + xi) / tau).
 
     Returns:
         loss and metrics (means over non-terminal tuples); metrics["termination/beta_all"] [B, K]
@@ -180,6 +185,10 @@ def termination_loss(
     xi = termination_reg * jnp.mean(jnp.abs(v_next)) if relative else termination_reg
     raw = q_next - v_next[:, None]  # [B, K]
     advantage = jax.lax.stop_gradient(raw / advantage_scale + xi)  # [B, K], a constant
+    signal = advantage  # d loss / d beta per term
+    if entropy:
+        clipped = jax.lax.stop_gradient(jnp.clip(beta, 1e-6, 1.0 - 1e-6))
+        signal = advantage + entropy * (jnp.log(clipped) - jnp.log1p(-clipped))
     if option is None:
         weights = jax.lax.stop_gradient(option_weights)
     else:
@@ -188,7 +197,7 @@ def termination_loss(
     trained = beta
     if natural:
         trained = beta / jax.lax.stop_gradient(jnp.maximum(beta * (1.0 - beta), 1e-6))
-    loss = jnp.mean(alive * jnp.sum(weights * trained * advantage, axis=-1))
+    loss = jnp.mean(alive * jnp.sum(weights * trained * signal, axis=-1))
     return loss, {
         "termination/loss": loss,
         "termination/xi": jax.lax.stop_gradient(jnp.asarray(xi, jnp.float32)),

@@ -219,6 +219,7 @@ def update_step(
             trained_weights,
             scale,
             cfg.termination_gradient == "natural",
+            cfg.termination_entropy,
         )
         beta_next = m_b.pop("termination/beta_all")  # [B, K], the same forward pass
         advantage_sq = m_b.pop("termination/advantage_sq")
