@@ -114,7 +114,7 @@ class Config:
         "ascent on the shares of the visited states where each option is pi_Omega's argmax, or "
         "sinkhorn: b = a running mean of the potentials that give every option 1/K of "
         "softmax(Q_Omega / T + b) over the envs' current states, leads that vary by state "
-        "included",
+        "included (kept as a shift T b of Q_Omega while a learned T moves)",
     )
     option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
     termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")

@@ -295,3 +295,32 @@ def test_acting_sets_the_bias_from_the_unbiased_logits_sinkhorn_potentials(balan
     # The warm-up's uniform choice has potentials 0: b decays towards 0.
     warm, _, _ = step(state, jax.random.key(4), np.bool_(False))
     np.testing.assert_allclose(warm.params.option_bias, 0.9 * old, rtol=1e-5)
+
+
+def test_the_sinkhorn_bias_follows_the_temperature_as_a_shift_of_the_values():
+    bias, q = jnp.array([-0.6, 0.2, 0.4]), jnp.array([[1.0, 0.0, 2.0], [0.5, 0.5, -1.0]])
+    # From T = 0.5 to T = 2: b in logits shrinks four-fold, T b = [-0.3, 0.1, 0.2] stays.
+    new = policy_over_options.follow_temperature(bias, jnp.float32(0.5), jnp.float32(2.0))
+    np.testing.assert_allclose(new, [-0.15, 0.05, 0.1], rtol=1e-6)
+    # pi_Omega at the new T is that of the values shifted by the old T b, without a bias.
+    np.testing.assert_allclose(
+        options.option_logits(q, 2.0, new), options.option_logits(q + 0.5 * bias, 2.0, None)
+    )
+
+
+def test_an_update_keeps_the_sinkhorn_shift_of_the_values_as_the_temperature_learns():
+    setup = helpers.bandit_setup(
+        helpers.tiny_config(
+            option_usage_balance=0.1, option_usage_rule="sinkhorn", target_option_entropy=0.5
+        )
+    )
+    state = setup.init(jax.random.key(0))
+    state = state.replace(params=state.params.replace(option_bias=jnp.array([-0.2, 0.2])))
+    batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
+    new, _ = setup.update(state, batch._replace(terminal=jnp.zeros(4)))
+    old_t = np.exp(float(state.params.log_option_temperature))
+    new_t = np.exp(float(new.params.log_option_temperature))
+    assert abs(new_t - old_t) > 1e-6 * old_t  # the temperature learned
+    np.testing.assert_allclose(
+        new_t * np.asarray(new.params.option_bias), old_t * np.array([-0.2, 0.2]), rtol=1e-5
+    )
