@@ -76,11 +76,13 @@ def sinkhorn_step(bias: jax.Array, logits: jax.Array, rate: float) -> jax.Array:
     return (1.0 - rate) * bias + rate * balancing_potentials(logits)
 
 
-def follow_temperature(bias: jax.Array, old: jax.Array, new: jax.Array) -> jax.Array:
+def follow_temperature(
+    bias: jax.Array, old: jax.Array | float, new: jax.Array | float
+) -> jax.Array:
     """b <- b T_old / T_new: the Sinkhorn bias as a fixed shift T b of Q_Omega when the learned
     T moves. Its potentials measure leads of Q_Omega in temperatures, so a b left in logits as
     T grows outweighs the values it balances; on halfcheetah (90k steps) T rose from 0.13 to
     1.5 within 2000 steps while b kept a spread of 31, the stale b chose one option for 94 % of
     the states, that lowered pi_Omega's entropy (0.35 to 0.10), and the lower entropy raised T
-    further. bias [K], old and new [] -> [K]."""
+    further. A fixed T (old = new) leaves b as it is. bias [K], old and new [] -> [K]."""
     return bias * (old / new)

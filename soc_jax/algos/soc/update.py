@@ -286,13 +286,12 @@ def update_step(
     )
     if deliberation is not None:
         deliberation = _select(finite, deliberation, state.deliberation)
-    learned_t = p.log_option_temperature is not None
-    if cfg.option_usage_rule == "sinkhorn" and p.option_bias is not None and learned_t:
+    if cfg.option_usage_rule == "sinkhorn" and p.option_bias is not None:
+        # A fixed T gives a ratio of exactly 1: b is unchanged.
+        new_temperature = policy_over_options.temperature(params, cfg.option_temperature)
         params = params.replace(
             option_bias=policy_over_options.follow_temperature(
-                params.option_bias,
-                jnp.exp(p.log_option_temperature),
-                jnp.exp(params.log_option_temperature),
+                params.option_bias, temperature, new_temperature
             )
         )
 
