@@ -27,7 +27,6 @@ import jax
 import numpy as np
 
 from soc_jax import evaluate, files, normalization, options
-from soc_jax.algorithm import seed_keys
 from soc_jax.algos.soc import policy_over_options, targets
 
 
@@ -91,7 +90,7 @@ def seed_rows(run_dir: pathlib.Path, episodes: int, step: int) -> dict[str, Any]
     cfg, algo, parts, restored = evaluate.load_run(run_dir, episodes, step)
     if cfg.algo != "soc" or not algo.agent.has_options:
         raise SystemExit(f"{run_dir}: expected an SOC run with K > 1 options")
-    keys = jax.vmap(lambda k: jax.random.fold_in(k, evaluate.TRACE_KEY_TAG))(seed_keys(cfg))
+    keys = evaluate.trace_keys(cfg)
     trace = jax.device_get(algo.trace(parts, keys))
     values = _state_values(algo.agent, cfg)
     seeds = []

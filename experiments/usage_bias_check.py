@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from soc_jax import checkpoint, evaluate, files, normalization
+from soc_jax import checkpoint, evaluate, files
 from soc_jax.algorithm import seed_keys
 from soc_jax.algos.soc import policy_over_options, rollout, targets
 
@@ -63,7 +63,7 @@ def _values(agent: Any, cfg: Any):
     @jax.jit
     def values(params, stats, obs, key):
         """(evaluation's logits [N, K], acting's logits [D, N, K]): Q_Omega / T of each."""
-        x = normalization.normalize(stats, obs) if cfg.normalize_observations else obs
+        x = rollout._inputs(stats, obs, cfg)
         mu, _ = agent.policy.apply(params.policy, x)
         temperature = policy_over_options.temperature(params, cfg.option_temperature)
         greedy = targets.mean_action_values(agent, params, x, mu) / temperature
@@ -99,7 +99,7 @@ def seed_rows(run_dir: pathlib.Path, episodes: int, step: int, newest: int) -> d
     cfg, algo, parts, restored = evaluate.load_run(run_dir, episodes, step)
     if cfg.algo != "soc" or parts.params.option_bias is None:
         raise SystemExit(f"{run_dir}: expected an SOC run with option_usage_balance > 0")
-    keys = jax.vmap(lambda k: jax.random.fold_in(k, evaluate.TRACE_KEY_TAG))(seed_keys(cfg))
+    keys = evaluate.trace_keys(cfg)
     trace = jax.device_get(algo.trace(parts, keys))
     layout = jax.eval_shape(algo.init, seed_keys(cfg))
     saved = checkpoint.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)

@@ -201,15 +201,23 @@ def option_quality(algo, trace, keys) -> list[dict[str, Any]]:
     ]
 
 
+def trace_keys(cfg: Any) -> Any:
+    """Each seed's key of the evaluation trace [S]: the same episodes for every script that
+    traces a run's checkpoint."""
+    import jax
+
+    from soc_jax.algorithm import seed_keys
+
+    return jax.vmap(lambda k: jax.random.fold_in(k, TRACE_KEY_TAG))(seed_keys(cfg))
+
+
 def evaluate_run(
     run_dir: pathlib.Path, episodes: int, step: int, out: pathlib.Path, termination: str = ""
 ) -> dict[str, Any]:
     import jax
 
-    from soc_jax.algorithm import seed_keys
-
     cfg, algo, parts, restored = load_run(run_dir, episodes, step, termination)
-    keys = jax.vmap(lambda k: jax.random.fold_in(k, TRACE_KEY_TAG))(seed_keys(cfg))
+    keys = trace_keys(cfg)
     trace = jax.device_get(algo.trace(parts, keys))
     quality = option_quality(algo, trace, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
     records = episode_records(trace)
