@@ -33,6 +33,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "eval_termination": ("sample", "threshold"),
     "assigner_input": ("state_action", "state"),
     "option_usage_rule": ("dual", "adjust", "greedy", "sinkhorn"),
+    "option_usage_states": ("envs", "recent"),
     "option_duration_scope": ("all", "each"),
     "option_duration_steps": ("all", "preferred"),
     "option_duration_rate": ("share", "ramp"),
@@ -115,6 +116,21 @@ class Config:
         "sinkhorn: b = a running mean of the potentials that give every option 1/K of "
         "softmax(Q_Omega / T + b) over the envs' current states, leads that vary by state "
         "included (kept as a shift T b of Q_Omega while a learned T moves)",
+    )
+    option_usage_states: str = _field(
+        "envs",
+        "where option_usage_rule=sinkhorn solves its potentials, once per acting step: over "
+        "the envs' current states, on the networks of the step that visited them (b, their "
+        "running mean, lags the networks by about 1 / option_usage_balance steps), or recent: "
+        "over option_usage_sample states drawn from the newest option_usage_window transitions "
+        "of the replay buffer, on the networks of now",
+    )
+    option_usage_sample: int = _field(
+        256, "with option_usage_states=recent: the states drawn per acting step"
+    )
+    option_usage_window: int = _field(
+        16_000,
+        "with option_usage_states=recent: the newest transitions (per seed) they are drawn from",
     )
     option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
     termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")
@@ -619,6 +635,22 @@ def validate(cfg: Config) -> None:
             "termination_advantage=adjusted: expected option_usage_balance > 0, whose bias it "
             f"adds to the option values (got option_usage_balance={cfg.option_usage_balance})"
         )
+    if cfg.option_usage_states == "recent":
+        if cfg.option_usage_rule != "sinkhorn" or cfg.option_usage_balance <= 0:
+            raise ConfigError(
+                "option_usage_states=recent: expected option_usage_rule=sinkhorn and "
+                f"option_usage_balance > 0 (got option_usage_rule={cfg.option_usage_rule}, "
+                f"option_usage_balance={cfg.option_usage_balance})"
+            )
+        if cfg.option_usage_sample < 1:
+            raise ConfigError(
+                f"option_usage_sample={cfg.option_usage_sample}: expected an integer >= 1"
+            )
+        if not 1 <= cfg.option_usage_window <= cfg.buffer_size:
+            raise ConfigError(
+                f"option_usage_window={cfg.option_usage_window}: expected an integer in "
+                f"[1, buffer_size={cfg.buffer_size}]"
+            )
     if cfg.log_std_min >= cfg.log_std_max:
         raise ConfigError(f"log_std_min={cfg.log_std_min} must be < log_std_max={cfg.log_std_max}")
     if cfg.chunk_steps % cfg.num_envs:

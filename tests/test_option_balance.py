@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from soc_jax import options
+from soc_jax import config, options
+from soc_jax.algos.soc import algorithm as soc_algorithm
 from soc_jax.algos.soc import policy_over_options, rollout, targets
 
 
@@ -324,3 +325,126 @@ def test_an_update_keeps_the_sinkhorn_shift_of_the_values_as_the_temperature_lea
     np.testing.assert_allclose(
         new_t * np.asarray(new.params.option_bias), old_t * np.array([-0.2, 0.2]), rtol=1e-5
     )
+
+
+# --- option_usage_states=recent: potentials over recent buffer states, on the current networks.
+
+
+@pytest.fixture(scope="module")
+def recent():
+    """A bandit setup whose Sinkhorn potentials are solved over 6 of the newest 8 transitions,
+    and its state with a buffer of 20 transitions: obs 0-19 in arrival order (newest 19)."""
+    setup = helpers.bandit_setup(
+        helpers.tiny_config(
+            option_usage_balance=0.5,
+            option_usage_rule="sinkhorn",
+            option_usage_states="recent",
+            option_usage_sample=6,
+            option_usage_window=8,
+        )
+    )
+    state = setup.init(jax.random.key(0))
+    obs = jnp.arange(20.0)[:, None] * jnp.ones((1, state.buffer.data.obs.shape[-1]))
+    data = state.buffer.data
+    data = data._replace(obs=data.obs.at[:20].set(obs))
+    buffer = state.buffer.replace(data=data, position=jnp.int32(20), size=jnp.int32(20))
+    params = state.params.replace(option_bias=jnp.array([-0.3, 0.3]))
+    return setup, state.replace(buffer=buffer, params=params)
+
+
+def test_recent_usage_bias_is_the_running_mean_of_the_drawn_states_potentials(recent):
+    setup, state = recent
+    key = jax.random.key(5)
+    got = rollout.recent_usage_bias(state, key, setup.agent, setup.cfg)
+    # The same draw by hand: ages 0-7 back from the newest slot, 19.
+    k_age, k_values = jax.random.split(key)
+    age = jax.random.randint(k_age, (6,), 0, 8)
+    x = rollout._inputs(state.stats, state.buffer.data.obs[19 - age], setup.cfg)
+    logits = rollout._online_option_values(setup.agent, state.params, x, k_values, setup.cfg)
+    temperature = policy_over_options.temperature(state.params, setup.cfg.option_temperature)
+    expected = policy_over_options.sinkhorn_step(
+        state.params.option_bias, logits / temperature, 0.5
+    )
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(got, state.params.option_bias)
+
+
+def test_recent_usage_bias_reads_only_the_window(recent):
+    """Obs older than the window hold NaN: any draw among them would make b NaN."""
+    setup, state = recent
+    obs = state.buffer.data.obs.at[:12].set(jnp.nan)
+    state = state.replace(buffer=state.buffer.replace(data=state.buffer.data._replace(obs=obs)))
+    for seed in range(20):
+        bias = rollout.recent_usage_bias(state, jax.random.key(seed), setup.agent, setup.cfg)
+        assert np.all(np.isfinite(bias))
+    # And the window's oldest slot (12) is one it does read.
+    obs = obs.at[12].set(jnp.nan)
+    state = state.replace(buffer=state.buffer.replace(data=state.buffer.data._replace(obs=obs)))
+    biases = [
+        rollout.recent_usage_bias(state, jax.random.key(seed), setup.agent, setup.cfg)
+        for seed in range(20)
+    ]
+    assert not all(np.all(np.isfinite(b)) for b in biases)
+
+
+def test_with_recent_states_acting_leaves_the_bias_to_the_buffer_step(recent):
+    setup, state = recent
+    step = jax.jit(
+        functools.partial(rollout.env_step, agent=setup.agent, env=setup.env, cfg=setup.cfg)
+    )
+    acted, _, _ = step(state, jax.random.key(4), np.bool_(True))
+    np.testing.assert_array_equal(acted.params.option_bias, state.params.option_bias)
+
+
+@pytest.mark.parametrize(
+    "overrides, bad",
+    [
+        ({"option_usage_rule": "adjust"}, "option_usage_states=recent"),
+        ({"option_usage_balance": 0.0}, "option_usage_states=recent"),
+        ({"option_usage_sample": 0}, "option_usage_sample=0"),
+        ({"option_usage_window": 65}, "option_usage_window=65"),
+    ],
+)
+def test_recent_states_refuse_keys_that_cannot_hold(overrides, bad):
+    valid = {
+        "option_usage_balance": 0.1,
+        "option_usage_rule": "sinkhorn",
+        "option_usage_states": "recent",
+        "option_usage_window": 64,  # the tiny buffer's capacity
+    }
+    config.validate(helpers.tiny_config(**valid))
+    with pytest.raises(config.ConfigError, match=bad):
+        config.validate(helpers.tiny_config(**{**valid, **overrides}))
+
+
+def test_a_training_iteration_sets_the_bias_from_the_recent_states():
+    """Before learning starts nothing else moves the params: the iteration's b is exactly the
+    buffer step's on its own output state, with the key the iteration folds for it."""
+    setup = helpers.bandit_setup(
+        helpers.tiny_config(
+            option_usage_balance=0.5,
+            option_usage_rule="sinkhorn",
+            option_usage_states="recent",
+            option_usage_sample=6,
+            option_usage_window=8,
+            learning_starts=64,
+        )
+    )
+    state = setup.init(jax.random.key(0))
+    state = state.replace(params=state.params.replace(option_bias=jnp.array([-0.3, 0.3])))
+    iteration = jax.jit(
+        functools.partial(
+            soc_algorithm.train_iteration, agent=setup.agent, env=setup.env, cfg=setup.cfg
+        )
+    )
+    out, _ = iteration(state, jnp.int32(0))
+    k_update = jax.random.split(state.key, 4)[2]
+    before = out.replace(params=out.params.replace(option_bias=state.params.option_bias))
+    expected = rollout.recent_usage_bias(
+        before,
+        jax.random.fold_in(k_update, soc_algorithm.RECENT_USAGE_TAG),
+        setup.agent,
+        setup.cfg,
+    )
+    np.testing.assert_allclose(out.params.option_bias, expected, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(out.params.option_bias, state.params.option_bias)

@@ -644,6 +644,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         ("option_duration_steps=some", "option_duration_steps='some'.*all, preferred"),
         ("option_duration_rate=fast", "option_duration_rate='fast'.*share, ramp"),
         ("termination_gradient=fisher", "termination_gradient='fisher'.*vanilla, natural"),
+        ("option_usage_states=old", "option_usage_states='old'.*envs, recent"),
     ],
 )
 def test_bad_variant_values_are_named(arg, message):

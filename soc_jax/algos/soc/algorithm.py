@@ -70,6 +70,11 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
     )
 
 
+# Folded into the update key for `rollout.recent_usage_bias`, so that the other streams stay
+# those of a run without it.
+RECENT_USAGE_TAG = 0x5EC7
+
+
 def _gradient_updates(state: SOCState, key: jax.Array, agent: Agent, cfg: Config):
     def one(state, k_sample):
         batch = buffer_lib.sample(state.buffer, k_sample, cfg.batch_size)
@@ -105,6 +110,11 @@ def train_iteration(
     )
     metrics.update({f"update/{k}": v for k, v in m_update.items()})
     metrics["count/update"] = learn.astype(jnp.float32)
+    if state.params.option_bias is not None and cfg.option_usage_states == "recent":
+        bias = rollout.recent_usage_bias(
+            state, jax.random.fold_in(k_update, RECENT_USAGE_TAG), agent, cfg
+        )
+        state = state.replace(params=state.params.replace(option_bias=bias))
 
     if cfg.option_assignment == "dec" and agent.has_options:  # one cluster: nothing to learn
         start, window = assigner_start(cfg), cfg.assigner_window

@@ -8,6 +8,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from soc_jax import buffer as buffer_lib
 from soc_jax import evaluation_trace, normalization, options, step_sums
 from soc_jax.algos.soc import clustering, option_assignment, policy_over_options, targets
 from soc_jax.algos.soc.networks import Agent, Assigner
@@ -195,6 +196,8 @@ def env_step(
             bias = policy_over_options.adjustment_step(
                 params.option_bias, marginal, cfg.option_usage_balance, 1.0
             )
+        elif cfg.option_usage_rule == "sinkhorn" and cfg.option_usage_states == "recent":
+            bias = params.option_bias  # `recent_usage_bias`, after the updates
         elif cfg.option_usage_rule == "sinkhorn":
             bias = policy_over_options.sinkhorn_step(
                 params.option_bias, logits, cfg.option_usage_balance
@@ -225,6 +228,27 @@ def env_step(
         reward=next_env.reward,
     )
     return new_state, transition, metrics
+
+
+def recent_usage_bias(state: SOCState, key: jax.Array, agent: Agent, cfg: Config) -> jax.Array:
+    """`option_usage_states=recent`: b <- (1 - rate) b + rate g, g the `balancing_potentials` of
+    acting's logits Q_Omega / T at `option_usage_sample` states drawn uniformly from the newest
+    `option_usage_window` transitions of the buffer, on the current networks. [K]
+
+    At the envs' current states b averages potentials of the networks as they were over the
+    last 1 / rate steps. The per-option offsets of Q_Omega move faster than that: on halfcheetah
+    (200k steps) the stored b was up to 3 logits from the potentials of the same states on the
+    current networks, which gave one option 0.80-0.90 of the greedy choices."""
+    buffer = state.buffer
+    window = jnp.clip(buffer.size, 1, cfg.option_usage_window)
+    k_age, k_values = jax.random.split(key)
+    age = jax.random.randint(k_age, (cfg.option_usage_sample,), 0, window)
+    idx = (buffer.position - 1 - age) % buffer_lib.capacity_of(buffer)
+    params = state.params
+    x = _inputs(state.stats, buffer.data.obs[idx], cfg)
+    temperature = policy_over_options.temperature(params, cfg.option_temperature)
+    logits = _online_option_values(agent, params, x, k_values, cfg) / temperature
+    return policy_over_options.sinkhorn_step(params.option_bias, logits, cfg.option_usage_balance)
 
 
 def eval_trace(
