@@ -10,7 +10,9 @@ the states training visited), each option's share of the argmax and of the soft 
   mean over draws of acting's one-draw soft values);
 - under fresh Sinkhorn potentials of the same states' values, solved over all of them at once
   and averaged over batches of num_envs states, the quantity that `option_usage_rule=sinkhorn`
-  keeps a running mean of.
+  keeps a running mean of;
+- on the evaluation states, under the fresh potentials of the training states: a b without the
+  running mean's lag behind the networks, which `option_usage_states=recent` approximates.
 
 Also each option's share of the executed options in those transitions, and the mean offset per
 option between acting's values and evaluation's, in logits. With `--out`, writes the rows as
@@ -118,11 +120,19 @@ def seed_rows(run_dir: pathlib.Path, episodes: int, step: int, newest: int) -> d
             "training": np.asarray(buffer.data.obs[s])[newest_idx],
         }
         row: dict[str, Any] = {"seed": cfg.seed + s, "stored_bias": bias.tolist()}
+        computed = {}
         for name, obs in sets.items():
-            greedy, acting = map(
-                np.asarray, values(p.params, p.stats, obs, jax.random.key(cfg.seed + s))
-            )
+            key = jax.random.key(cfg.seed + s)
+            greedy, acting = (np.asarray(v) for v in values(p.params, p.stats, obs, key))
+            computed[name] = greedy, acting
             row[name] = state_rows(greedy, acting, bias, cfg.num_envs)
+        # A b without lag: the potentials of the training states on this checkpoint's networks,
+        # read at the evaluation states (what option_usage_states=recent keeps b close to).
+        recent = np.asarray(row["training"]["fresh_potentials"])
+        greedy, acting = computed["evaluation"]
+        row["evaluation"]["recent_on_evaluation_values"] = choice_shares(greedy, recent)
+        row["evaluation"]["recent_on_acting_values"] = choice_shares(acting, recent)
+        row["training"]["stored_minus_fresh"] = (bias - recent).tolist()
         executed = np.asarray(buffer.data.option[s])[newest_idx]
         k = bias.shape[0]
         row["training"]["executed"] = (np.bincount(executed, minlength=k) / count).tolist()
@@ -151,12 +161,14 @@ def main(argv: list[str] | None = None) -> None:
     result = seed_rows(args.run_dir, args.episodes, args.step, args.newest)
     print(
         "argmax shares per option | states | stored b, evaluation's values | stored b, acting's"
-        " values | fresh potentials, acting's | batch-mean potentials, acting's | executed"
+        " values | fresh potentials, acting's | batch-mean potentials, acting's | executed, or"
+        " (evaluation states) the training states' fresh potentials on evaluation's values"
     )
     for s in result["seeds"]:
         for name in ("evaluation", "training"):
             r = s[name]
-            executed = "/".join(f"{v:.2f}" for v in r.get("executed", [])) or "-"
+            last = r.get("executed") or r["recent_on_evaluation_values"]["argmax"]
+            executed = "/".join(f"{v:.2f}" for v in last)
             print(
                 f"seed {s['seed']} {name:<10} | {r['states']} | "
                 f"{_shares(r['stored_on_evaluation_values'])} | "
@@ -164,6 +176,8 @@ def main(argv: list[str] | None = None) -> None:
                 f"{_shares(r['fresh_on_acting_values'])} | "
                 f"{_shares(r['batch_mean_on_acting_values'])} | {executed}"
             )
+        gap = np.asarray(s["training"]["stored_minus_fresh"])
+        print(f"seed {s['seed']} stored b - fresh training potentials: {np.round(gap, 2)}")
     if args.out:
         files.write_json_atomic(args.out, result)
         print(f"wrote {args.out}")
