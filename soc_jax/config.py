@@ -31,6 +31,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "vat_mode": ("gaussian", "adversarial"),
     "warmup_actions": ("uniform", "policy"),
     "eval_termination": ("sample", "threshold"),
+    "greedy_option_values": ("mean_action", "soft"),
     "assigner_input": ("state_action", "state"),
     "option_usage_rule": ("dual", "adjust", "greedy", "sinkhorn"),
     "option_usage_states": ("envs", "recent"),
@@ -131,6 +132,13 @@ class Config:
     option_usage_window: int = _field(
         16_000,
         "with option_usage_states=recent: the newest transitions (per seed) they are drawn from",
+    )
+    greedy_option_values: str = _field(
+        "mean_action",
+        "the Q_Omega by which greedy evaluation and the deterministic policy choose options: "
+        "the mean action's, min_i Q_i(s, tanh(mu_w)), or soft: pi_Omega's own, acting's "
+        "one-draw soft values averaged over 16 fixed draws, the values the usage bias "
+        "balances (with option_value_estimator=learned both read the learned network)",
     )
     option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
     termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")

@@ -1,8 +1,9 @@
-"""`python -m soc_jax.evaluate run_dir=... [episodes=N] [step=S] [out=DIR] [termination=T]`: what
-each option does.
+"""`python -m soc_jax.evaluate run_dir=... [episodes=N] [step=S] [out=DIR] [termination=T]
+[option_values=V]`: what each option does.
 
 Loads the newest (or the given) checkpoint of a run, runs evaluation episodes for every seed
-(`termination=sample|threshold` overrides the run's `eval_termination`),
+(`termination=sample|threshold` overrides the run's `eval_termination`,
+`option_values=mean_action|soft` its `greedy_option_values`),
 prints their returns, and writes an option trace (option, termination probability and reward at
 every step) as JSON and an option timeline PNG (one band per episode, one colour per option, like
 the paper's Figure 3).
@@ -23,8 +24,16 @@ from soc_jax import config as config_lib
 TRACE_FILE = "option_trace.json"
 TIMELINE_FILE = "option_timeline.png"
 EMBEDDING_FILE = "option_embedding.png"
-EVAL_KEYS = {"run_dir": str, "episodes": int, "step": int, "out": str, "termination": str}
+EVAL_KEYS = {
+    "run_dir": str,
+    "episodes": int,
+    "step": int,
+    "out": str,
+    "termination": str,
+    "option_values": str,
+}
 TRACE_KEY_TAG = 0x7_4ACE
+OPTION_VALUES = "greedy_option_values"
 
 
 class EvaluateError(ValueError):
@@ -32,21 +41,29 @@ class EvaluateError(ValueError):
 
 
 def parse_args(argv: list[str]) -> dict[str, Any]:
-    defaults = {"episodes": 10, "step": -1, "out": "", "termination": ""}
+    defaults = {"episodes": 10, "step": -1, "out": "", "termination": "", "option_values": ""}
     args = cli.parse_key_values(argv, EVAL_KEYS, defaults, EvaluateError, positive=("episodes",))
-    choices = config_lib.CHOICES["eval_termination"]
-    if args["termination"] and args["termination"] not in choices:
-        raise EvaluateError(
-            f"termination={args['termination']!r}: expected one of {', '.join(choices)} "
-            "(or leave it out for the run's eval_termination)"
-        )
+    for key, field in (("termination", "eval_termination"), ("option_values", OPTION_VALUES)):
+        choices = config_lib.CHOICES[field]
+        if args[key] and args[key] not in choices:
+            raise EvaluateError(
+                f"{key}={args[key]!r}: expected one of {', '.join(choices)} "
+                f"(or leave it out for the run's {field})"
+            )
     return args
 
 
-def load_run(run_dir: pathlib.Path, episodes: int, step: int = -1, termination: str = ""):
+def load_run(
+    run_dir: pathlib.Path,
+    episodes: int,
+    step: int = -1,
+    termination: str = "",
+    option_values: str = "",
+):
     """(config, algorithm with `episodes` parallel eval envs, restored acting parts, step).
 
-    `termination` overrides the run's `eval_termination` ("" keeps it).
+    `termination` overrides the run's `eval_termination`, `option_values` its
+    `greedy_option_values` ("" keeps each).
 
     Only the parameters, observation statistics and assigner are read: the replay buffer, which
     evaluation never touches, stays on disk. Without `step`, the newest checkpoint that restores
@@ -59,6 +76,8 @@ def load_run(run_dir: pathlib.Path, episodes: int, step: int = -1, termination: 
         cfg = policy.read_config(run_dir)
         if termination:
             cfg = dataclasses.replace(cfg, eval_termination=termination)
+        if option_values:
+            cfg = dataclasses.replace(cfg, greedy_option_values=option_values)
         algo = make_from_config(cfg, eval_episodes=episodes)
         parts, restored_step = policy.restore_acting_parts(
             run_dir, cfg, algo, None if step < 0 else step, with_assigner=True
@@ -212,11 +231,16 @@ def trace_keys(cfg: Any) -> Any:
 
 
 def evaluate_run(
-    run_dir: pathlib.Path, episodes: int, step: int, out: pathlib.Path, termination: str = ""
+    run_dir: pathlib.Path,
+    episodes: int,
+    step: int,
+    out: pathlib.Path,
+    termination: str = "",
+    option_values: str = "",
 ) -> dict[str, Any]:
     import jax
 
-    cfg, algo, parts, restored = load_run(run_dir, episodes, step, termination)
+    cfg, algo, parts, restored = load_run(run_dir, episodes, step, termination, option_values)
     keys = trace_keys(cfg)
     trace = jax.device_get(algo.trace(parts, keys))
     quality = option_quality(algo, trace, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
@@ -228,6 +252,7 @@ def evaluate_run(
         "env": cfg.env,
         "num_options": cfg.num_options,
         "eval_termination": cfg.eval_termination,
+        "greedy_option_values": cfg.greedy_option_values,
         "seeds": [
             {"seed": cfg.seed + s, "option_quality": quality[s], "episodes": eps}
             for s, eps in enumerate(records)
@@ -291,7 +316,14 @@ def main(argv: list[str] | None = None) -> int:
         out = pathlib.Path(args["out"]) if args["out"] else run_dir / "eval"
         rundir.read_config(run_dir, f"run_dir={run_dir}")  # a bad run_dir is named before the lock
         with writing_inside(run_dir, out):
-            result = evaluate_run(run_dir, args["episodes"], args["step"], out, args["termination"])
+            result = evaluate_run(
+                run_dir,
+                args["episodes"],
+                args["step"],
+                out,
+                args["termination"],
+                args["option_values"],
+            )
     except (EvaluateError, config_lib.ConfigError, rundir.RunDirError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

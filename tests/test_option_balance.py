@@ -448,3 +448,67 @@ def test_a_training_iteration_sets_the_bias_from_the_recent_states():
     )
     np.testing.assert_allclose(out.params.option_bias, expected, rtol=1e-5, atol=1e-6)
     assert not np.allclose(out.params.option_bias, state.params.option_bias)
+
+
+# --- greedy_option_values=soft: greedy evaluation on the values the usage bias balances. ---
+
+
+@pytest.fixture(scope="module")
+def soft_greedy():
+    setup = helpers.bandit_setup(
+        helpers.tiny_config(option_usage_balance=0.1, greedy_option_values="soft")
+    )
+    state = setup.init(jax.random.key(0))
+    # Larger log-stds than the init's, so that the draws matter.
+    obs = jax.random.normal(jax.random.key(1), (4, state.env.obs.shape[-1]))
+    x = rollout._inputs(state.stats, obs, setup.cfg)
+    mu, log_std = setup.agent.policy.apply(state.params.policy, x)
+    return setup, state, obs, x, mu, log_std + 0.5
+
+
+def test_fixed_draw_values_estimate_acting_values_mean(soft_greedy):
+    """With many draws the fixed-draw values are the mean of acting's one-draw soft values: the
+    mean of `sampled_option_values` over as many independent keys, within 4 standard errors."""
+    setup, state, _, x, mu, log_std = soft_greedy
+    p = state.params
+
+    def policy_apply(_, obs):
+        return mu, log_std
+
+    n = 4096
+    fixed = targets.fixed_draw_option_values(setup.agent, p, x, mu, log_std, draws=n)
+    sampled = jax.vmap(
+        lambda k: targets.sampled_option_values(
+            policy_apply, setup.agent.critic.apply, None, p.critic, p.log_alpha, x, k
+        )
+    )(jax.random.split(jax.random.key(2), n))
+    se = jnp.std(sampled, axis=0) / np.sqrt(n)
+    assert float(jnp.max(se)) > 0  # the draws do vary the values
+    np.testing.assert_array_less(jnp.abs(fixed - jnp.mean(sampled, axis=0)), 4 * np.sqrt(2) * se)
+    # And the default is deterministic: no key, the same values twice.
+    once = targets.fixed_draw_option_values(setup.agent, p, x, mu, log_std)
+    np.testing.assert_array_equal(
+        once, targets.fixed_draw_option_values(setup.agent, p, x, mu, log_std)
+    )
+
+
+def test_greedy_acting_chooses_by_the_soft_values_with_the_bias(soft_greedy):
+    setup, state, obs, x, mu, _ = soft_greedy
+    _, log_std = setup.agent.policy.apply(state.params.policy, x)
+    bias = jnp.array([0.7, -0.7])
+    p = state.params.replace(option_bias=bias)
+    q = targets.fixed_draw_option_values(setup.agent, p, x, mu, log_std)
+    temperature = policy_over_options.temperature(p, setup.cfg.option_temperature)
+    need = jnp.array([True, True, True, False])
+    prev = jnp.array([1, 1, 0, 1])
+    option, action = rollout.greedy_act(p, state.stats, obs, prev, need, setup.agent, setup.cfg)
+    expected = jnp.where(need, options.greedy_options(q, temperature, bias), prev)
+    np.testing.assert_array_equal(option, expected)
+    np.testing.assert_allclose(action, jnp.tanh(mu[jnp.arange(4), expected]), rtol=1e-6)
+    # The mean action's values are another estimate: the run's key picks between them.
+    mean_cfg = helpers.tiny_config(option_usage_balance=0.1)
+    q_mean = targets.greedy_option_values(
+        setup.agent, p, x, mu, log_std, mean_cfg.greedy_option_values
+    )
+    np.testing.assert_allclose(q_mean, targets.mean_action_values(setup.agent, p, x, mu))
+    assert not np.allclose(q_mean, q)

@@ -645,6 +645,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         ("option_duration_rate=fast", "option_duration_rate='fast'.*share, ramp"),
         ("termination_gradient=fisher", "termination_gradient='fisher'.*vanilla, natural"),
         ("option_usage_states=old", "option_usage_states='old'.*envs, recent"),
+        ("greedy_option_values=mean", "greedy_option_values='mean'.*mean_action, soft"),
     ],
 )
 def test_bad_variant_values_are_named(arg, message):

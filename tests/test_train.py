@@ -278,6 +278,18 @@ def test_evaluate_termination_overrides_the_run_and_a_bad_one_is_named(sweep_run
     assert not (sweep_run / "eval_thresholdx").exists()
 
 
+def test_evaluate_option_values_override_the_run_and_a_bad_one_is_named(sweep_run, capsys):
+    out = sweep_run / "eval_soft"
+    argv = [f"run_dir={sweep_run}", "episodes=2", "option_values=soft", f"out={out}"]
+    assert evaluate.main(argv) == 0
+    assert json.loads((out / evaluate.TRACE_FILE).read_text())["greedy_option_values"] == "soft"
+    capsys.readouterr()
+    assert evaluate.main([f"run_dir={sweep_run}", "option_values=mean", f"out={out}x"]) == 2
+    err = capsys.readouterr().err
+    assert "option_values='mean': expected one of mean_action, soft" in err
+    assert not (sweep_run / "eval_softx").exists()
+
+
 def test_evaluate_rejects_a_non_run_directory(tmp_path, capsys):
     assert evaluate.main([f"run_dir={tmp_path}"]) == 2
     assert "not a run directory" in capsys.readouterr().err

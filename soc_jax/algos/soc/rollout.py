@@ -72,12 +72,17 @@ def greedy_act(
     agent: Agent,
     cfg: Config,
 ) -> tuple[jax.Array, jax.Array]:
-    """Deterministic acting: w = argmax of a deterministic Q_Omega (`targets.mean_action_values`)
+    """Deterministic acting: w = argmax of a deterministic Q_Omega (`targets.greedy_option_values`)
     where needed, a = tanh(mu_w(s)). Returns (option [N] int32, action [N, A])."""
     x = _inputs(stats, obs, cfg)
-    mu, _ = agent.policy.apply(params.policy, x)
+    mu, log_std = agent.policy.apply(params.policy, x)
     temperature = policy_over_options.temperature(params, cfg.option_temperature)
-    return greedy_choice(params, x, mu, prev_option, need_option, agent, None, temperature)
+    q_omega = None
+    if agent.has_options:
+        q_omega = targets.greedy_option_values(
+            agent, params, x, mu, log_std, cfg.greedy_option_values
+        )
+    return greedy_choice(params, x, mu, prev_option, need_option, agent, q_omega, temperature)
 
 
 def greedy_choice(
@@ -87,15 +92,13 @@ def greedy_choice(
     prev_option: jax.Array,
     need_option: jax.Array,
     agent: Agent,
-    q_omega: jax.Array | None = None,
+    q_omega: jax.Array | None,
     temperature: Any = 1.0,
 ) -> tuple[jax.Array, jax.Array]:
-    """`greedy_act` on network inputs x [N, O] whose policy means mu [N, K, A] are computed
-    (and, where the caller has it, the deterministic Q_Omega [N, K] at x)."""
+    """`greedy_act` on network inputs x [N, O] whose policy means mu [N, K, A] and deterministic
+    Q_Omega [N, K] (None with one option) are computed."""
     option = prev_option
     if agent.has_options:
-        if q_omega is None:
-            q_omega = targets.mean_action_values(agent, params, x, mu)
         greedy = options.greedy_options(q_omega, temperature, params.option_bias)
         option = jnp.where(need_option, greedy, prev_option)
     return option, jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
@@ -261,7 +264,7 @@ def eval_trace(
     assigner: AssignerState | None = None,
 ) -> Metrics:
     """`env.num_envs` evaluation episodes in parallel: mean actions, greedy option choice on a
-    deterministic Q_Omega (`targets.mean_action_values`), and options that end by
+    deterministic Q_Omega (`targets.greedy_option_values`), and options that end by
     `cfg.eval_termination` (sampled from beta by default: the trace is then a function of `key`).
     Each env runs its first episode only; `alive` marks the steps that belong to it.
 
@@ -278,7 +281,9 @@ def eval_trace(
         x = _inputs(stats, obs, cfg)
         mu, log_std = agent.policy.apply(params.policy, x)  # all K: distinctness reads them
         if agent.has_options:
-            q_omega = targets.mean_action_values(agent, params, x, mu)
+            q_omega = targets.greedy_option_values(
+                agent, params, x, mu, log_std, cfg.greedy_option_values
+            )
             temperature = policy_over_options.temperature(params, cfg.option_temperature)
             logits = options.option_logits(q_omega, temperature, params.option_bias)
             option_entropy = options.entropy(jax.nn.softmax(logits))

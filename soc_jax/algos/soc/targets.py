@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from soc_jax import options
-from soc_jax.networks import sample_tanh_gaussian
+from soc_jax.networks import sample_tanh_gaussian, tanh_gaussian_log_prob
 
 
 def per_option_q(
@@ -146,6 +146,51 @@ def mean_action_values(agent: Any, params: Any, obs: jax.Array, mu: jax.Array) -
     if agent.option_value is not None:
         return agent.option_value.apply(params.option_value, obs)
     return jnp.min(per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(mu)), axis=0)
+
+
+# Draws of `fixed_draw_option_values`: over 10,000 halfcheetah evaluation states the mean of 8
+# one-draw soft values already put each option's argmax share within 0.01-0.02 of its share
+# under the exact mean (`experiments/usage_bias_check.py`).
+GREEDY_DRAWS = 16
+GREEDY_DRAW_KEY = 0x6D33D
+
+
+def fixed_draw_option_values(
+    agent: Any,
+    params: Any,
+    obs: jax.Array,
+    mu: jax.Array,
+    log_std: jax.Array,
+    draws: int = GREEDY_DRAWS,
+) -> jax.Array:
+    """pi_Omega's own Q_Omega(s, w), deterministically: the mean over `draws` fixed noise
+    draws e_m (the same at every state and for every option) of acting's one-draw soft value
+    min_i Q_i(s, a_wm)[w] - alpha_w log pi(a_wm | s, w), a_wm = tanh(mu_w + std_w e_m).
+    mu, log_std [B, K, A] at obs [B, O] -> [B, K].
+
+    The mean action's value leaves out the entropy term, whose size differs by option: on
+    halfcheetah and ant the two differ by a per-option offset of 2.4-10 logits that varies
+    across options by up to 3.4, so a usage bias balanced on acting's values misbalances a
+    choice made on the mean action's."""
+    eps = jax.random.normal(jax.random.key(GREEDY_DRAW_KEY), (draws,) + mu.shape[-1:])
+    alpha = jnp.exp(params.log_alpha)[None, :]
+
+    def one(e: jax.Array) -> jax.Array:
+        pre_tanh = mu + jnp.exp(log_std) * e
+        q = per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(pre_tanh))
+        return jnp.min(q, axis=0) - alpha * tanh_gaussian_log_prob(pre_tanh, mu, log_std)
+
+    return jnp.mean(jax.lax.map(one, eps), axis=0)
+
+
+def greedy_option_values(
+    agent: Any, params: Any, obs: jax.Array, mu: jax.Array, log_std: jax.Array, how: str
+) -> jax.Array:
+    """The deterministic Q_Omega [B, K] greedy evaluation chooses by (`greedy_option_values`):
+    the learned network where it exists, else the mean action's or the fixed-draw soft one."""
+    if agent.option_value is not None or how == "mean_action":
+        return mean_action_values(agent, params, obs, mu)
+    return fixed_draw_option_values(agent, params, obs, mu, log_std)
 
 
 def chosen_by_values(
