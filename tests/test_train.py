@@ -264,30 +264,25 @@ def test_evaluate_writes_trace_and_timeline(sweep_run, capsys):
     assert set(lengths) <= {"1.0", "-"} and "1.0" in lengths
 
 
-def test_evaluate_termination_overrides_the_run_and_a_bad_one_is_named(sweep_run, capsys):
-    out = sweep_run / "eval_threshold"
+@pytest.mark.parametrize(
+    "key, value, field, bad, choices",
+    [
+        ("termination", "threshold", "eval_termination", "never", "sample, threshold"),
+        ("option_values", "soft", "greedy_option_values", "mean", "mean_action, soft"),
+    ],
+)
+def test_evaluate_overrides_of_the_run_and_a_bad_one_named(
+    sweep_run, capsys, key, value, field, bad, choices
+):
+    out = sweep_run / f"eval_{value}"
     assert (
-        evaluate.main([f"run_dir={sweep_run}", "episodes=2", "termination=threshold", f"out={out}"])
-        == 0
+        evaluate.main([f"run_dir={sweep_run}", "episodes=2", f"{key}={value}", f"out={out}"]) == 0
     )
-    assert json.loads((out / evaluate.TRACE_FILE).read_text())["eval_termination"] == "threshold"
+    assert json.loads((out / evaluate.TRACE_FILE).read_text())[field] == value
     capsys.readouterr()
-    assert evaluate.main([f"run_dir={sweep_run}", "termination=never", f"out={out}x"]) == 2
-    err = capsys.readouterr().err
-    assert "termination='never': expected one of sample, threshold" in err
-    assert not (sweep_run / "eval_thresholdx").exists()
-
-
-def test_evaluate_option_values_override_the_run_and_a_bad_one_is_named(sweep_run, capsys):
-    out = sweep_run / "eval_soft"
-    argv = [f"run_dir={sweep_run}", "episodes=2", "option_values=soft", f"out={out}"]
-    assert evaluate.main(argv) == 0
-    assert json.loads((out / evaluate.TRACE_FILE).read_text())["greedy_option_values"] == "soft"
-    capsys.readouterr()
-    assert evaluate.main([f"run_dir={sweep_run}", "option_values=mean", f"out={out}x"]) == 2
-    err = capsys.readouterr().err
-    assert "option_values='mean': expected one of mean_action, soft" in err
-    assert not (sweep_run / "eval_softx").exists()
+    assert evaluate.main([f"run_dir={sweep_run}", f"{key}={bad}", f"out={out}x"]) == 2
+    assert f"{key}='{bad}': expected one of {choices}" in capsys.readouterr().err
+    assert not (sweep_run / f"eval_{value}x").exists()
 
 
 def test_evaluate_rejects_a_non_run_directory(tmp_path, capsys):
