@@ -240,7 +240,7 @@ def recent_usage_bias(state: SOCState, key: jax.Array, agent: Agent, cfg: Config
 
     At the envs' current states b averages potentials of the networks as they were over the
     last 1 / rate steps. The per-option offsets of Q_Omega move faster than that: on halfcheetah
-    (200k steps) the stored b was up to 3 logits from the potentials of the same states on the
+    (200k steps) the stored b was up to 2.7 logits from the potentials of the same states on the
     current networks, which gave one option 0.80-0.90 of the greedy choices."""
     buffer = state.buffer
     window = jnp.clip(buffer.size, 1, cfg.option_usage_window)

@@ -148,9 +148,9 @@ def mean_action_values(agent: Any, params: Any, obs: jax.Array, mu: jax.Array) -
     return jnp.min(per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(mu)), axis=0)
 
 
-# Draws of `fixed_draw_option_values`: over 10,000 halfcheetah evaluation states the mean of 8
-# one-draw soft values already put each option's argmax share within 0.01-0.02 of its share
-# under the exact mean (`experiments/usage_bias_check.py`).
+# Draws of `fixed_draw_option_values`, twice the 8 by which `experiments/usage_bias_check.py`
+# estimates acting's values; each costs one critic pass over the N x K (state, option) pairs of
+# an evaluation step.
 GREEDY_DRAWS = 16
 GREEDY_DRAW_KEY = 0x6D33D
 
