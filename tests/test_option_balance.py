@@ -330,19 +330,21 @@ def test_an_update_keeps_the_sinkhorn_shift_of_the_values_as_the_temperature_lea
 # --- option_usage_states=recent: potentials over recent buffer states, on the current networks.
 
 
+# Sinkhorn potentials solved over 6 states drawn from the newest 8 transitions, at rate 0.5.
+RECENT_KEYS = {
+    "option_usage_balance": 0.5,
+    "option_usage_rule": "sinkhorn",
+    "option_usage_states": "recent",
+    "option_usage_sample": 6,
+    "option_usage_window": 8,
+}
+
+
 @pytest.fixture(scope="module")
 def recent():
-    """A bandit setup whose Sinkhorn potentials are solved over 6 of the newest 8 transitions,
-    and its state with a buffer of 20 transitions: obs 0-19 in arrival order (newest 19)."""
-    setup = helpers.bandit_setup(
-        helpers.tiny_config(
-            option_usage_balance=0.5,
-            option_usage_rule="sinkhorn",
-            option_usage_states="recent",
-            option_usage_sample=6,
-            option_usage_window=8,
-        )
-    )
+    """A bandit setup with RECENT_KEYS, and its state with a buffer of 20 transitions: obs 0-19
+    in arrival order (newest 19)."""
+    setup = helpers.bandit_setup(helpers.tiny_config(**RECENT_KEYS))
     state = setup.init(jax.random.key(0))
     obs = jnp.arange(20.0)[:, None] * jnp.ones((1, state.buffer.data.obs.shape[-1]))
     data = state.buffer.data
@@ -372,19 +374,19 @@ def test_recent_usage_bias_is_the_running_mean_of_the_drawn_states_potentials(re
 def test_recent_usage_bias_reads_only_the_window(recent):
     """Obs older than the window hold NaN: any draw among them would make b NaN."""
     setup, state = recent
-    obs = state.buffer.data.obs.at[:12].set(jnp.nan)
-    state = state.replace(buffer=state.buffer.replace(data=state.buffer.data._replace(obs=obs)))
-    for seed in range(20):
-        bias = rollout.recent_usage_bias(state, jax.random.key(seed), setup.agent, setup.cfg)
-        assert np.all(np.isfinite(bias))
+
+    def finite_biases(nan_slots):
+        obs = state.buffer.data.obs.at[:nan_slots].set(jnp.nan)
+        data = state.buffer.data._replace(obs=obs)
+        s = state.replace(buffer=state.buffer.replace(data=data))
+        return [
+            bool(np.all(np.isfinite(rollout.recent_usage_bias(s, k, setup.agent, setup.cfg))))
+            for k in jax.random.split(jax.random.key(0), 20)
+        ]
+
+    assert all(finite_biases(12))
     # And the window's oldest slot (12) is one it does read.
-    obs = obs.at[12].set(jnp.nan)
-    state = state.replace(buffer=state.buffer.replace(data=state.buffer.data._replace(obs=obs)))
-    biases = [
-        rollout.recent_usage_bias(state, jax.random.key(seed), setup.agent, setup.cfg)
-        for seed in range(20)
-    ]
-    assert not all(np.all(np.isfinite(b)) for b in biases)
+    assert not all(finite_biases(13))
 
 
 def test_with_recent_states_acting_leaves_the_bias_to_the_buffer_step(recent):
@@ -420,16 +422,7 @@ def test_recent_states_refuse_keys_that_cannot_hold(overrides, bad):
 def test_a_training_iteration_sets_the_bias_from_the_recent_states():
     """Before learning starts nothing else moves the params: the iteration's b is exactly the
     buffer step's on its own output state, with the key the iteration folds for it."""
-    setup = helpers.bandit_setup(
-        helpers.tiny_config(
-            option_usage_balance=0.5,
-            option_usage_rule="sinkhorn",
-            option_usage_states="recent",
-            option_usage_sample=6,
-            option_usage_window=8,
-            learning_starts=64,
-        )
-    )
+    setup = helpers.bandit_setup(helpers.tiny_config(**RECENT_KEYS, learning_starts=64))
     state = setup.init(jax.random.key(0))
     state = state.replace(params=state.params.replace(option_bias=jnp.array([-0.3, 0.3])))
     iteration = jax.jit(

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from soc_jax import options
-from soc_jax.networks import sample_tanh_gaussian, tanh_gaussian_log_prob
+from soc_jax.networks import tanh_gaussian_log_prob
 
 
 def per_option_q(
@@ -37,9 +37,25 @@ def sampled_option_values(
     """One-draw estimate of Q_Omega(s, w) = min_i Q_i(s, a_w)[w] - alpha_w log pi(a_w | s, w),
     a_w ~ pi(. | s, w). [B, K]."""
     mu, log_std = policy_apply(policy_params, obs)  # [B, K, A]
-    actions, log_prob = sample_tanh_gaussian(key, mu, log_std)  # [B, K, A], [B, K]
-    q = jnp.min(per_option_q(critic_apply, critic_params, obs, actions), axis=0)  # [B, K]
-    return q - jnp.exp(log_alpha)[None, :] * log_prob
+    noise = jax.random.normal(key, mu.shape)
+    return soft_values(critic_apply, critic_params, log_alpha, obs, mu, log_std, noise)
+
+
+def soft_values(
+    critic_apply: Callable,
+    critic_params: Any,
+    log_alpha: jax.Array,
+    obs: jax.Array,
+    mu: jax.Array,
+    log_std: jax.Array,
+    noise: jax.Array,
+) -> jax.Array:
+    """min_i Q_i(s, a_w)[w] - alpha_w log pi(a_w | s, w) for a_w = tanh(mu_w + std_w noise):
+    the soft value of one reparameterised action per option. mu, log_std [B, K, A], noise
+    broadcastable to them -> [B, K]."""
+    pre_tanh = mu + jnp.exp(log_std) * noise
+    q = jnp.min(per_option_q(critic_apply, critic_params, obs, jnp.tanh(pre_tanh)), axis=0)
+    return q - jnp.exp(log_alpha)[None, :] * tanh_gaussian_log_prob(pre_tanh, mu, log_std)
 
 
 def option_distribution(
@@ -173,12 +189,9 @@ def fixed_draw_option_values(
     across options by up to 3.4, so a usage bias balanced on acting's values misbalances a
     choice made on the mean action's."""
     eps = jax.random.normal(jax.random.key(GREEDY_DRAW_KEY), (draws,) + mu.shape[-1:])
-    alpha = jnp.exp(params.log_alpha)[None, :]
 
     def one(e: jax.Array) -> jax.Array:
-        pre_tanh = mu + jnp.exp(log_std) * e
-        q = per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(pre_tanh))
-        return jnp.min(q, axis=0) - alpha * tanh_gaussian_log_prob(pre_tanh, mu, log_std)
+        return soft_values(agent.critic.apply, params.critic, params.log_alpha, obs, mu, log_std, e)
 
     return jnp.mean(jax.lax.map(one, eps), axis=0)
 
