@@ -41,11 +41,55 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "termination_gradient": ("vanilla", "natural"),
     "termination_advantage": ("raw", "adjusted"),
     "shard": ("seed", "env"),
+    "option_defaults": ("paper", "lasting"),
 }
 
 
 def _field(default: Any, doc: str) -> Any:
     return dataclasses.field(default=default, metadata={"doc": doc})
+
+
+# The option keys' two sets of defaults, chosen by `option_defaults`: the paper's, and the set
+# that makes options last about 10 steps and share the steps evenly (docs/decisions.md,
+# "Option defaults"). Every key here is still a key of its own, and a key given on the command
+# line wins over its set.
+OPTION_DEFAULTS: dict[str, dict[str, Any]] = {
+    "paper": {
+        "termination_option": "assigned",
+        "option_value_estimator": "single",
+        "target_option_duration": 0.0,
+        "option_duration_scope": "all",
+        "target_option_entropy": 0.0,
+        "option_usage_balance": 0.0,
+        "option_usage_rule": "dual",
+        "option_usage_states": "envs",
+        "greedy_option_values": "mean_action",
+        "termination_advantage": "raw",
+        "termination_entropy": 0.0,
+        "dec_balance_iterations": 0,
+    },
+    "lasting": {
+        "termination_option": "uniform",
+        "option_value_estimator": "double",
+        "target_option_duration": 10.0,
+        "option_duration_scope": "each",
+        "target_option_entropy": 0.25,
+        "option_usage_balance": 0.1,
+        "option_usage_rule": "sinkhorn",
+        "option_usage_states": "recent",
+        "greedy_option_values": "soft",
+        "termination_advantage": "adjusted",
+        "termination_entropy": 1.0,
+        "dec_balance_iterations": 10,
+    },
+}
+DEFAULT_OPTION_DEFAULTS = "paper"
+# What a saved config written before `option_defaults` existed meant by a key it leaves out.
+SAVED_WITHOUT_OPTION_DEFAULTS = "paper"
+
+
+def _option_default(key: str) -> Any:
+    return OPTION_DEFAULTS[DEFAULT_OPTION_DEFAULTS][key]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,24 +136,30 @@ class Config:
     termination_lr: float = _field(3e-4, "termination head learning rate")
     init_alpha: float = _field(1.0, "initial temperature of every option")
     target_entropy_scale: float = _field(1.0, "target entropy is -scale * action_size")
+    option_defaults: str = _field(
+        DEFAULT_OPTION_DEFAULTS,
+        "the defaults of the option keys below (termination_option ... dec_balance_iterations, "
+        "listed in config.OPTION_DEFAULTS): the paper's, or lasting: options of about 10 steps "
+        "that share the steps evenly; a key given on the command line wins over its set",
+    )
     option_temperature: float = _field(
         1.0, "temperature T of the softmax policy over options (its start when it is learned)"
     )
     target_option_entropy: float = _field(
-        0.0,
+        _option_default("target_option_entropy"),
         "h in (0, 1) learns T until the mean entropy of pi_Omega(. | s') is h log K, whatever "
         "the return scale; 0 = T fixed at option_temperature",
     )
     option_temperature_lr: float = _field(1e-3, "learning rate of the learned log T")
     option_usage_balance: float = _field(
-        0.0,
+        _option_default("option_usage_balance"),
         "rate > 0 learns a bias b_w on pi_Omega's logits Q/T + b by dual ascent until every "
         "option runs 1/K of the steps (acting and the greedy evaluation read it); 0 = off. "
         "With option_usage_rule=adjust: the rate of the running marginal that b divides out; "
         "with sinkhorn: the rate of b's running mean of the balancing potentials",
     )
     option_usage_rule: str = _field(
-        "dual",
+        _option_default("option_usage_rule"),
         "how option_usage_balance sets b: dual ascent on the executed options' usage, or "
         "adjust: b = -log of the running marginal of softmax(Q_Omega / T) over visited states "
         "(logit adjustment), which cancels a lead an option has at every state, or greedy: dual "
@@ -119,7 +169,7 @@ class Config:
         "included (kept as a shift T b of Q_Omega while a learned T moves)",
     )
     option_usage_states: str = _field(
-        "envs",
+        _option_default("option_usage_states"),
         "where option_usage_rule=sinkhorn solves its potentials, once per acting step: over "
         "the envs' current states, on the networks of the step that visited them (b, their "
         "running mean, lags the networks by about 1 / option_usage_balance steps), or recent: "
@@ -134,7 +184,7 @@ class Config:
         "with option_usage_states=recent: the newest transitions (per seed) they are drawn from",
     )
     greedy_option_values: str = _field(
-        "mean_action",
+        _option_default("greedy_option_values"),
         "the Q_Omega by which greedy evaluation and the deterministic policy choose options: "
         "the mean action's, min_i Q_i(s, tanh(mu_w)), or soft: pi_Omega's own, acting's "
         "one-draw soft values averaged over 16 fixed draws, the values the usage bias "
@@ -146,22 +196,22 @@ class Config:
         "absolute", "xi as is, or relative: times the batch mean |V_Omega(s')|"
     )
     termination_option: str = _field(
-        "assigned",
+        _option_default("termination_option"),
         "whose beta(s') the termination loss trains: the tuple's assigned option, the executed "
         "one, all options weighted by pi_Omega(w | s'), or all options weighted equally",
     )
     option_value_estimator: str = _field(
-        "single",
+        _option_default("option_value_estimator"),
         "Q_Omega(s, w): one sampled action per option, two independent draws (softmax weights "
         "from one, values from the other), or a learned state-only network",
     )
     target_option_duration: float = _field(
-        0.0,
+        _option_default("target_option_duration"),
         "D > 0 learns the deliberation cost xi by dual ascent until the executed option's mean "
         "beta(s') is 1/D, on std-normalised advantages (termination_reg is then unused); 0 = off",
     )
     option_duration_scope: str = _field(
-        "all",
+        _option_default("option_duration_scope"),
         "what the duration target holds for: the acting options together (one xi >= 0), or "
         "each option (one xi per option, of either sign), so that no option runs longer or "
         "shorter than the others by its termination alone",
@@ -186,13 +236,13 @@ class Config:
         "(the paper), or the advantage itself (natural: a saturated beta still moves)",
     )
     termination_entropy: float = _field(
-        0.0,
+        _option_default("termination_entropy"),
         "tau >= 0: a bonus tau H(beta) in the termination loss, so that beta settles at "
         "sigmoid(-(A + xi) / tau) instead of at 0 or 1 (A in running stds with "
         "target_option_duration); 0 = off (the paper)",
     )
     termination_advantage: str = _field(
-        "raw",
+        _option_default("termination_advantage"),
         "the option advantage that trains beta: Q_Omega(s', w) - V_Omega(s'), or adjusted: "
         "on the values pi_Omega chooses by, T b_w added to each option's (needs "
         "option_usage_balance > 0), so that an option the usage bias holds back is not also "
@@ -217,7 +267,7 @@ class Config:
     kmeans_iters: int = _field(10, "Lloyd iterations per k-means fit")
     dec_nu: float = _field(1.0, "Student-t degrees of freedom of the soft assignment")
     dec_balance_iterations: int = _field(
-        0,
+        _option_default("dec_balance_iterations"),
         "0: DEC's target q^2/f and each tuple's cluster argmax q (the paper). n > 0: n "
         "Sinkhorn-Knopp iterations make the target's clusters, and the clusters of each update "
         "batch, equal in mass, so that no option is left without training data",
@@ -305,6 +355,7 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "kmeans_every": 10,
         "checkpoint_every": 1_000,
         "num_options": 2,
+        "option_usage_window": 2_000,  # the whole buffer (option_usage_states=recent)
     },
     "chain": {
         "num_envs": 4,
@@ -324,6 +375,7 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "kmeans_every": 10,
         "checkpoint_every": 2_000,
         "num_options": 2,
+        "option_usage_window": 4_000,
     },
 }
 
@@ -452,12 +504,15 @@ def help_text(argv: Sequence[str] = ()) -> str:
         f"keys of algo={cfg.algo}, with the values of this command line (env={cfg.env}):",
     ]
     section = algos.section_class(cfg.algo)
+    option_set = OPTION_DEFAULTS[cfg.option_defaults] if section is None else {}
     for name, field in algo_fields(cfg.algo).items():
         own = section is not None and name not in SHARED_KEYS
         kind = _field_type(cfg.algo, name).__name__
         choices = f" {{{'|'.join(CHOICES[name])}}}" if name in CHOICES else ""
         if name in overrides:
             origin = " [given]"
+        elif name in option_set and option_set[name] != field.default:
+            origin = f" [option_defaults={cfg.option_defaults}; default {field.default!r}]"
         elif name in from_preset and not own:
             origin = f" [{cfg.env} preset; default {field.default!r}]"
         else:
@@ -519,6 +574,10 @@ def parse_overrides(argv: Sequence[str], check: bool = True) -> tuple[Config, di
     # that a saved config, which leaves them out, restores equal.
     from_preset = {k: v for k, v in preset(env).items() if section is None or k in SHARED_KEYS}
     cfg = dataclasses.replace(Config(), env=env, **from_preset)
+    if section is None:
+        group = overrides.get("option_defaults", cfg.option_defaults)
+        _check_choice("option_defaults", group)  # before it picks a set, with or without check
+        cfg = dataclasses.replace(cfg, **OPTION_DEFAULTS[group])
     own = {k: v for k, v in overrides.items() if section is not None and k not in SHARED_KEYS}
     shared = {k: v for k, v in overrides.items() if k not in own}
     cfg = dataclasses.replace(cfg, **shared)
@@ -795,6 +854,13 @@ def from_dict(data: dict[str, Any]) -> Config:
     if unknown:
         raise ConfigError(f"saved config has unknown keys {unknown}: incompatible soc_jax version")
     data = dict(data)
+    if section is None and "option_defaults" not in data:
+        # Written before the key existed: a key it leaves out had the paper's default then.
+        data = {
+            "option_defaults": SAVED_WITHOUT_OPTION_DEFAULTS,
+            **OPTION_DEFAULTS[SAVED_WITHOUT_OPTION_DEFAULTS],
+            **data,
+        }
     if section is not None:
         own = data.pop(SECTION_FIELD, {})
         bad = sorted(set(own) - {f.name for f in dataclasses.fields(section)})

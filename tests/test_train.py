@@ -130,6 +130,38 @@ def test_presets_apply_before_later_keys():
     assert config.parse_overrides(["total_steps=1e6"])[0].total_steps == 1_000_000
 
 
+def test_option_defaults_pick_a_set_that_given_keys_win_over(capsys):
+    paper, lasting = config.OPTION_DEFAULTS["paper"], config.OPTION_DEFAULTS["lasting"]
+    assert set(paper) == set(lasting) and all(paper[k] != lasting[k] for k in paper)
+    cfg, _ = config.parse_overrides(["termination_option=all", "option_defaults=lasting"])
+    assert {k: getattr(cfg, k) for k in lasting} == {**lasting, "termination_option": "all"}
+    # Each set makes a valid run on every env with a preset (the probes' small buffers too).
+    for env in config.ENV_PRESETS:
+        for name in config.OPTION_DEFAULTS:
+            config.parse_overrides([f"env={env}", f"option_defaults={name}"])
+    other = next(n for n in config.OPTION_DEFAULTS if n != config.DEFAULT_OPTION_DEFAULTS)
+    assert train.main([f"option_defaults={other}", "--help"]) == 0
+    line = _help_line(capsys.readouterr().out, "option_value_estimator")
+    default = config.OPTION_DEFAULTS[config.DEFAULT_OPTION_DEFAULTS]["option_value_estimator"]
+    assert line.endswith(f"[option_defaults={other}; default {default!r}]")
+    with pytest.raises(config.ConfigError, match="option_defaults='long': expected one of paper"):
+        config.parse_overrides(["option_defaults=long"], check=False)
+
+
+@pytest.mark.parametrize("meant", list(config.OPTION_DEFAULTS))
+def test_a_config_saved_without_option_defaults_restores_the_set_it_meant(meant, monkeypatch):
+    # Such a config predates the key, and what it leaves out meant the paper's values then
+    # (SAVED_WITHOUT_OPTION_DEFAULTS), whichever set is the default now.
+    monkeypatch.setattr(config, "SAVED_WITHOUT_OPTION_DEFAULTS", meant)
+    saved = config.to_dict(config.Config())
+    for key in [*config.OPTION_DEFAULTS[meant], "option_defaults"]:
+        del saved[key]
+    restored = config.from_dict(saved)
+    assert restored.option_defaults == meant
+    expected = config.OPTION_DEFAULTS[meant]
+    assert {k: getattr(restored, k) for k in expected} == expected
+
+
 def test_any_brax_env_by_name_in_any_case():
     cfg, overrides = config.parse_overrides(["env=Hopper"])
     assert cfg.env == "hopper" == overrides["env"] and cfg.total_steps == 300_000
