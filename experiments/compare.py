@@ -2,7 +2,9 @@
 
 `--algos option_critic ppoc adinfohrl` adds the option baselines (docs/baselines.md), trained like
 SOC through the training CLI with `algo=` and the same protocol, into `<runs-dir>/<env>-<algo>`;
-their option duration and smallest usage are recorded as SOC's are.
+their option duration and smallest usage are recorded as SOC's are. `--algos soc-lasting` adds
+SOC with `option_defaults=lasting` (docs/decisions.md), the set of option keys that makes options
+last, the same way; a run directory is reused for it only if it holds those keys' values.
 
 SOC (K = 4), `brax.training.agents.sac` and `brax.training.agents.ppo` on ant, hopper, walker2d,
 halfcheetah and reacher (Brax's env classes, `brax.envs.get_environment(name, backend=...)`),
@@ -109,9 +111,12 @@ ALGOS = ("soc", "brax-sac", "brax-ppo")  # the default run, and the table's fixe
 # The option baselines (`--algos option_critic ppoc adinfohrl`): a column where some env has
 # results.
 OPTION_BASELINES = ("option_critic", "ppoc", "adinfohrl")
-ALL_ALGOS = (*ALGOS, *OPTION_BASELINES)
+# SOC with the other set of option defaults (`option_defaults`, docs/decisions.md): a column
+# beside SOC's where some env has results.
+SOC_VARIANTS = {"soc-lasting": "lasting"}
+ALL_ALGOS = (*ALGOS, *SOC_VARIANTS, *OPTION_BASELINES)
 # Trained through soc_jax's training CLI (`algo=`), all seeds vmapped in one run directory.
-CLI_ALGOS = ("soc", *OPTION_BASELINES)
+CLI_ALGOS = ("soc", *SOC_VARIANTS, *OPTION_BASELINES)
 BACKENDS = config_lib.CHOICES["backend"]
 EVAL_EPISODES = 10
 # The results file's protocol: units of one file must agree on all of these.
@@ -120,6 +125,7 @@ PROTOCOL_KEYS = ("env", "budget", "eval_every", "backend", "eval_episodes", "epi
 SOC_MATCH_KEYS = ("algo", "env", "backend", "seed", "num_seeds", "eval_every", "eval_episodes")
 COLORS = {
     "soc": "tab:blue",
+    "soc-lasting": "tab:cyan",
     "brax-sac": "tab:orange",
     "brax-ppo": "tab:green",
     "option_critic": "tab:red",
@@ -309,12 +315,21 @@ def ppo_num_evals(budget: int, eval_every: int, steps_per_iteration: int) -> int
 # --- SOC through the training CLI. ---
 
 
+def algo_args(algo: str) -> list[str]:
+    """What picks `algo` on the training CLI: nothing for SOC (its default), its set of option
+    defaults for a SOC variant, `algo=` for the others."""
+    if algo == "soc":
+        return []
+    if algo in SOC_VARIANTS:
+        return [f"option_defaults={SOC_VARIANTS[algo]}"]
+    return [f"algo={algo}"]
+
+
 def soc_overrides(env: str, opts: Options, run_dir: pathlib.Path, algo: str = "soc") -> list[str]:
-    """The training CLI's arguments for `algo` on `env`: the same protocol for every algorithm;
-    SOC's command names no `algo=`, its default."""
+    """The training CLI's arguments for `algo` on `env`: the same protocol for every algorithm."""
     return [
         f"env={env}",
-        *([] if algo == "soc" else [f"algo={algo}"]),
+        *algo_args(algo),
         f"backend={opts.backend}",
         f"num_seeds={opts.num_seeds}",
         "seed=0",
@@ -372,7 +387,13 @@ def soc_run_state(run_dir: pathlib.Path, cfg: config_lib.Config) -> str:
         return "fresh"
     saved = json.loads(saved_path.read_text(encoding="utf-8"))
     saved.setdefault("algo", "soc")  # written before there were other algorithms
-    wrong = [k for k in SOC_MATCH_KEYS if saved.get(k) != getattr(cfg, k)]
+    match_keys = list(SOC_MATCH_KEYS)
+    if cfg.algo == "soc":
+        # The option keys by value, not by the set's name: a run that gave them one by one is
+        # the same run. A config saved before some of them existed meant the paper's values.
+        saved = {**config_lib.OPTION_DEFAULTS[config_lib.SAVED_WITHOUT_OPTION_DEFAULTS], **saved}
+        match_keys += config_lib.OPTION_DEFAULTS[cfg.option_defaults]
+    wrong = [k for k in match_keys if saved.get(k) != getattr(cfg, k)]
     if saved.get("total_steps", 0) > cfg.total_steps:
         wrong.append("total_steps")  # a longer run's curve is not this budget's
     if wrong:
@@ -539,7 +560,7 @@ ALGO_SPECS: dict[str, AlgoSpec] = {
     "soc": AlgoSpec(run_soc, vmapped_seeds=True),
     "brax-sac": AlgoSpec(run_brax_sac, vmapped_seeds=False),
     "brax-ppo": AlgoSpec(run_brax_ppo, vmapped_seeds=False),
-    **{algo: AlgoSpec(run_soc, vmapped_seeds=True) for algo in OPTION_BASELINES},
+    **{algo: AlgoSpec(run_soc, vmapped_seeds=True) for algo in (*SOC_VARIANTS, *OPTION_BASELINES)},
 }
 
 
@@ -737,7 +758,11 @@ def markdown_table(all_results: list[dict[str, Any]]) -> str:
     backends = ", ".join(sorted({r["backend"] for r in all_results}))
     columns = [
         *ALGOS,
-        *(a for a in OPTION_BASELINES if any(a in r["algos"] for r in all_results)),
+        *(
+            a
+            for a in (*SOC_VARIANTS, *OPTION_BASELINES)
+            if any(a in r["algos"] for r in all_results)
+        ),
     ]
     with_options = [
         a
@@ -849,7 +874,8 @@ def make_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=list(ALGOS),
         choices=ALL_ALGOS,
-        help=f"default: {' '.join(ALGOS)}; {' '.join(OPTION_BASELINES)} add the option baselines",
+        help=f"default: {' '.join(ALGOS)}; soc-lasting adds SOC with option_defaults=lasting, "
+        f"{' '.join(OPTION_BASELINES)} the option baselines",
     )
     parser.add_argument("--seeds", type=steps_arg, default=3, help="seeds 0..N-1 (default 3)")
     parser.add_argument("--budget", type=steps_arg, default=200_000, help="env steps per seed")
@@ -883,7 +909,7 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
             try:
                 soc_config(
                     env,
-                    f"algo={algo}",
+                    *algo_args(algo),
                     f"total_steps={args.budget}",
                     f"eval_every={args.eval_every}",
                 )

@@ -231,6 +231,38 @@ def test_soc_run_dir_states(tmp_path):
         compare.soc_run_state(run_dir, other)
 
 
+def test_soc_lasting_is_matched_by_its_option_keys_values_not_by_their_set_s_name(tmp_path):
+    opts = compare.Options(400, 200, "mjx", 2, tmp_path)
+    argv = compare.soc_overrides("bandit", opts, tmp_path / "bandit-soc-lasting", "soc-lasting")
+    assert argv[1] == "option_defaults=lasting" and not any(a.startswith("algo=") for a in argv)
+    lasting = compare.soc_config("bandit", *argv[1:])
+    paper = compare.soc_config("bandit", *compare.soc_overrides("bandit", opts, tmp_path)[1:])
+    run_dir = tmp_path / "bandit-soc-lasting"
+    (run_dir / "checkpoints" / "400").mkdir(parents=True)
+    eval_lines = [
+        {"step": t, "kind": "eval", "eval/episode_return": [0.5, 0.6]} for t in (200, 400)
+    ]
+    (run_dir / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in eval_lines))
+    # The lasting keys given one by one, saved before `option_defaults` existed: the same run.
+    saved = compare.config_lib.to_dict(lasting)
+    del saved["option_defaults"]
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    assert compare.soc_run_state(run_dir, lasting) == "done"
+    with pytest.raises(
+        compare.CompareError, match="holds a run with termination_option='uniform', "
+    ):
+        compare.soc_run_state(run_dir, paper)
+    # Saved before some option keys existed: those meant the paper's values.
+    for key in ("option_usage_states", "greedy_option_values"):
+        del saved[key]
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(
+        compare.CompareError,
+        match="with option_usage_states='envs', greedy_option_values='mean_action', not",
+    ):
+        compare.soc_run_state(run_dir, lasting)
+
+
 def test_settings_come_from_soc_config_and_ppo_changes_are_the_documented_scaling():
     cfg = compare.soc_config("hopper")
     sac = compare.sac_settings("hopper")
@@ -260,7 +292,10 @@ def test_settings_come_from_soc_config_and_ppo_changes_are_the_documented_scalin
         (["--envs", "pong"], "invalid choice: 'pong'"),
         (["--algos", "dqn"], "invalid choice: 'dqn'"),
         (["--backend", "bullet"], "invalid choice: 'bullet'"),
-        (["--envs", "bandit"], "probe envs run with --algos soc option_critic ppoc adinfohrl only"),
+        (
+            ["--envs", "bandit"],
+            "probe envs run with --algos soc soc-lasting option_critic ppoc adinfohrl only",
+        ),
         (
             ["--algos", "ppoc", "--budget", "21000"],
             "ppoc on hopper: total_steps=21000: expected a multiple of chunk_steps=2000",
