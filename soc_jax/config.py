@@ -50,9 +50,9 @@ def _field(default: Any, doc: str) -> Any:
 
 
 # The option keys' two sets of defaults, chosen by `option_defaults`: the paper's, and the set
-# that makes options last about 10 steps and share the steps evenly (docs/decisions.md,
-# "Option defaults"). Every key here is still a key of its own, and a key given on the command
-# line wins over its set.
+# that makes options last about 10 steps and share the steps evenly (docs/decisions.md, "Two
+# sets of option defaults"). Every key here is still a key of its own, and a key given on the
+# command line wins over its set.
 OPTION_DEFAULTS: dict[str, dict[str, Any]] = {
     "paper": {
         "termination_option": "assigned",
