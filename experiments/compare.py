@@ -390,8 +390,8 @@ def soc_run_state(run_dir: pathlib.Path, cfg: config_lib.Config) -> str:
     match_keys = list(SOC_MATCH_KEYS)
     if cfg.algo == "soc":
         # The option keys by value, not by the set's name: a run that gave them one by one is
-        # the same run. A config saved before some of them existed meant the paper's values.
-        saved = {**config_lib.OPTION_DEFAULTS[config_lib.SAVED_WITHOUT_OPTION_DEFAULTS], **saved}
+        # the same run.
+        saved = config_lib.with_saved_option_defaults(saved)
         match_keys += config_lib.OPTION_DEFAULTS[cfg.option_defaults]
     wrong = [k for k in match_keys if saved.get(k) != getattr(cfg, k)]
     if saved.get("total_steps", 0) > cfg.total_steps:

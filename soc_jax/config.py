@@ -19,36 +19,6 @@ from typing import Any
 from envs import names as env_names  # pure Python: importing it does not import Brax
 from soc_jax import algos  # pure Python too: the algorithm names and their key sections
 
-CHOICES: dict[str, tuple[str, ...]] = {
-    "algo": algos.ALGO_NAMES,
-    "env": env_names.ENV_NAMES,
-    "backend": ("mjx", "generalized", "positional", "spring"),
-    "option_assignment": ("dec", "executed"),
-    "critic_heads": ("assigned", "all"),
-    "termination_reg_mode": ("absolute", "relative"),
-    "termination_option": ("assigned", "executed", "all", "uniform"),
-    "option_value_estimator": ("single", "double", "learned"),
-    "vat_mode": ("gaussian", "adversarial"),
-    "warmup_actions": ("uniform", "policy"),
-    "eval_termination": ("sample", "threshold"),
-    "greedy_option_values": ("mean_action", "soft"),
-    "assigner_input": ("state_action", "state"),
-    "option_usage_rule": ("dual", "adjust", "greedy", "sinkhorn"),
-    "option_usage_states": ("envs", "recent"),
-    "option_duration_scope": ("all", "each"),
-    "option_duration_steps": ("all", "preferred"),
-    "option_duration_rate": ("share", "ramp"),
-    "termination_gradient": ("vanilla", "natural"),
-    "termination_advantage": ("raw", "adjusted"),
-    "shard": ("seed", "env"),
-    "option_defaults": ("paper", "lasting"),
-}
-
-
-def _field(default: Any, doc: str) -> Any:
-    return dataclasses.field(default=default, metadata={"doc": doc})
-
-
 # The option keys' two sets of defaults, chosen by `option_defaults`: the paper's, and the set
 # that makes options last about 10 steps and share the steps evenly (docs/decisions.md, "Two
 # sets of option defaults"). Every key here is still a key of its own, and a key given on the
@@ -86,6 +56,36 @@ OPTION_DEFAULTS: dict[str, dict[str, Any]] = {
 DEFAULT_OPTION_DEFAULTS = "paper"
 # What a saved config written before `option_defaults` existed meant by a key it leaves out.
 SAVED_WITHOUT_OPTION_DEFAULTS = "paper"
+
+
+CHOICES: dict[str, tuple[str, ...]] = {
+    "algo": algos.ALGO_NAMES,
+    "env": env_names.ENV_NAMES,
+    "backend": ("mjx", "generalized", "positional", "spring"),
+    "option_assignment": ("dec", "executed"),
+    "critic_heads": ("assigned", "all"),
+    "termination_reg_mode": ("absolute", "relative"),
+    "termination_option": ("assigned", "executed", "all", "uniform"),
+    "option_value_estimator": ("single", "double", "learned"),
+    "vat_mode": ("gaussian", "adversarial"),
+    "warmup_actions": ("uniform", "policy"),
+    "eval_termination": ("sample", "threshold"),
+    "greedy_option_values": ("mean_action", "soft"),
+    "assigner_input": ("state_action", "state"),
+    "option_usage_rule": ("dual", "adjust", "greedy", "sinkhorn"),
+    "option_usage_states": ("envs", "recent"),
+    "option_duration_scope": ("all", "each"),
+    "option_duration_steps": ("all", "preferred"),
+    "option_duration_rate": ("share", "ramp"),
+    "termination_gradient": ("vanilla", "natural"),
+    "termination_advantage": ("raw", "adjusted"),
+    "shard": ("seed", "env"),
+    "option_defaults": tuple(OPTION_DEFAULTS),
+}
+
+
+def _field(default: Any, doc: str) -> Any:
+    return dataclasses.field(default=default, metadata={"doc": doc})
 
 
 def _option_default(key: str) -> Any:
@@ -841,6 +841,18 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     }
 
 
+def with_saved_option_defaults(data: dict[str, Any]) -> dict[str, Any]:
+    """A saved SOC config with the option keys it leaves out filled in: one written before
+    `option_defaults` existed had SAVED_WITHOUT_OPTION_DEFAULTS's values for them then."""
+    if "option_defaults" in data:
+        return dict(data)
+    return {
+        "option_defaults": SAVED_WITHOUT_OPTION_DEFAULTS,
+        **OPTION_DEFAULTS[SAVED_WITHOUT_OPTION_DEFAULTS],
+        **data,
+    }
+
+
 def from_dict(data: dict[str, Any]) -> Config:
     """Rebuild a saved config; unknown keys are an incompatible run."""
     algo = data.get("algo", algos.DEFAULT_ALGO)
@@ -853,14 +865,7 @@ def from_dict(data: dict[str, Any]) -> Config:
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"saved config has unknown keys {unknown}: incompatible soc_jax version")
-    data = dict(data)
-    if section is None and "option_defaults" not in data:
-        # Written before the key existed: a key it leaves out had the paper's default then.
-        data = {
-            "option_defaults": SAVED_WITHOUT_OPTION_DEFAULTS,
-            **OPTION_DEFAULTS[SAVED_WITHOUT_OPTION_DEFAULTS],
-            **data,
-        }
+    data = dict(data) if section is not None else with_saved_option_defaults(data)
     if section is not None:
         own = data.pop(SECTION_FIELD, {})
         bad = sorted(set(own) - {f.name for f in dataclasses.fields(section)})
