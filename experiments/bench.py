@@ -39,10 +39,13 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from soc_jax import config as config_lib
 from soc_jax import files
 
-# soc-k4-learned: K = 4 with the learned inter-option value network (option_value_estimator=
-# learned), which replaces the B x K critic pass of the sampled Q_Omega.
+# soc-k4: SOC with its shipped option keys (option_defaults=lasting). soc-k4-learned: the same
+# with the learned inter-option value network (option_value_estimator=learned), which replaces
+# the critic passes of the sampled Q_Omega. soc-k4-paper: the paper's option keys
+# (option_defaults=paper: one action draw per option, no usage balance, no learned costs).
 # option-critic, ppoc: K = 4 on advantage actor-critic, and with PPO's update (on-policy: no
 # replay buffer and no `updates_per_step`; a chunk is the largest multiple of rollout_length x
 # num_envs that fits, at least one rollout).
@@ -50,6 +53,7 @@ from soc_jax import files
 ALGOS = (
     "soc-k4",
     "soc-k4-learned",
+    "soc-k4-paper",
     "soc-k1",
     "brax-sac",
     "option-critic",
@@ -58,7 +62,12 @@ ALGOS = (
 )
 # bench row -> `algo=` of an on-policy option-critic
 ROLLOUT_ALGOS = {"option-critic": "option_critic", "ppoc": "ppoc"}
-LEARNED_SUFFIX = "-learned"
+# A SOC row's name is soc-k<K><suffix>; the suffix names the keys it changes.
+SOC_VARIANT_KEYS: dict[str, dict[str, Any]] = {
+    "": {},
+    "-learned": {"option_value_estimator": "learned"},
+    "-paper": {"option_defaults": "paper", **config_lib.OPTION_DEFAULTS["paper"]},
+}
 DEFAULT_OUT = "runs/bench.json"
 
 
@@ -85,7 +94,7 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
-def _soc_config(s: Setting, num_options: int, num_seeds: int, estimator: str = "single"):
+def _soc_config(s: Setting, num_options: int, num_seeds: int, variant: str = ""):
     from soc_jax.config import Config, validate
 
     # The assigner is pre-trained at max(learning_starts, window) = the end of chunk 2, so the
@@ -96,7 +105,7 @@ def _soc_config(s: Setting, num_options: int, num_seeds: int, estimator: str = "
         num_envs=s.num_envs,
         num_seeds=num_seeds,
         num_options=num_options,
-        option_value_estimator=estimator,
+        **SOC_VARIANT_KEYS[variant],
         batch_size=s.batch_size,
         updates_per_step=s.updates_per_step,
         hidden_size=s.hidden_size,
@@ -141,20 +150,20 @@ def _compile_and_time(algo, state, cfg, chunks: int):
 
 
 def soc_worker(
-    s: Setting, num_options: int, num_seeds: int, sequential: int, estimator: str = "single"
+    s: Setting, num_options: int, num_seeds: int, sequential: int, variant: str = ""
 ) -> dict[str, Any]:
     """Steady env steps/s of `num_seeds` vmapped seeds; with `sequential` > 0, also that many
     1-seed runs one after another (the same program, one seed each)."""
 
     from soc_jax import algorithm
 
-    cfg = _soc_config(s, num_options, num_seeds, estimator)
+    cfg = _soc_config(s, num_options, num_seeds, variant)
     algo = algorithm.make_from_config(cfg, eval_episodes=1)
     state = algo.init(algorithm.seed_keys(cfg))
     compiled, state, compile_s, seconds = _compile_and_time(algo, state, cfg, s.chunks)
     timed_steps = cfg.chunk_steps * (s.chunks - 2) * num_seeds
     row = {
-        "algo": f"soc-k{num_options}" + (LEARNED_SUFFIX if estimator == "learned" else ""),
+        "algo": f"soc-k{num_options}{variant}",
         "num_seeds": num_seeds,
         "steps_per_s": timed_steps / seconds,
         "compile_s": compile_s,
@@ -416,9 +425,9 @@ def run_worker(spec: dict[str, Any]) -> dict[str, Any]:
         row = adinfohrl_worker(s)
     else:
         name = spec["algo"].removeprefix("soc-k")
-        estimator = "learned" if name.endswith(LEARNED_SUFFIX) else "single"
-        k = int(name.removesuffix(LEARNED_SUFFIX))
-        row = soc_worker(s, k, spec.get("num_seeds", 1), spec.get("sequential", 0), estimator)
+        variant = next((v for v in SOC_VARIANT_KEYS if v and name.endswith(v)), "")
+        k = int(name.removesuffix(variant))
+        row = soc_worker(s, k, spec.get("num_seeds", 1), spec.get("sequential", 0), variant)
     return {"env": s.env, "backend": s.backend, **row}
 
 
@@ -500,15 +509,14 @@ def ratios(rows: list[dict[str, Any]], peak: float) -> dict[str, dict[str, float
     for env in dict.fromkeys(r["env"] for r in rows):
         solo = {r["algo"]: r for r in rows if r["env"] == env and r["num_seeds"] == 1}
         mine = out.setdefault(env, {})
-        for algo in ("soc-k4", "soc-k4-learned", "soc-k1"):
+        for algo in ("soc-k4", "soc-k4-learned", "soc-k4-paper", "soc-k1"):
             if algo in solo and "brax-sac" in solo:
                 mine[f"{algo}/brax-sac"] = (
                     solo[algo]["steps_per_s"] / solo["brax-sac"]["steps_per_s"]
                 )
-        if "soc-k4-learned" in solo and "soc-k4" in solo:
-            mine["soc-k4-learned/soc-k4"] = (
-                solo["soc-k4-learned"]["steps_per_s"] / solo["soc-k4"]["steps_per_s"]
-            )
+        for algo in ("soc-k4-learned", "soc-k4-paper"):
+            if algo in solo and "soc-k4" in solo:
+                mine[f"{algo}/soc-k4"] = solo[algo]["steps_per_s"] / solo["soc-k4"]["steps_per_s"]
         for r in rows:
             if r["env"] == env and "sharded" in r:
                 key = f"seeds{r['num_seeds']}-sharded{r['sharded']['devices']}/vmap"
@@ -525,11 +533,11 @@ def ratios(rows: list[dict[str, Any]], peak: float) -> dict[str, dict[str, float
 
 
 def print_table(rows: list[dict[str, Any]], peak: float, ratio_table: dict[str, Any]) -> None:
-    head = f"{'env':<12}{'algo':<10}{'seeds':>6}{'steps/s':>10}{'compile_s':>11}{'rss_MB':>9}"
+    head = f"{'env':<12}{'algo':<16}{'seeds':>6}{'steps/s':>10}{'compile_s':>11}{'rss_MB':>9}"
     print(head + f"{'upd/s':>9}{'GFLOP/upd':>11}{'GFLOP/s':>9}")
     for r in rows:
         line = (
-            f"{r['env']:<12}{r['algo']:<10}{r['num_seeds']:>6}{r['steps_per_s']:>10.0f}"
+            f"{r['env']:<12}{r['algo']:<16}{r['num_seeds']:>6}{r['steps_per_s']:>10.0f}"
             f"{r['compile_s']:>11.1f}{r['peak_rss_mb']:>9.0f}{r['updates_per_s']:>9.0f}"
         )
         if "update_gflop" in r:
@@ -538,13 +546,13 @@ def print_table(rows: list[dict[str, Any]], peak: float, ratio_table: dict[str, 
         if "sharded" in r:
             sharded = r["sharded"]
             print(
-                f"{'':<12}{'  ...':<10}{r['num_seeds']:>6}{sharded['steps_per_s']:>10.0f}"
+                f"{'':<12}{'  ...':<16}{r['num_seeds']:>6}{sharded['steps_per_s']:>10.0f}"
                 f"{sharded['compile_s']:>11.1f}  (sharded over {sharded['devices']} devices)"
             )
         if "sequential" in r:
             seq = r["sequential"]
             print(
-                f"{'':<12}{'  ...':<10}{seq['num_seeds']:>6}{seq['steps_per_s']:>10.0f}"
+                f"{'':<12}{'  ...':<16}{seq['num_seeds']:>6}{seq['steps_per_s']:>10.0f}"
                 "  (one seed after another)"
             )
     print(f"matrix-product peak (f32 2048^3): {peak:.1f} GFLOP/s")

@@ -2,9 +2,10 @@
 
 `--algos option_critic ppoc adinfohrl` adds the option baselines (docs/baselines.md), trained like
 SOC through the training CLI with `algo=` and the same protocol, into `<runs-dir>/<env>-<algo>`;
-their option duration and smallest usage are recorded as SOC's are. `--algos soc-lasting` adds
-SOC with `option_defaults=lasting` (docs/decisions.md), the set of option keys that makes options
-last, the same way; a run directory is reused for it only if it holds those keys' values.
+their option duration and smallest usage are recorded as SOC's are. `soc` is SOC with the shipped
+option keys (`option_defaults=lasting`, docs/decisions.md); `--algos soc-paper` adds SOC with the
+paper's (`option_defaults=paper`) the same way. A run directory, and a cell of the JSON, is reused
+for a SOC column only if it holds that column's option keys' values.
 
 SOC (K = 4), `brax.training.agents.sac` and `brax.training.agents.ppo` on ant, hopper, walker2d,
 halfcheetah and reacher (Brax's env classes, `brax.envs.get_environment(name, backend=...)`),
@@ -111,9 +112,13 @@ ALGOS = ("soc", "brax-sac", "brax-ppo")  # the default run, and the table's fixe
 # The option baselines (`--algos option_critic ppoc adinfohrl`): a column where some env has
 # results.
 OPTION_BASELINES = ("option_critic", "ppoc", "adinfohrl")
-# SOC with the other set of option defaults (`option_defaults`, docs/decisions.md): a column
-# beside SOC's where some env has results.
-SOC_VARIANTS = {"soc-lasting": "lasting"}
+# SOC under each set of option defaults (`option_defaults`, docs/decisions.md) other than the
+# shipped one, as `soc-<set>`: a column beside SOC's where some env has results.
+SOC_VARIANTS = {
+    f"soc-{name}": name
+    for name in config_lib.OPTION_DEFAULTS
+    if name != config_lib.DEFAULT_OPTION_DEFAULTS
+}
 ALL_ALGOS = (*ALGOS, *SOC_VARIANTS, *OPTION_BASELINES)
 # Trained through soc_jax's training CLI (`algo=`), all seeds vmapped in one run directory.
 CLI_ALGOS = ("soc", *SOC_VARIANTS, *OPTION_BASELINES)
@@ -125,7 +130,7 @@ PROTOCOL_KEYS = ("env", "budget", "eval_every", "backend", "eval_episodes", "epi
 SOC_MATCH_KEYS = ("algo", "env", "backend", "seed", "num_seeds", "eval_every", "eval_episodes")
 COLORS = {
     "soc": "tab:blue",
-    "soc-lasting": "tab:cyan",
+    **{algo: "tab:cyan" for algo in SOC_VARIANTS},
     "brax-sac": "tab:orange",
     "brax-ppo": "tab:green",
     "option_critic": "tab:red",
@@ -642,9 +647,39 @@ def final_stats(returns: list[list[float | None]]) -> dict[str, Any]:
     }
 
 
+def option_set(algo: str) -> str | None:
+    """The set of option defaults a SOC column trains with; None for the other algorithms."""
+    if algo == "soc":
+        return config_lib.DEFAULT_OPTION_DEFAULTS
+    return SOC_VARIANTS.get(algo)
+
+
+def other_option_keys(entry: dict[str, Any], algo: str) -> dict[str, Any]:
+    """The option keys, with their recorded values, where a SOC column's recorded run differs
+    from the column's set: such a cell was trained under another default, not this column's."""
+    name = option_set(algo)
+    if name is None or "settings" not in entry:
+        return {}
+    saved = config_lib.with_saved_option_defaults(entry["settings"])
+    wanted = config_lib.OPTION_DEFAULTS[name]
+    return {k: saved.get(k) for k, v in wanted.items() if saved.get(k) != v}
+
+
 def unit_done(results: dict[str, Any], unit: Unit) -> bool:
     entry = results["algos"].get(unit.algo)
-    return bool(entry) and set(unit.seeds) <= set(entry["seeds"])
+    if not entry or not set(unit.seeds) <= set(entry["seeds"]):
+        return False
+    wrong = other_option_keys(entry, unit.algo)
+    if wrong:
+        print(
+            f"{unit.env} {unit.algo}: the recorded cell has "
+            f"{', '.join(f'{k}={v!r}' for k, v in list(wrong.items())[:3])}"
+            f"{', ...' if len(wrong) > 3 else ''}, not option_defaults={option_set(unit.algo)}'s "
+            "values: training it again",
+            flush=True,
+        )
+        return False
+    return True
 
 
 def add_unit(
@@ -874,8 +909,9 @@ def make_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=list(ALGOS),
         choices=ALL_ALGOS,
-        help=f"default: {' '.join(ALGOS)}; soc-lasting adds SOC with option_defaults=lasting, "
-        f"{' '.join(OPTION_BASELINES)} the option baselines",
+        help=f"default: {' '.join(ALGOS)}; "
+        + "".join(f"{a} adds SOC with option_defaults={n}, " for a, n in SOC_VARIANTS.items())
+        + f"{' '.join(OPTION_BASELINES)} the option baselines",
     )
     parser.add_argument("--seeds", type=steps_arg, default=3, help="seeds 0..N-1 (default 3)")
     parser.add_argument("--budget", type=steps_arg, default=200_000, help="env steps per seed")

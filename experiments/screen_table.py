@@ -1,13 +1,14 @@
 """Per-variant screening table of termination-signal variants against the comparison's SOC cell.
 
 For each run directory: the mean over seeds of each seed's mean return over its last three
-evaluations (± std over seeds), Welch's t against the same statistic of `--baseline`'s SOC curve
-(a compare.py results JSON) at the same steps and against its Brax SAC curve (its own evaluation
-steps: the last three at or before the same step), and the final evaluation's option figures (mean
-over seeds): duration between option changes, smallest option usage, distinctness, agreement
-with the DEC cluster, silhouette; and the run's steady env steps/s (mean of its train chunks after
-the warm-up; runs that shared the cores are slower than a quiet machine's). With `--out`, writes
-the rows as JSON (atomically).
+evaluations (± std over seeds), Welch's t against the same statistic of `--baseline`'s SOC curve (a
+compare.py results JSON; its column `--cell`, by default `soc-paper`, SOC with the paper's option
+keys, which every screen in docs/results.md is held to) at the same steps and against its Brax SAC
+curve (its own evaluation steps: the last three at or before the same step), and the final
+evaluation's option figures (mean over seeds): duration between option changes, smallest option
+usage, distinctness, agreement with the DEC cluster, silhouette; and the run's steady env steps/s
+(mean of its train chunks after the warm-up; runs that shared the cores are slower than a quiet
+machine's). With `--out`, writes the rows as JSON (atomically).
 
     python experiments/screen_table.py runs/screen/hopper-* \
         --baseline experiments/results/hopper.json
@@ -79,14 +80,20 @@ def welch_t(a: list[float], b: list[float]) -> float:
     return (statistics.fmean(a) - statistics.fmean(b)) / math.sqrt(va + vb)
 
 
-def summarize(run_dir: pathlib.Path, baseline: dict[str, Any]) -> dict[str, Any]:
+def summarize(
+    run_dir: pathlib.Path, baseline: dict[str, Any], cell: str = "soc-paper"
+) -> dict[str, Any]:
     records = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
     evals = [r for r in records if r["kind"] == "eval"]
     steps = [r["step"] for r in evals]
     returns = [list(seed) for seed in zip(*(r["eval/episode_return"] for r in evals), strict=True)]
     upto = steps[-1]
     mine = last_mean_per_seed(steps, returns, upto)
-    soc = baseline["algos"]["soc"]
+    if cell not in baseline["algos"]:
+        raise SystemExit(
+            f"error: --cell {cell}: not in the baseline's columns ({', '.join(baseline['algos'])})"
+        )
+    soc = baseline["algos"][cell]
     theirs = last_mean_per_seed(soc["steps"], soc["returns"], upto)
     sac = baseline["algos"].get("brax-sac")
     # Brax SAC's evaluations fall on its own steps: its last three at or before the same step.
@@ -104,6 +111,7 @@ def summarize(run_dir: pathlib.Path, baseline: dict[str, Any]) -> dict[str, Any]
         "return_last3": statistics.fmean(mine),
         "return_last3_std": statistics.pstdev(mine),
         "return_last3_per_seed": mine,
+        "baseline_cell": cell,
         "baseline_return_last3": statistics.fmean(theirs),
         "baseline_return_last3_per_seed": theirs,
         "welch_t": welch_t(mine, theirs),
@@ -140,10 +148,13 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dirs", nargs="+", type=pathlib.Path)
     p.add_argument("--baseline", type=pathlib.Path, required=True)
+    p.add_argument(
+        "--cell", default="soc-paper", help="the baseline's SOC column (default: soc-paper)"
+    )
     p.add_argument("--out", type=pathlib.Path)
     args = p.parse_args()
     baseline = json.loads(args.baseline.read_text())
-    rows = [summarize(d, baseline) for d in args.run_dirs]
+    rows = [summarize(d, baseline, args.cell) for d in args.run_dirs]
     print(
         "| run | steps | return, last 3 evals | SOC cell, same steps | Welch t | Brax SAC | "
         "Welch t | duration | min usage | distinctness | agreement | silhouette | "

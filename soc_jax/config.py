@@ -53,7 +53,7 @@ OPTION_DEFAULTS: dict[str, dict[str, Any]] = {
         "dec_balance_iterations": 10,
     },
 }
-DEFAULT_OPTION_DEFAULTS = "paper"
+DEFAULT_OPTION_DEFAULTS = "lasting"
 # What a saved config written before `option_defaults` existed meant by a key it leaves out.
 SAVED_WITHOUT_OPTION_DEFAULTS = "paper"
 
@@ -181,7 +181,8 @@ class Config:
     )
     option_usage_window: int = _field(
         16_000,
-        "with option_usage_states=recent: the newest transitions (per seed) they are drawn from",
+        "with option_usage_states=recent: the newest transitions (per seed) they are drawn from "
+        "(all the buffer holds, where it holds fewer)",
     )
     greedy_option_values: str = _field(
         _option_default("greedy_option_values"),
@@ -355,7 +356,6 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "kmeans_every": 10,
         "checkpoint_every": 1_000,
         "num_options": 2,
-        "option_usage_window": 2_000,  # the whole buffer (option_usage_states=recent)
     },
     "chain": {
         "num_envs": 4,
@@ -375,7 +375,6 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "kmeans_every": 10,
         "checkpoint_every": 2_000,
         "num_options": 2,
-        "option_usage_window": 4_000,
     },
 }
 
@@ -713,10 +712,9 @@ def validate(cfg: Config) -> None:
             raise ConfigError(
                 f"option_usage_sample={cfg.option_usage_sample}: expected an integer >= 1"
             )
-        if not 1 <= cfg.option_usage_window <= cfg.buffer_size:
+        if cfg.option_usage_window < 1:
             raise ConfigError(
-                f"option_usage_window={cfg.option_usage_window}: expected an integer in "
-                f"[1, buffer_size={cfg.buffer_size}]"
+                f"option_usage_window={cfg.option_usage_window}: expected an integer >= 1"
             )
     if cfg.log_std_min >= cfg.log_std_max:
         raise ConfigError(f"log_std_min={cfg.log_std_min} must be < log_std_max={cfg.log_std_max}")

@@ -26,8 +26,12 @@ from soc_jax.algos.soc import networks, update
 from soc_jax.config import Config
 from soc_jax.types import Transition
 
-# hidden 8, K = 2, batch 4; the assigner is tiny too, with a 32-transition window.
+# hidden 8, K = 2, batch 4; the assigner is tiny too, with a 32-transition window. The option keys
+# start from the paper's set, so that each unit test turns on only the keys it is about; the
+# shipped set runs through the CLI's end-to-end tests.
+PAPER_OPTION_KEYS = {"option_defaults": "paper", **config.OPTION_DEFAULTS["paper"]}
 TINY = {
+    **PAPER_OPTION_KEYS,
     "env": "bandit",
     "episode_length": 1,
     "num_envs": 4,

@@ -41,6 +41,7 @@ def test_ratios_divide_matched_rows():
         {"env": "hopper", "algo": "soc-k4", "num_seeds": 4, "steps_per_s": 420.0},
         {"env": "hopper", "algo": "soc-k1", "num_seeds": 1, "steps_per_s": 450.0},
         {"env": "hopper", "algo": "soc-k4-learned", "num_seeds": 1, "steps_per_s": 360.0},
+        {"env": "hopper", "algo": "soc-k4-paper", "num_seeds": 1, "steps_per_s": 330.0},
         {"env": "hopper", "algo": "brax-sac", "num_seeds": 1, "steps_per_s": 400.0},
         {"env": "ant", "algo": "soc-k1", "num_seeds": 1, "steps_per_s": 100.0},
     ]  # fmt: skip
@@ -49,12 +50,28 @@ def test_ratios_divide_matched_rows():
             "soc-k4/brax-sac": 0.75,
             "soc-k1/brax-sac": 1.125,
             "soc-k4-learned/brax-sac": 0.9,
+            "soc-k4-paper/brax-sac": 0.825,
             "soc-k4-learned/soc-k4": 1.2,
+            "soc-k4-paper/soc-k4": 1.1,
             "seeds4-vmap/sequential": 1.5,
             "soc-k4-update/matmul-peak": 0.25,
         },
         "ant": {},
     }
+
+
+def test_each_soc_row_trains_its_own_option_keys():
+    from soc_jax import config
+
+    setting = bench.Setting(env="bandit", batch_size=8, chunk_steps=32, buffer_size=200)
+    shipped = config.OPTION_DEFAULTS[config.DEFAULT_OPTION_DEFAULTS]
+    rows = {v: bench._soc_config(setting, 4, 1, v) for v in bench.SOC_VARIANT_KEYS}
+    assert {k: getattr(rows[""], k) for k in shipped} == shipped
+    assert {k: getattr(rows["-paper"], k) for k in shipped} == config.OPTION_DEFAULTS["paper"]
+    assert rows["-paper"].option_defaults == "paper"
+    learned = {k: getattr(rows["-learned"], k) for k in shipped}
+    assert learned == {**shipped, "option_value_estimator": "learned"}
+    assert {f"soc-k4{v}" for v in bench.SOC_VARIANT_KEYS} <= set(bench.ALGOS)
 
 
 def test_the_sharded_row_is_divided_by_its_vmapped_twin():

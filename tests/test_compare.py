@@ -41,11 +41,13 @@ class FakeRunner:
             self.seen_on_disk.append(sum(len(e["seeds"]) for e in data["algos"].values()))
         if self.stop_on_seed in unit.seeds:
             raise KeyboardInterrupt
+        option_set = compare.option_set(unit.algo)  # a SOC column records its option keys
+        option_keys = compare.config_lib.OPTION_DEFAULTS[option_set] if option_set else {}
         return {
             "steps": STEPS,
             "returns": [[100.0 * s + step / 1000 for step in STEPS] for s in unit.seeds],
             "wall_s": 1.5,
-            "settings": {"fake": True},
+            "settings": {"fake": True, **option_keys},
         }
 
 
@@ -105,7 +107,7 @@ def test_fake_units_are_written_after_each_one_with_the_required_keys(tmp_path, 
     for algo in compare.ALGOS:
         entry = data["algos"][algo]
         assert entry["steps"] == STEPS and entry["seeds"] == [0, 1, 2]
-        assert len(entry["returns"]) == 3 and entry["settings"] == {"fake": True}
+        assert len(entry["returns"]) == 3 and entry["settings"]["fake"] is True
         assert entry["wall_s"] == pytest.approx(1.5 if algo == "soc" else 4.5)
         # Last evaluations 20, 120, 220: mean 120, std sqrt((100^2 + 0 + 100^2) / 3) = 81.65.
         assert entry["final_return"] == pytest.approx(120.0)
@@ -125,6 +127,29 @@ def test_rerun_skips_completed_units_and_force_redoes_them(tmp_path):
     assert forced.calls == [("hopper", "brax-sac", (s,)) for s in range(3)]
     data = json.loads((tmp_path / "results" / "hopper.json").read_text())
     assert set(data["algos"]) == set(compare.ALGOS)  # the other algos were kept
+
+
+def test_a_soc_cell_recorded_under_other_option_keys_is_trained_again(tmp_path, capsys):
+    (variant, other), *_ = compare.SOC_VARIANTS.items()  # a set that is not the shipped one
+    assert compare.main(_argv(tmp_path, "--algos", "soc"), specs=_specs(FakeRunner())) == 0
+    path = tmp_path / "results" / "hopper.json"
+    data = json.loads(path.read_text())
+    other_keys = {"fake": True, **compare.config_lib.OPTION_DEFAULTS[other]}
+    data["algos"]["soc"]["settings"] = other_keys  # trained under the other default
+    data["algos"][variant] = {**data["algos"]["soc"]}
+    path.write_text(json.dumps(data))
+    again = FakeRunner()
+    specs = {**_specs(again), variant: compare.AlgoSpec(again, vmapped_seeds=True)}
+    assert compare.main(_argv(tmp_path, "--algos", "soc", variant), specs=specs) == 0
+    # The shipped column is trained again; the other set's column holds its own keys: read.
+    assert again.calls == [("hopper", "soc", (0, 1, 2))]
+    out = capsys.readouterr().out
+    first_key, first_value = next(iter(compare.config_lib.OPTION_DEFAULTS[other].items()))
+    assert f"hopper soc: the recorded cell has {first_key}={first_value!r}" in out
+    assert "training it again" in out and f"hopper {variant} seeds [0, 1, 2]: in " in out
+    saved = json.loads(path.read_text())["algos"]
+    assert saved["soc"]["settings"]["termination_option"] != other_keys["termination_option"]
+    assert saved[variant]["settings"] == other_keys
 
 
 def test_a_stopped_run_keeps_finished_units_and_resumes_with_the_rest(tmp_path):
@@ -231,27 +256,33 @@ def test_soc_run_dir_states(tmp_path):
         compare.soc_run_state(run_dir, other)
 
 
-def test_soc_lasting_is_matched_by_its_option_keys_values_not_by_their_set_s_name(tmp_path):
+def test_soc_columns_are_matched_by_their_option_keys_values_not_by_their_set_s_name(tmp_path):
     opts = compare.Options(400, 200, "mjx", 2, tmp_path)
-    argv = compare.soc_overrides("bandit", opts, tmp_path / "bandit-soc-lasting", "soc-lasting")
-    assert argv[1] == "option_defaults=lasting" and not any(a.startswith("algo=") for a in argv)
-    lasting = compare.soc_config("bandit", *argv[1:])
-    paper = compare.soc_config("bandit", *compare.soc_overrides("bandit", opts, tmp_path)[1:])
-    run_dir = tmp_path / "bandit-soc-lasting"
+    (variant, other), *_ = compare.SOC_VARIANTS.items()
+    argv = compare.soc_overrides("bandit", opts, tmp_path / f"bandit-{variant}", variant)
+    assert argv[1] == f"option_defaults={other}" and not any(a.startswith("algo=") for a in argv)
+    shipped = compare.config_lib.DEFAULT_OPTION_DEFAULTS
+    assert compare.option_set("soc") == shipped != other
+    soc_argv = compare.soc_overrides("bandit", opts, tmp_path)[1:]
+    by_set = {
+        name: compare.soc_config("bandit", *soc_argv, f"option_defaults={name}")
+        for name in compare.config_lib.OPTION_DEFAULTS
+    }
+    run_dir = tmp_path / "bandit-soc"
     (run_dir / "checkpoints" / "400").mkdir(parents=True)
     eval_lines = [
         {"step": t, "kind": "eval", "eval/episode_return": [0.5, 0.6]} for t in (200, 400)
     ]
     (run_dir / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in eval_lines))
     # The lasting keys given one by one, saved before `option_defaults` existed: the same run.
-    saved = compare.config_lib.to_dict(lasting)
+    saved = compare.config_lib.to_dict(by_set["lasting"])
     del saved["option_defaults"]
     (run_dir / "config.json").write_text(json.dumps(saved))
-    assert compare.soc_run_state(run_dir, lasting) == "done"
+    assert compare.soc_run_state(run_dir, by_set["lasting"]) == "done"
     with pytest.raises(
         compare.CompareError, match="holds a run with termination_option='uniform', "
     ):
-        compare.soc_run_state(run_dir, paper)
+        compare.soc_run_state(run_dir, by_set["paper"])
     # Saved before some option keys existed: those meant the paper's values.
     for key in ("option_usage_states", "greedy_option_values"):
         del saved[key]
@@ -260,7 +291,7 @@ def test_soc_lasting_is_matched_by_its_option_keys_values_not_by_their_set_s_nam
         compare.CompareError,
         match="with option_usage_states='envs', greedy_option_values='mean_action', not",
     ):
-        compare.soc_run_state(run_dir, lasting)
+        compare.soc_run_state(run_dir, by_set["lasting"])
 
 
 def test_settings_come_from_soc_config_and_ppo_changes_are_the_documented_scaling():
@@ -294,7 +325,7 @@ def test_settings_come_from_soc_config_and_ppo_changes_are_the_documented_scalin
         (["--backend", "bullet"], "invalid choice: 'bullet'"),
         (
             ["--envs", "bandit"],
-            "probe envs run with --algos soc soc-lasting option_critic ppoc adinfohrl only",
+            f"probe envs run with --algos {' '.join(compare.CLI_ALGOS)} only",
         ),
         (
             ["--algos", "ppoc", "--budget", "21000"],

@@ -1,6 +1,7 @@
 """`option_usage_balance`: a per-option bias on pi_Omega's logits, learned by dual ascent until
 every option runs 1/K of the steps."""
 
+import dataclasses
 import functools
 
 import helpers
@@ -389,6 +390,22 @@ def test_recent_usage_bias_reads_only_the_window(recent):
     assert not all(finite_biases(13))
 
 
+def test_a_window_beyond_the_buffer_draws_from_all_it_holds(recent):
+    """A window of 10^6 on a 64-slot buffer holding 20 transitions: the same draw as a window of
+    20, ages 0-19 back from the newest slot."""
+    setup, state = recent
+    wide = dataclasses.replace(setup.cfg, option_usage_window=10**6)
+    config.validate(wide)
+    key = jax.random.key(7)
+    got = rollout.recent_usage_bias(state, key, setup.agent, wide)
+    exact = rollout.recent_usage_bias(
+        state, key, setup.agent, dataclasses.replace(setup.cfg, option_usage_window=20)
+    )
+    np.testing.assert_array_equal(got, exact)
+    narrow = rollout.recent_usage_bias(state, key, setup.agent, setup.cfg)  # window 8
+    assert not np.allclose(got, narrow)
+
+
 def test_with_recent_states_acting_leaves_the_bias_to_the_buffer_step(recent):
     setup, state = recent
     step = jax.jit(
@@ -404,7 +421,7 @@ def test_with_recent_states_acting_leaves_the_bias_to_the_buffer_step(recent):
         ({"option_usage_rule": "adjust"}, "option_usage_states=recent"),
         ({"option_usage_balance": 0.0}, "option_usage_states=recent"),
         ({"option_usage_sample": 0}, "option_usage_sample=0"),
-        ({"option_usage_window": 65}, "option_usage_window=65"),
+        ({"option_usage_window": 0}, "option_usage_window=0: expected an integer >= 1"),
     ],
 )
 def test_recent_states_refuse_keys_that_cannot_hold(overrides, bad):
@@ -412,7 +429,7 @@ def test_recent_states_refuse_keys_that_cannot_hold(overrides, bad):
         "option_usage_balance": 0.1,
         "option_usage_rule": "sinkhorn",
         "option_usage_states": "recent",
-        "option_usage_window": 64,  # the tiny buffer's capacity
+        "option_usage_window": 10**6,  # beyond the tiny buffer: all of it
     }
     config.validate(helpers.tiny_config(**valid))
     with pytest.raises(config.ConfigError, match=bad):

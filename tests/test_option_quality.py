@@ -209,7 +209,9 @@ def chain_traces():
     out = {}
     for mode in ("sample", "threshold"):
         cfg, _ = config.parse_overrides(
-            ["env=chain", "num_options=3", "num_seeds=1", f"eval_termination={mode}"]
+            # The paper's set: pi_Omega is softmax(Q_Omega of the mean actions) at T = 1.
+            ["env=chain", "option_defaults=paper", "num_options=3", "num_seeds=1"]
+            + [f"eval_termination={mode}"]
         )
         algo = algorithm.make_from_config(cfg, eval_episodes=256)
         state = algo.init(algorithm.seed_keys(cfg))

@@ -227,8 +227,11 @@ def test_nonfinite_updates_are_skipped_then_abort_without_a_bad_checkpoint(
     assert step == 200  # the chunk that tripped the guard was never saved
     saved = config.from_dict(json.loads((run / "config.json").read_text()))
     init = make_from_config(saved).init(seed_keys(saved))
-    for a, b in zip(jax.tree.leaves(state.params), jax.tree.leaves(init.params), strict=True):
-        np.testing.assert_array_equal(a, b)  # every update was skipped: params are the initial ones
+    # Every update was skipped: the params are the initial ones, but for the usage bias b, which
+    # acting sets from the (initial) networks' values, not the optimizer.
+    trained, initial = (p.replace(option_bias=None) for p in (state.params, init.params))
+    for a, b in zip(jax.tree.leaves(trained), jax.tree.leaves(initial), strict=True):
+        np.testing.assert_array_equal(a, b)
     assert not checkpoint.nonfinite_leaves(state)
 
 

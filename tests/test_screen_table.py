@@ -53,3 +53,30 @@ def test_training_option_figures_come_from_the_last_train_chunk():
     got = screen_table.training_options(records)
     assert math.isclose(got["train_usage_min"], 0.35) and got["train_duration"] == 2.0
     assert screen_table.training_options([{"kind": "eval"}])["train_usage_min"] is None
+
+
+def test_runs_are_held_to_the_chosen_column_of_the_comparison(tmp_path):
+    import json
+
+    import pytest
+
+    run = tmp_path / "run"
+    run.mkdir()
+    config = {**screen_table.env_defaults("bandit"), "learning_starts": 0, "chunk_steps": 10}
+    (run / "config.json").write_text(json.dumps(config))
+    evals = [{"kind": "eval", "step": t, "eval/episode_return": [t, t + 1.0]} for t in (10, 20, 30)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in evals))
+    steps = [10, 20, 30]
+    baseline = {
+        "algos": {
+            "soc": {"steps": steps, "returns": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]},
+            "soc-paper": {"steps": steps, "returns": [[3.0, 3.0, 3.0], [6.0, 6.0, 6.0]]},
+        }
+    }
+    # Per seed, the mean of the last three evaluations: the run's 20 and 21.
+    row = screen_table.summarize(run, baseline)
+    assert row["baseline_cell"] == "soc-paper" and row["baseline_return_last3"] == 4.5
+    assert row["return_last3_per_seed"] == [20.0, 21.0]
+    assert screen_table.summarize(run, baseline, "soc")["baseline_return_last3"] == 0.5
+    with pytest.raises(SystemExit, match=r"--cell ppoc: not in the baseline's columns \(soc, "):
+        screen_table.summarize(run, baseline, "ppoc")

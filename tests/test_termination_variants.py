@@ -650,7 +650,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
 )
 def test_bad_variant_values_are_named(arg, message):
     with pytest.raises(ConfigError, match=message):
-        parse_overrides([arg])
+        parse_overrides(["option_defaults=paper", arg])  # the set that turns nothing on
 
 
 @pytest.mark.parametrize("scope", ["all", "each"])
@@ -714,6 +714,7 @@ def test_preferred_steps_fold_only_where_the_running_option_is_the_argmax():
     cfg, _ = config.parse_overrides(
         [
             "env=chain",
+            "option_defaults=paper",
             "num_options=3",
             "num_seeds=1",
             "target_option_duration=5",
