@@ -8,7 +8,9 @@ curve (its own evaluation steps: the last three at or before the same step), and
 evaluation's option figures (mean over seeds): duration between option changes, smallest option
 usage, distinctness, agreement with the DEC cluster, silhouette; and the run's steady env steps/s
 (mean of its train chunks after the warm-up; runs that shared the cores are slower than a quiet
-machine's). With `--out`, writes the rows as JSON (atomically).
+machine's). A baseline's run (`algo=adinfohrl`, ...) is read the same way, its own keys from its
+config's algorithm section; figures its trace lacks (DEC agreement, silhouette) are "—". With
+`--out`, writes the rows as JSON (atomically).
 
     python experiments/screen_table.py runs/screen/hopper-* \
         --baseline experiments/results/hopper.json
@@ -53,8 +55,18 @@ RUN_KEYS = {
 }
 
 
+def flat_config(config: dict[str, Any]) -> dict[str, Any]:
+    """A saved config with its algorithm's section (`algo_section`, the keys of `algo=` other
+    than SOC) merged in: the keys as the training CLI takes them."""
+    return {
+        **{k: v for k, v in config.items() if k != "algo_section"},
+        **config.get("algo_section", {}),
+    }
+
+
 def variant_of(config: dict[str, Any], env_defaults: dict[str, Any]) -> dict[str, Any]:
     """The keys of a run's config that differ from its env's preset defaults."""
+    config, env_defaults = flat_config(config), flat_config(env_defaults)
     return {
         k: v
         for k, v in config.items()
@@ -62,10 +74,10 @@ def variant_of(config: dict[str, Any], env_defaults: dict[str, Any]) -> dict[str
     }
 
 
-def env_defaults(env: str) -> dict[str, Any]:
+def env_defaults(env: str, algo: str = "soc") -> dict[str, Any]:
     from soc_jax import config as config_lib
 
-    cfg, _ = config_lib.parse_overrides([f"env={env}"])
+    cfg, _ = config_lib.parse_overrides([f"env={env}", f"algo={algo}"])
     return config_lib.to_dict(cfg)
 
 
@@ -98,15 +110,18 @@ def summarize(
     sac = baseline["algos"].get("brax-sac")
     # Brax SAC's evaluations fall on its own steps: its last three at or before the same step.
     sac_last = last_mean_per_seed(sac["steps"], sac["returns"], upto) if sac else None
-    config = json.loads((run_dir / "config.json").read_text())
+    saved = json.loads((run_dir / "config.json").read_text())
+    config = flat_config(saved)
     final = evals[-1]
-    learning = config["learning_starts"] + config["chunk_steps"]  # the warm-up has no updates
+    # The warm-up has no updates; an on-policy algorithm has no `learning_starts`.
+    learning = config.get("learning_starts", 0) + config["chunk_steps"]
     chunks = [
         r["perf/env_steps_per_s"] for r in records if r["kind"] == "train" and r["step"] > learning
     ]
     row = {
         "run_dir": str(run_dir),
-        "variant": variant_of(config, env_defaults(config["env"])),
+        "algo": config.get("algo", "soc"),
+        "variant": variant_of(saved, env_defaults(config["env"], config.get("algo", "soc"))),
         "steps": upto,
         "return_last3": statistics.fmean(mine),
         "return_last3_std": statistics.pstdev(mine),

@@ -80,3 +80,26 @@ def test_runs_are_held_to_the_chosen_column_of_the_comparison(tmp_path):
     assert screen_table.summarize(run, baseline, "soc")["baseline_return_last3"] == 0.5
     with pytest.raises(SystemExit, match=r"--cell ppoc: not in the baseline's columns \(soc, "):
         screen_table.summarize(run, baseline, "ppoc")
+
+
+def test_a_baseline_run_reads_its_keys_from_the_algorithm_section(tmp_path):
+    import json
+
+    preset = screen_table.env_defaults("bandit", "adinfohrl")
+    saved = {**preset, "algo_section": {**preset["algo_section"], "option_window": 7}}
+    # A baseline's own keys count as the CLI takes them, flat beside the shared ones.
+    assert screen_table.variant_of(saved, preset) == {"option_window": 7}
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({**saved, "chunk_steps": 10}))
+    starts = saved["algo_section"]["learning_starts"]
+    records = [
+        {"kind": "train", "step": starts + 10, "perf/env_steps_per_s": 1.0},  # the warm-up's
+        {"kind": "train", "step": starts + 20, "perf/env_steps_per_s": 5.0},
+        {"kind": "eval", "step": 20, "eval/episode_return": [2.0, 4.0]},
+    ]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    baseline = {"algos": {"soc": {"steps": [20], "returns": [[1.0], [1.0]]}}}
+    row = screen_table.summarize(run, baseline, "soc")
+    assert row["algo"] == "adinfohrl" and row["variant"] == {"option_window": 7}
+    assert row["env_steps_per_s"] == 5.0 and row["return_last3"] == 3.0
