@@ -26,6 +26,7 @@ import statistics
 from typing import Any
 
 from soc_jax import files
+from soc_jax.algos import DEFAULT_ALGO
 
 LAST = 3
 FIGURES = {
@@ -58,10 +59,10 @@ RUN_KEYS = {
 def flat_config(config: dict[str, Any]) -> dict[str, Any]:
     """A saved config with its algorithm's section (`algo_section`, the keys of `algo=` other
     than SOC) merged in: the keys as the training CLI takes them."""
-    return {
-        **{k: v for k, v in config.items() if k != "algo_section"},
-        **config.get("algo_section", {}),
-    }
+    from soc_jax import config as config_lib
+
+    section = config_lib.SECTION_FIELD
+    return {**{k: v for k, v in config.items() if k != section}, **config.get(section, {})}
 
 
 def variant_of(config: dict[str, Any], env_defaults: dict[str, Any]) -> dict[str, Any]:
@@ -74,7 +75,7 @@ def variant_of(config: dict[str, Any], env_defaults: dict[str, Any]) -> dict[str
     }
 
 
-def env_defaults(env: str, algo: str = "soc") -> dict[str, Any]:
+def env_defaults(env: str, algo: str = DEFAULT_ALGO) -> dict[str, Any]:
     from soc_jax import config as config_lib
 
     cfg, _ = config_lib.parse_overrides([f"env={env}", f"algo={algo}"])
@@ -112,6 +113,7 @@ def summarize(
     sac_last = last_mean_per_seed(sac["steps"], sac["returns"], upto) if sac else None
     saved = json.loads((run_dir / "config.json").read_text())
     config = flat_config(saved)
+    algo = config.get("algo", DEFAULT_ALGO)
     final = evals[-1]
     # The warm-up has no updates; an on-policy algorithm has no `learning_starts`.
     learning = config.get("learning_starts", 0) + config["chunk_steps"]
@@ -120,8 +122,8 @@ def summarize(
     ]
     row = {
         "run_dir": str(run_dir),
-        "algo": config.get("algo", "soc"),
-        "variant": variant_of(saved, env_defaults(config["env"], config.get("algo", "soc"))),
+        "algo": algo,
+        "variant": variant_of(saved, env_defaults(config["env"], algo)),
         "steps": upto,
         "return_last3": statistics.fmean(mine),
         "return_last3_std": statistics.pstdev(mine),
