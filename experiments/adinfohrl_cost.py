@@ -1,0 +1,197 @@
+"""Where AdInfoHRL's training time goes: each part of its work per transition, at its defaults
+(or the given keys), one seed, side by side in one run.
+
+A transition's work is 1/num_envs of acting and stepping the envs, `updates_per_step /
+num_envs` critic steps (batch 100: the next options' target actions and all four target Q's for
+the gating, then the twin critics' gradient), every `policy_delay`-th of them an actor step
+(batch 400 through the four actors) with the Polyak targets, and `option_updates /
+option_window` steps of the option network (batch 50, each with its own TD3 target and V(s)).
+Each part is compiled alone and timed as a jitted scan of `--repeats` calls, round-robin over
+`--rounds`, so that machine noise hits the parts alike; the table gives each part's XLA FLOP
+count and median time per call, and its share of a transition's time. (XLA counts a loop body
+once, so the env step's FLOPs undercount MJX's solver iterations; its time does not.)
+
+    python experiments/adinfohrl_cost.py --env hopper
+    python experiments/adinfohrl_cost.py --env hopper updates_per_step=8   # any algo key
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import pathlib
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+PARTS = ("act and step the envs", "critic step", "actor step", "option step")
+
+
+def calls_per_transition(section: Any, num_envs: int) -> dict[str, float]:
+    """How often each part runs per collected transition of one seed."""
+    critic = section.updates_per_step / num_envs
+    return {
+        "act and step the envs": 1.0 / num_envs,
+        "critic step": critic,
+        "actor step": critic / section.policy_delay,
+        "option step": section.option_updates / section.option_window,
+    }
+
+
+def _parts(cfg: Any, buffer_fill: int) -> tuple[dict[str, Callable], Any]:
+    """({part: fn(state, key) -> state}, a state whose buffer holds `buffer_fill` random
+    transitions: an update's cost does not depend on the data)."""
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+    from soc_jax import buffer as buffer_lib
+    from soc_jax.algos.adinfohrl import acting, algorithm, update
+
+    section = cfg.algo_section
+    env = envs.make_env(
+        cfg.env, backend=cfg.backend, episode_length=cfg.episode_length, num_envs=cfg.num_envs
+    )
+    nets = algorithm.nets_from_config(cfg, env.observation_size, env.action_size)
+    state = jax.jit(functools.partial(algorithm.init_state, nets=nets, env=env, cfg=cfg))(
+        jax.random.key(0)
+    )
+    data = jax.tree.map(
+        lambda x: (
+            jnp.clip(jax.random.normal(jax.random.key(1), x.shape), -1.0, 1.0)
+            if x.dtype == jnp.float32
+            else x
+        ),
+        state.buffer.data,
+    )
+    size = jnp.asarray(buffer_fill, state.buffer.size.dtype)
+    state = state.replace(buffer=state.buffer.replace(data=data, size=size))
+    gamma, normalize = cfg.gamma, cfg.normalize_observations
+
+    def act(state, key):
+        del key  # env_step draws from the state's own key
+        return acting.env_step(state, jnp.asarray(False), nets, env, section, normalize)[0]
+
+    def critic(state, key):
+        k_sample, k_step = jax.random.split(key)
+        batch = buffer_lib.sample(state.buffer, k_sample, section.batch_size)
+        return update.critic_step(state, batch, k_step, nets, section, gamma, normalize)[0]
+
+    def actor(state, key):
+        batch = buffer_lib.sample(state.buffer, key, section.actor_batch_size)
+        return update.actor_step(state, batch, nets, section, normalize)[0]
+
+    def option(state, key):
+        k_sample, k_step = jax.random.split(key)
+        batch = buffer_lib.sample(state.buffer, k_sample, section.option_batch_size)
+        return update.option_step(state, batch, k_step, nets, section, gamma, normalize)[0]
+
+    return dict(zip(PARTS, (act, critic, actor, option), strict=True)), state
+
+
+def _flops(fn: Callable, state: Any) -> float:
+    import jax
+
+    cost = jax.jit(fn).lower(state, jax.random.key(0)).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    return float(cost.get("flops", 0.0))
+
+
+def _scan(fn: Callable, state: Any, repeats: int) -> Callable[[Any], Any]:
+    """A compiled scan of `repeats` calls of fn. It returns the whole final state: were it to
+    return less, XLA would drop the work that does not feed it (a critic step leaves the actors
+    as they were)."""
+    import jax
+
+    def many(state, key):
+        keys = jax.random.split(key, repeats)
+        return jax.lax.scan(lambda s, k: (fn(s, k), None), state, keys)[0]
+
+    compiled = jax.jit(many).lower(state, jax.random.key(0)).compile()
+    return lambda key: compiled(state, key)
+
+
+def measure(cfg: Any, repeats: int, rounds: int, buffer_fill: int) -> list[dict[str, Any]]:
+    """One row per part: its calls per transition, GFLOP and median ms per call, and its share of
+    the time of a transition's work."""
+    import jax
+
+    parts, state = _parts(cfg, buffer_fill)
+    rates = calls_per_transition(cfg.algo_section, cfg.num_envs)
+    runs = {name: _scan(fn, state, repeats) for name, fn in parts.items()}
+    seconds: dict[str, list[float]] = {name: [] for name in parts}
+    for run in runs.values():  # a warm call each, outside the timing
+        jax.block_until_ready(run(jax.random.key(1)))
+    for r in range(rounds):
+        for name, run in runs.items():
+            start = time.perf_counter()
+            jax.block_until_ready(run(jax.random.key(2 + r)))
+            seconds[name].append((time.perf_counter() - start) / repeats)
+    rows = []
+    for name, fn in parts.items():
+        per_call = statistics.median(seconds[name])
+        rows.append(
+            {
+                "part": name,
+                "calls_per_transition": rates[name],
+                "gflop_per_call": _flops(fn, state) / 1e9,
+                "ms_per_call": 1e3 * per_call,
+                "ms_per_transition": 1e3 * per_call * rates[name],
+            }
+        )
+    total = sum(r["ms_per_transition"] for r in rows)
+    for r in rows:
+        r["time_share"] = r["ms_per_transition"] / total
+    return rows
+
+
+def print_table(rows: list[dict[str, Any]]) -> None:
+    head = ["part", "calls/transition", "GFLOP/call", "ms/call", "ms/transition", "share"]
+    print("| " + " | ".join(head) + " |")
+    print("| --- |" + " ---: |" * (len(head) - 1))
+    for r in rows:
+        print(
+            f"| {r['part']} | {r['calls_per_transition']:.4g} | {r['gflop_per_call']:.4g} "
+            f"| {r['ms_per_call']:.3f} | {r['ms_per_transition']:.3f} | {r['time_share']:.2f} |"
+        )
+    total = sum(r["ms_per_transition"] for r in rows)
+    print(f"total {total:.3f} ms per transition of one seed: {1e3 / total:.1f} env steps/s")
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    import envs
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--env", default="hopper", choices=envs.ENV_NAMES)
+    p.add_argument("--repeats", type=int, default=50, help="calls per timed scan")
+    p.add_argument("--rounds", type=int, default=5, help="round-robin timing rounds")
+    p.add_argument(
+        "--buffer-fill", type=int, default=20_000, help="random transitions the batches draw from"
+    )
+    p.add_argument("--out", type=pathlib.Path, help="also write the rows as JSON here")
+    p.add_argument("keys", nargs="*", help="key=value overrides of the training config")
+    args = p.parse_args(argv)
+    for name in ("repeats", "rounds", "buffer_fill"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')}={getattr(args, name)}: expected at least 1")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    args = parse_args(argv)
+    from soc_jax import config, files
+
+    keys = [f"buffer_size={args.buffer_fill}", *args.keys]  # a later key wins
+    cfg, _ = config.parse_overrides(["algo=adinfohrl", f"env={args.env}", *keys])
+    rows = measure(
+        cfg, args.repeats, args.rounds, min(args.buffer_fill, cfg.algo_section.buffer_size)
+    )
+    print_table(rows)
+    if args.out:
+        files.write_json_atomic(args.out, {"env": args.env, "keys": keys, "rows": rows})
+    return rows
+
+
+if __name__ == "__main__":
+    main()
