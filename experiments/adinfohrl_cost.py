@@ -25,6 +25,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import xla_cost  # this script's folder is first on sys.path
+
 PARTS = ("act and step the envs", "critic step", "actor step", "option step")
 
 
@@ -57,16 +59,7 @@ def _parts(cfg: Any, buffer_fill: int) -> tuple[dict[str, Callable], Any]:
     state = jax.jit(functools.partial(algorithm.init_state, nets=nets, env=env, cfg=cfg))(
         jax.random.key(0)
     )
-    data = jax.tree.map(
-        lambda x: (
-            jnp.clip(jax.random.normal(jax.random.key(1), x.shape), -1.0, 1.0)
-            if x.dtype == jnp.float32
-            else x
-        ),
-        state.buffer.data,
-    )
-    size = jnp.asarray(buffer_fill, state.buffer.size.dtype)
-    state = state.replace(buffer=state.buffer.replace(data=data, size=size))
+    state = state.replace(buffer=xla_cost.random_fill(state.buffer, buffer_fill, bound=1.0))
     gamma, normalize = cfg.gamma, cfg.normalize_observations
 
     def act(state, key):
@@ -93,9 +86,7 @@ def _parts(cfg: Any, buffer_fill: int) -> tuple[dict[str, Callable], Any]:
 def _flops(fn: Callable, state: Any) -> float:
     import jax
 
-    cost = jax.jit(fn).lower(state, jax.random.key(0)).compile().cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
-    return float(cost.get("flops", 0.0))
+    return xla_cost.compiled_flops(jax.jit(fn).lower(state, jax.random.key(0)).compile())
 
 
 def _scan(fn: Callable, state: Any, repeats: int) -> Callable[[Any], Any]:

@@ -39,6 +39,8 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+import xla_cost  # this script's folder is first on sys.path
+
 from soc_jax import config as config_lib
 from soc_jax import files
 
@@ -251,9 +253,7 @@ def update_flops(algo, state, cfg, updates: int = 200, repeats: int = 5) -> dict
     one_seed = jax.tree.map(lambda x: x[0], state)
     batch = buffer_lib.sample(one_seed.buffer, jax.random.key(0), cfg.batch_size)
     step = jax.jit(functools.partial(update_step, agent=algo.agent, cfg=cfg))
-    cost = step.lower(one_seed, batch).compile().cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
-    flops = float(cost["flops"])
+    flops = xla_cost.compiled_flops(step.lower(one_seed, batch).compile())
 
     def many(state, key):
         def body(state, k):

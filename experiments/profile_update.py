@@ -19,6 +19,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import xla_cost  # this script's folder is first on sys.path
+
 BUFFER = 20_000
 
 
@@ -28,7 +30,6 @@ def soc_variant(
     """(compiled scan, its input state, XLA FLOPs of one update) for one SOC variant."""
     import jax
     import jax.numpy as jnp
-    import optax
 
     import envs
     from soc_jax import buffer as buffer_lib
@@ -41,17 +42,11 @@ def soc_variant(
     state = jax.jit(functools.partial(algorithm.init_state, agent=agent, env=env, cfg=cfg))(
         jax.random.key(0)
     )
-    data = jax.tree.map(
-        lambda x: jax.random.normal(jax.random.key(1), x.shape) if x.dtype == jnp.float32 else x,
-        state.buffer.data,
-    )
-    state = state.replace(buffer=state.buffer.replace(data=data, size=jnp.int32(BUFFER)))
+    state = state.replace(buffer=xla_cost.random_fill(state.buffer, BUFFER))
 
     def ungated(finite, grads, old, agent, cfg):  # the skip removed: an upper bound on its cost
-        p, opt, target = old
-        updates, opt = agent.tx.update(grads, opt, p)
-        params = optax.apply_updates(p, updates)
-        return params, opt, optax.incremental_update(params.critic, target, cfg.tau)
+        del finite  # a constant True: XLA folds the select away
+        return real(jnp.asarray(True), grads, old, agent, cfg)
 
     def many(state, key):
         def body(state, k):
@@ -65,7 +60,7 @@ def soc_variant(
     try:
         one = jax.jit(functools.partial(update.update_step, agent=agent, cfg=cfg))
         sample = buffer_lib.sample(state.buffer, jax.random.key(2), batch)
-        flops = _flops(one.lower(state, sample).compile())
+        flops = xla_cost.compiled_flops(one.lower(state, sample).compile())
         if vmapped:  # what every one-seed chunk ran before `soc_jax.algorithm.over_seeds`
             fn = jax.vmap(many, in_axes=(0, None))
             state = jax.tree.map(lambda x: x[None], state)
@@ -161,14 +156,10 @@ def brax_variant(env_name: str, batch: int, updates: int) -> tuple[Callable, Any
         return s["policy"], jax.tree.map(jnp.mean, losses)
 
     sample = jax.tree.map(lambda x: x[:batch], buffer)
-    flops = _flops(jax.jit(sgd_step).lower(state, sample, jax.random.key(3)).compile())
+    flops = xla_cost.compiled_flops(
+        jax.jit(sgd_step).lower(state, sample, jax.random.key(3)).compile()
+    )
     return _compile(many, state), state, flops
-
-
-def _flops(compiled) -> float:
-    cost = compiled.cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
-    return float(cost["flops"])
 
 
 def _compile(fn: Callable, state: Any) -> Callable:

@@ -5,6 +5,7 @@ import importlib.util
 import json
 import math
 import pathlib
+import sys
 
 import jax
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 from soc_jax import config
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "experiments"))  # the script imports its folder's xla_cost
 _spec = importlib.util.spec_from_file_location(
     "adinfohrl_cost", ROOT / "experiments" / "adinfohrl_cost.py"
 )
