@@ -871,6 +871,8 @@ def from_dict(data: dict[str, Any]) -> Config:
             raise ConfigError(
                 f"saved config has unknown algo={algo} keys {bad}: incompatible soc_jax version"
             )
+        # A key added after the run was saved: what the run trained with, not the new default.
+        own = {**getattr(section, "SAVED_WITHOUT", {}), **own}
         data[SECTION_FIELD] = section(**own)
     cfg = Config(**data)
     validate(cfg)

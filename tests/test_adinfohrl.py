@@ -20,6 +20,42 @@ from soc_jax import algorithm, config
 from soc_jax.algos.adinfohrl import acting, losses
 from soc_jax.algos.adinfohrl.networks import OptionNetwork
 
+# --- Initialisation. ---
+
+
+@pytest.mark.parametrize("scale", [0.0, 0.003])
+def test_output_init_scale_sets_each_layers_initialisation(scale):
+    """0: LeCun-normal kernels; > 0: Glorot-uniform hidden kernels, U(+-scale) output kernels."""
+    from soc_jax.algos.adinfohrl.networks import make_nets
+
+    nets = make_nets(2, 11, 3, (400, 300), 1e-3, 1e-3, 1e-3, output_init_scale=scale)
+    params = nets.init(jax.random.key(0))
+    kernels = {
+        "/".join(str(getattr(k, "key", k)) for k in path[:-1]): np.asarray(leaf)
+        for path, leaf in jax.tree_util.tree_leaves_with_path(params.actor)
+        if getattr(path[-1], "key", None) == "kernel"
+    }
+    layers = sorted(kernels, key=lambda n: int(n.split("_")[-1]))
+    assert len(layers) == 3
+    first, output = kernels[layers[0]], kernels[layers[-1]]  # [K, in, out]
+    assert first.shape == (2, 11, 400) and output.shape == (2, 300, 3)
+    if scale > 0:
+        assert np.abs(output).max() <= scale and np.abs(output).max() > 0.9 * scale
+        glorot_bound = math.sqrt(6.0 / (11 + 400))
+        assert np.abs(first).max() <= glorot_bound and np.std(first) < 0.7 * math.sqrt(1 / 11)
+    else:
+        assert np.std(first) == pytest.approx(math.sqrt(1 / 11), rel=0.1)  # LeCun: 1 / fan_in
+        assert np.std(output) == pytest.approx(math.sqrt(1 / 300), rel=0.1)
+    critic_out = [
+        np.asarray(leaf)
+        for path, leaf in jax.tree_util.tree_leaves_with_path(params.critic)
+        if getattr(path[-1], "key", None) == "kernel" and leaf.shape[-1] == 1
+    ]
+    assert len(critic_out) == 1  # the twin critics' output kernels, stacked [2, 300, 1]
+    if scale > 0:
+        assert np.abs(critic_out[0]).max() <= scale
+
+
 # --- The information objective. ---
 
 
@@ -237,6 +273,16 @@ def test_config_keys_refuse_and_round_trip():
     saved = json.loads(json.dumps(config.to_dict(cfg)))
     assert config.from_dict(saved) == cfg and cfg.algo_section.mi_weight == 0.5
     assert cfg.algo_section.hidden_size == 400 and cfg.algo_section.option_period == 3
+
+
+def test_a_config_saved_before_output_init_scale_keeps_its_initialisation():
+    cfg, _ = config.parse_overrides(["algo=adinfohrl", "env=chain"])
+    assert cfg.algo_section.output_init_scale == 0.003  # the reference code's
+    saved = json.loads(json.dumps(config.to_dict(cfg)))
+    del saved["algo_section"]["output_init_scale"]
+    assert config.from_dict(saved).algo_section.output_init_scale == 0.0  # what it trained with
+    saved["algo_section"]["output_init_scale"] = 0.01
+    assert config.from_dict(saved).algo_section.output_init_scale == 0.01
 
 
 # --- Learning and the host loop. ---

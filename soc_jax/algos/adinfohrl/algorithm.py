@@ -31,6 +31,7 @@ def nets_from_config(cfg: Config, observation_size: int, action_size: int) -> Ad
         section.actor_lr,
         section.critic_lr,
         section.option_lr,
+        section.output_init_scale,
     )
 
 

@@ -1,7 +1,8 @@
 """The keys of `algo=adinfohrl`: its section of the run configuration. Pure Python.
 
 Defaults follow the paper and its reference code, TakaOsa/adInfoHRL: TD3 with 400-300 ReLU
-networks, learning rates 1e-3, tau 0.005, exploration noise 0.1, target noise 0.2 clipped at 0.5,
+networks initialised as in the reference code (Glorot-uniform hidden kernels, U(+-0.003) output
+kernels), learning rates 1e-3, tau 0.005, exploration noise 0.1, target noise 0.2 clipped at 0.5,
 policy delay 2, 10k random steps, lambda 0.1, VAT noise 0.04 |x|, options re-selected every 3
 steps, the option network trained on each new window of 5000 transitions.
 """
@@ -9,7 +10,7 @@ steps, the option network trained on each new window of 5000 transitions.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, ClassVar
 
 
 def _key(default: Any, doc: str, check: str) -> Any:
@@ -19,11 +20,20 @@ def _key(default: Any, doc: str, check: str) -> Any:
 
 @dataclasses.dataclass(frozen=True)
 class AdInfoHRLConfig:
+    # What a saved config that lacks a key trained with, where the key's default has changed:
+    # runs saved before `output_init_scale` existed used LeCun-normal kernels.
+    SAVED_WITHOUT: ClassVar[dict[str, Any]] = {"output_init_scale": 0.0}
+
     hidden_size: int = _key(400, "width of the first ReLU layer of every network", "positive")
     hidden_size_2: int = _key(300, "width of the second ReLU layer of every network", "positive")
     actor_lr: float = _key(1e-3, "Adam learning rate of the option actors", "non_negative")
     critic_lr: float = _key(1e-3, "Adam learning rate of the twin critics", "non_negative")
     option_lr: float = _key(1e-3, "Adam learning rate of the option network", "non_negative")
+    output_init_scale: float = _key(
+        0.003,
+        "> 0: Glorot-uniform hidden and U(+-scale) output kernels; 0: LeCun-normal kernels",
+        "non_negative",
+    )
     tau: float = _key(0.005, "Polyak rate of the target actors and critics", "unit")
     batch_size: int = _key(100, "replay minibatch of a critic update", "positive")
     actor_batch_size: int = _key(400, "replay minibatch of an actor update", "positive")

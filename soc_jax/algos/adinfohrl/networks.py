@@ -4,6 +4,7 @@ the option network p(o | s, a), each with two ReLU hidden layers."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import flax.linen as nn
 import flax.struct
@@ -12,17 +13,34 @@ import jax.numpy as jnp
 import optax
 
 
+def _symmetric_uniform(key: jax.Array, shape, dtype=jnp.float32, *, scale: float) -> jax.Array:
+    return jax.random.uniform(key, shape, dtype, -scale, scale)
+
+
 class MLP2(nn.Module):
-    """Two ReLU layers of their own widths (the paper's 400-300), then a linear output."""
+    """Two ReLU layers of their own widths (the paper's 400-300), then a linear output.
+
+    output_init_scale 0 keeps Flax's LeCun-normal kernels everywhere; > 0 is the reference
+    code's initialisation: Glorot-uniform hidden kernels and U(-scale, scale) output kernels."""
 
     hidden: tuple[int, int]
     output_size: int
+    output_init_scale: float = 0.0
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
+        scale = self.output_init_scale
+        hidden_init = (
+            nn.initializers.glorot_uniform() if scale > 0 else nn.initializers.lecun_normal()
+        )
+        output_init = (
+            functools.partial(_symmetric_uniform, scale=scale)
+            if scale > 0
+            else nn.initializers.lecun_normal()
+        )
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-        return nn.Dense(self.output_size)(x)
+            x = nn.relu(nn.Dense(width, kernel_init=hidden_init)(x))
+        return nn.Dense(self.output_size, kernel_init=output_init)(x)
 
 
 class OptionActors(nn.Module):
@@ -31,6 +49,7 @@ class OptionActors(nn.Module):
     num_options: int
     action_size: int
     hidden: tuple[int, int]
+    output_init_scale: float = 0.0
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -42,13 +61,14 @@ class OptionActors(nn.Module):
             out_axes=-2,
             axis_size=self.num_options,
         )
-        return jnp.tanh(actors(self.hidden, self.action_size)(obs))
+        return jnp.tanh(actors(self.hidden, self.action_size, self.output_init_scale)(obs))
 
 
 class TwinCritic(nn.Module):
     """(Q_1, Q_2)(s, a): s [..., S], a [..., A] -> [2, ...]."""
 
     hidden: tuple[int, int]
+    output_init_scale: float = 0.0
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
@@ -60,7 +80,9 @@ class TwinCritic(nn.Module):
             out_axes=0,
             axis_size=2,
         )
-        return critics(self.hidden, 1)(jnp.concatenate([obs, action], axis=-1))[..., 0]
+        return critics(self.hidden, 1, self.output_init_scale)(
+            jnp.concatenate([obs, action], axis=-1)
+        )[..., 0]
 
 
 class OptionNetwork(nn.Module):
@@ -68,10 +90,11 @@ class OptionNetwork(nn.Module):
 
     num_options: int
     hidden: tuple[int, int]
+    output_init_scale: float = 0.0
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        return MLP2(self.hidden, self.num_options)(x)
+        return MLP2(self.hidden, self.num_options, self.output_init_scale)(x)
 
 
 @flax.struct.dataclass
@@ -114,11 +137,12 @@ def make_nets(
     actor_lr: float,
     critic_lr: float,
     option_lr: float,
+    output_init_scale: float = 0.0,
 ) -> AdInfoHRLNets:
     return AdInfoHRLNets(
-        actor=OptionActors(num_options, action_size, hidden),
-        critic=TwinCritic(hidden),
-        option=OptionNetwork(num_options, hidden),
+        actor=OptionActors(num_options, action_size, hidden, output_init_scale),
+        critic=TwinCritic(hidden, output_init_scale),
+        option=OptionNetwork(num_options, hidden, output_init_scale),
         actor_tx=optax.adam(actor_lr),
         critic_tx=optax.adam(critic_lr),
         option_tx=optax.adam(option_lr),
