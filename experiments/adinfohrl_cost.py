@@ -4,12 +4,17 @@
 A transition's work is 1/num_envs of acting and stepping the envs, `updates_per_step /
 num_envs` critic steps (batch 100: the next options' target actions and all four target Q's for
 the gating, then the twin critics' gradient), every `policy_delay`-th of them an actor step
-(batch 400 through the four actors) with the Polyak targets, and `option_updates /
+(batch 400, each row through its assigned option's actor only) with the Polyak targets, and
+`option_updates /
 option_window` steps of the option network (batch 50, each with its own TD3 target and V(s)).
 Each part is compiled alone and timed as a jitted scan of `--repeats` calls, round-robin over
 `--rounds`, so that machine noise hits the parts alike; the table gives each part's XLA FLOP
 count and median time per call, and its share of a transition's time. (XLA counts a loop body
 once, so the env step's FLOPs undercount MJX's solver iterations; its time does not.)
+
+One more row, outside the total: the same actor step with every row through all K actors and
+its option's action picked afterwards (`DenseActorNets`), the form the routing replaced, timed in
+the same rounds so that the ratio of the two is a side-by-side measurement.
 
     python experiments/adinfohrl_cost.py --env hopper
     python experiments/adinfohrl_cost.py --env hopper updates_per_step=8   # any algo key
@@ -18,6 +23,7 @@ once, so the env step's FLOPs undercount MJX's solver iterations; its time does 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import pathlib
 import statistics
@@ -28,6 +34,7 @@ from typing import Any
 import xla_cost  # this script's folder is first on sys.path
 
 PARTS = ("act and step the envs", "critic step", "actor step", "option step")
+DENSE_ACTOR = "actor step, all K actors on every row (not in the total)"
 
 
 def calls_per_transition(section: Any, num_envs: int) -> dict[str, float]:
@@ -49,7 +56,12 @@ def _parts(cfg: Any, buffer_fill: int) -> tuple[dict[str, Callable], Any]:
 
     import envs
     from soc_jax import buffer as buffer_lib
-    from soc_jax.algos.adinfohrl import acting, algorithm, update
+    from soc_jax.algos.adinfohrl import acting, algorithm, losses, update
+    from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets
+
+    class DenseActorNets(AdInfoHRLNets):
+        def assigned_actions(self, actor_params, obs, option, tile=None):
+            return losses.pick_action(self.actor.apply(actor_params, obs), option)
 
     section = cfg.algo_section
     env = envs.make_env(
@@ -61,6 +73,7 @@ def _parts(cfg: Any, buffer_fill: int) -> tuple[dict[str, Callable], Any]:
     )
     state = state.replace(buffer=xla_cost.random_fill(state.buffer, buffer_fill, bound=1.0))
     gamma, normalize = cfg.gamma, cfg.normalize_observations
+    dense_nets = DenseActorNets(**{f.name: getattr(nets, f.name) for f in dataclasses.fields(nets)})
 
     def act(state, key):
         del key  # env_step draws from the state's own key
@@ -75,12 +88,17 @@ def _parts(cfg: Any, buffer_fill: int) -> tuple[dict[str, Callable], Any]:
         batch = buffer_lib.sample(state.buffer, key, section.actor_batch_size)
         return update.actor_step(state, batch, nets, section, normalize)[0]
 
+    def dense_actor(state, key):
+        batch = buffer_lib.sample(state.buffer, key, section.actor_batch_size)
+        return update.actor_step(state, batch, dense_nets, section, normalize)[0]
+
     def option(state, key):
         k_sample, k_step = jax.random.split(key)
         batch = buffer_lib.sample(state.buffer, k_sample, section.option_batch_size)
         return update.option_step(state, batch, k_step, nets, section, gamma, normalize)[0]
 
-    return dict(zip(PARTS, (act, critic, actor, option), strict=True)), state
+    fns = (act, critic, actor, option, dense_actor)
+    return dict(zip((*PARTS, DENSE_ACTOR), fns, strict=True)), state
 
 
 def _flops(fn: Callable, state: Any) -> float:
@@ -110,6 +128,7 @@ def measure(cfg: Any, repeats: int, rounds: int, buffer_fill: int) -> list[dict[
 
     parts, state = _parts(cfg, buffer_fill)
     rates = calls_per_transition(cfg.algo_section, cfg.num_envs)
+    rates[DENSE_ACTOR] = rates["actor step"]
     runs = {name: _scan(fn, state, repeats) for name, fn in parts.items()}
     seconds: dict[str, list[float]] = {name: [] for name in parts}
     for run in runs.values():  # a warm call each, outside the timing
@@ -131,7 +150,7 @@ def measure(cfg: Any, repeats: int, rounds: int, buffer_fill: int) -> list[dict[
                 "ms_per_transition": 1e3 * per_call * rates[name],
             }
         )
-    total = sum(r["ms_per_transition"] for r in rows)
+    total = sum(r["ms_per_transition"] for r in rows if r["part"] in PARTS)
     for r in rows:
         r["time_share"] = r["ms_per_transition"] / total
     return rows
@@ -146,7 +165,7 @@ def print_table(rows: list[dict[str, Any]]) -> None:
             f"| {r['part']} | {r['calls_per_transition']:.4g} | {r['gflop_per_call']:.4g} "
             f"| {r['ms_per_call']:.3f} | {r['ms_per_transition']:.3f} | {r['time_share']:.2f} |"
         )
-    total = sum(r["ms_per_transition"] for r in rows)
+    total = sum(r["ms_per_transition"] for r in rows if r["part"] in PARTS)
     print(f"total {total:.3f} ms per transition of one seed: {1e3 / total:.1f} env steps/s")
 
 

@@ -64,7 +64,12 @@ def tiny_parts():
 
 @pytest.mark.parametrize(
     "part, changed",
-    [("critic step", "critic"), ("actor step", "actor"), ("option step", "option")],
+    [
+        ("critic step", "critic"),
+        ("actor step", "actor"),
+        ("option step", "option"),
+        (adinfohrl_cost.DENSE_ACTOR, "actor"),
+    ],
 )
 def test_a_timed_scan_does_its_parts_work(tiny_parts, part, changed):
     # The scan hands back the whole state, so XLA cannot drop the step as dead code: the network
@@ -97,17 +102,24 @@ def test_the_table_of_the_chain_probe(tmp_path, capsys):
             *TINY,
         ]
     )
-    assert [r["part"] for r in rows] == list(adinfohrl_cost.PARTS)
+    assert [r["part"] for r in rows] == [*adinfohrl_cost.PARTS, adinfohrl_cost.DENSE_ACTOR]
     for r in rows:
         assert math.isclose(r["ms_per_transition"], r["ms_per_call"] * r["calls_per_transition"])
         assert r["gflop_per_call"] > 0
-    assert math.isclose(sum(r["time_share"] for r in rows), 1.0)
+    in_total = [r for r in rows if r["part"] in adinfohrl_cost.PARTS]
+    assert math.isclose(sum(r["time_share"] for r in in_total), 1.0)
     # The critic step is a gradient step of twin critics on its batch; the env step of the chain
     # is a few array operations on 4 envs.
     by_part = {r["part"]: r for r in rows}
     assert (
         by_part["critic step"]["gflop_per_call"]
         > by_part["act and step the envs"]["gflop_per_call"]
+    )
+    # Routing each row through its own option's actor does less work than all K actors on
+    # every row (K = 2 here).
+    assert (
+        by_part["actor step"]["gflop_per_call"]
+        < by_part[adinfohrl_cost.DENSE_ACTOR]["gflop_per_call"]
     )
     assert json.loads(out.read_text())["rows"] == rows
     assert "env steps/s" in capsys.readouterr().out

@@ -31,6 +31,15 @@ def option_actions_and_values(
     return mu, nets.critic.apply(params.critic, x_per_option, mu)
 
 
+def option_actions_and_gating_values(
+    nets: AdInfoHRLNets, params: AdInfoHRLParams, x: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """(mu_o(s) [B, K, A], Q_1(s, mu_o(s)) [B, K]): what the gating reads, without Q_2."""
+    mu = nets.actor.apply(params.actor, x)
+    x_per_option = jnp.broadcast_to(x[:, None, :], mu.shape[:2] + x.shape[-1:])
+    return mu, nets.first_critic(params.critic, x_per_option, mu)
+
+
 def reselect(age: jax.Array) -> jax.Array:
     """Where the option is chosen afresh: at an episode's start and every period after."""
     return age == 0
@@ -54,8 +63,8 @@ def env_step(
     env_state = state.env
     n, a, k = env_state.obs.shape[0], nets.action_size, nets.num_options
     x = network_inputs(state.stats, env_state.obs, normalize)
-    mu, q = option_actions_and_values(nets, state.params, x)
-    log_pi = losses.gating_log_probs(q[0])
+    mu, q1 = option_actions_and_gating_values(nets, state.params, x)
+    log_pi = losses.gating_log_probs(q1)
     logits = jnp.where(random_phase, jnp.zeros_like(log_pi), log_pi)
     fresh = jax.random.categorical(k_option, logits, axis=-1).astype(jnp.int32)
     select = reselect(state.option_age)
@@ -133,10 +142,10 @@ def eval_trace(
         # The runner needs an option where the schedule ended one or the episode ended: exactly
         # where `reselect` of the age `end` carries holds.
         x = network_inputs(stats, obs, normalize)
-        mu, q = option_actions_and_values(nets, params, x)
-        greedy = jnp.argmax(q[0], axis=-1).astype(jnp.int32)
+        mu, q1 = option_actions_and_gating_values(nets, params, x)
+        greedy = jnp.argmax(q1, axis=-1).astype(jnp.int32)
         option = jnp.where(need_option, greedy, option)
-        extras = {"option_entropy": losses.entropy(jax.nn.softmax(q[0], axis=-1))}
+        extras = {"option_entropy": losses.entropy(jax.nn.softmax(q1, axis=-1))}
         return evaluation_trace.Acted(
             option, losses.pick_action(mu, option), mu, jnp.full_like(mu, log_std), extras
         )

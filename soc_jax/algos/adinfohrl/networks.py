@@ -12,6 +12,17 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from soc_jax.algos.adinfohrl import routing
+
+# Flax's name for the stack of members that `nn.vmap(MLP2)` creates in OptionActors and
+# TwinCritic: each leaf below it has the member index as its first axis.
+_STACK = "VmapMLP2_0"
+
+
+def member_params(params: dict, index) -> dict:
+    """The parameters of member `index` of an `nn.vmap` stack of MLP2s, as MLP2 takes them."""
+    return {"params": jax.tree.map(lambda p: p[index], params["params"][_STACK])}
+
 
 def _symmetric_uniform(key: jax.Array, shape, dtype=jnp.float32, *, scale: float) -> jax.Array:
     return jax.random.uniform(key, shape, dtype, -scale, scale)
@@ -127,6 +138,25 @@ class AdInfoHRLNets:
             critic=self.critic.init(k_critic, obs, action),
             option=self.option.init(k_option, jnp.concatenate([obs, action], axis=-1)),
         )
+
+    def first_critic(self, critic_params: dict, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """Q_1(s, a) alone, for the gating and the actor's gradient, which read only Q_1: half
+        the work of the twin. s [..., S], a [..., A] -> [...]."""
+        q1 = MLP2(self.critic.hidden, 1, self.critic.output_init_scale)
+        sa = jnp.concatenate([obs, action], axis=-1)
+        return q1.apply(member_params(critic_params, 0), sa)[..., 0]
+
+    def assigned_actions(
+        self, actor_params: dict, obs: jax.Array, option: jax.Array, tile: int | None = None
+    ) -> jax.Array:
+        """mu_{o_i}(s_i) [B, A]: each row through its own option's actor only (`routing`), the
+        same as picking row i's option from all K actors' outputs. s [B, S], option [B]."""
+        actor = MLP2(self.actor.hidden, self.action_size, self.actor.output_init_scale)
+        stacked = actor_params["params"][_STACK]
+        out = routing.routed_apply(
+            lambda p, rows: actor.apply({"params": p}, rows), stacked, obs, option, tile
+        )
+        return jnp.tanh(out)
 
 
 def make_nets(

@@ -9,7 +9,11 @@ import jax.numpy as jnp
 import optax
 
 from soc_jax.algos.adinfohrl import losses
-from soc_jax.algos.adinfohrl.acting import network_inputs, option_actions_and_values
+from soc_jax.algos.adinfohrl.acting import (
+    network_inputs,
+    option_actions_and_gating_values,
+    option_actions_and_values,
+)
 from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets, AdInfoHRLParams
 from soc_jax.algos.adinfohrl.types import AdInfoHRLState, Step
 from soc_jax.types import Counters, Metrics, RunningStats
@@ -45,8 +49,8 @@ def td3_targets(
     by clipped noise, the twin target critics' minimum."""
     k_option, k_noise = jax.random.split(key)
     x_next = network_inputs(stats, batch.next_obs, normalize)
-    mu_next, q_next = option_actions_and_values(nets, target, x_next)
-    next_option = jax.random.categorical(k_option, losses.gating_log_probs(q_next[0]), axis=-1)
+    mu_next, q1_next = option_actions_and_gating_values(nets, target, x_next)
+    next_option = jax.random.categorical(k_option, losses.gating_log_probs(q1_next), axis=-1)
     a_next = losses.smoothed_target_action(
         k_noise, losses.pick_action(mu_next, next_option), section.target_noise, section.noise_clip
     )
@@ -96,8 +100,8 @@ def actor_step(
     option = assigned_options(state.params, x, batch.action, nets)
 
     def loss_fn(actor):
-        mu = losses.pick_action(nets.actor.apply(actor, x), option)
-        return losses.actor_loss(nets.critic.apply(state.params.critic, x, mu)[0])
+        mu = nets.assigned_actions(actor, x, option)
+        return losses.actor_loss(nets.first_critic(state.params.critic, x, mu))
 
     loss, grads = jax.value_and_grad(loss_fn)(state.params.actor)
     updates, opt = nets.actor_tx.update(grads, state.actor_opt, state.params.actor)
