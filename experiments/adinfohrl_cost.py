@@ -2,15 +2,15 @@
 (or the given keys), one seed, side by side in one run.
 
 A transition's work is 1/num_envs of acting and stepping the envs, `updates_per_step /
-num_envs` critic steps (batch 100: the next options' target actions and all four target Q's for
-the gating, then the twin critics' gradient), every `policy_delay`-th of them an actor step
-(batch 400, each row through its assigned option's actor only) with the Polyak targets, and
-`option_updates /
-option_window` steps of the option network (batch 50, each with its own TD3 target and V(s)).
-Each part is compiled alone and timed as a jitted scan of `--repeats` calls, round-robin over
-`--rounds`, so that machine noise hits the parts alike; the table gives each part's XLA FLOP
-count and median time per call, and its share of a transition's time. (XLA counts a loop body
-once, so the env step's FLOPs undercount MJX's solver iterations; its time does not.)
+num_envs` critic steps (batch 100: every option's target action and target Q_1 for the gating,
+both target critics at the drawn option's, then the twin critics' gradient), every
+`policy_delay`-th of them an actor step (batch 400, each row through its assigned option's actor
+only) with the Polyak targets, and `option_updates / option_window` steps of the option network
+(batch 50, each with its own TD3 target and V(s)). Each part is compiled alone and timed as a
+jitted scan of `--repeats` calls, round-robin over `--rounds`, so that machine noise hits the
+parts alike; the table gives each part's XLA FLOP count and median time per call, and its share
+of a transition's time. (XLA counts a loop body once, so the env step's FLOPs undercount MJX's
+solver iterations; its time does not.)
 
 One more row, outside the total: the same actor step with every row through all K actors and
 its option's action picked afterwards (`DenseActorNets`), the form the routing replaced, timed in
