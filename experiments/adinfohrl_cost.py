@@ -5,12 +5,14 @@ A transition's work is 1/num_envs of acting and stepping the envs, `updates_per_
 num_envs` critic steps (batch 100: every option's target action and target Q_1 for the gating,
 both target critics at the drawn option's, then the twin critics' gradient), every
 `policy_delay`-th of them an actor step (batch 400, each row through its assigned option's actor
-only) with the Polyak targets, and `option_updates / option_window` steps of the option network
-(batch 50, each with its own TD3 target and V(s)). Each part is compiled alone and timed as a
-jitted scan of `--repeats` calls, round-robin over `--rounds`, so that machine noise hits the
-parts alike; the table gives each part's XLA FLOP count and median time per call, and its share
-of a transition's time. (XLA counts a loop body once, so the env step's FLOPs undercount MJX's
-solver iterations; its time does not.)
+only) with the Polyak targets, 1/option_window of the window's target values (every option's
+target actions and Q_1 at s', V(s); once per window of 5000), and `option_updates /
+option_window` steps of the option network (batch 50, each drawing its TD3 target's next option
+and noise afresh). Each part is compiled alone and timed as a jitted scan of `--repeats` calls,
+round-robin over `--rounds`, so that machine noise hits the parts alike; the table gives each
+part's XLA FLOP count and median time per call, and its share of a transition's time. (XLA
+counts a loop body once, so the env step's FLOPs undercount MJX's solver iterations; its time
+does not.)
 
 One more row, outside the total: the same actor step with every row through all K actors and
 its option's action picked afterwards (`DenseActorNets`), the form the routing replaced, timed in
@@ -33,7 +35,7 @@ from typing import Any
 
 import xla_cost  # this script's folder is first on sys.path
 
-PARTS = ("act and step the envs", "critic step", "actor step", "option step")
+PARTS = ("act and step the envs", "critic step", "actor step", "window targets", "option step")
 DENSE_ACTOR = "actor step, all K actors on every row (not in the total)"
 
 
@@ -44,6 +46,7 @@ def calls_per_transition(section: Any, num_envs: int) -> dict[str, float]:
         "act and step the envs": 1.0 / num_envs,
         "critic step": critic,
         "actor step": critic / section.policy_delay,
+        "window targets": 1.0 / section.option_window,
         "option step": section.option_updates / section.option_window,
     }
 
@@ -92,12 +95,34 @@ def _parts(cfg: Any, buffer_fill: int) -> tuple[dict[str, Callable], Any]:
         batch = buffer_lib.sample(state.buffer, key, section.actor_batch_size)
         return update.actor_step(state, batch, dense_nets, section, normalize)[0]
 
+    filled = jax.tree.map(lambda x: x[:buffer_fill], state.buffer.data)
+    filled_targets = jax.jit(
+        functools.partial(update.window_targets, nets=nets, normalize=normalize)
+    )(state.target, state.stats, filled)
+
+    def window(state, key):
+        # A window at a random place in the buffer, so that no call of the scan repeats another's
+        # work (XLA would hoist it out of the loop), and its values written into the stored rows,
+        # so that the state depends on them (XLA would drop them).
+        start = jax.random.randint(key, (), 0, buffer_fill)
+        idx = (start + jnp.arange(section.option_window)) % buffer_fill
+        rows = jax.tree.map(lambda x: x[idx], state.buffer.data)
+        t = update.window_targets(state.target, state.stats, rows, nets, normalize)
+        written = t.value + jnp.sum(t.next.gating, -1) + jnp.sum(t.next.actions, (-2, -1))
+        data = state.buffer.data._replace(
+            log_behaviour=state.buffer.data.log_behaviour.at[idx].set(written)
+        )
+        return state.replace(buffer=state.buffer.replace(data=data))
+
     def option(state, key):
         k_sample, k_step = jax.random.split(key)
-        batch = buffer_lib.sample(state.buffer, k_sample, section.option_batch_size)
-        return update.option_step(state, batch, k_step, nets, section, gamma, normalize)[0]
+        idx = jax.random.randint(k_sample, (section.option_batch_size,), 0, buffer_fill)
+        rows = lambda tree: jax.tree.map(lambda x: x[idx], tree)  # noqa: E731
+        return update.option_step(
+            state, rows(filled), rows(filled_targets), k_step, nets, section, gamma, normalize
+        )[0]
 
-    fns = (act, critic, actor, option, dense_actor)
+    fns = (act, critic, actor, window, option, dense_actor)
     return dict(zip((*PARTS, DENSE_ACTOR), fns, strict=True)), state
 
 

@@ -17,7 +17,8 @@ import pytest
 
 import envs
 from soc_jax import algorithm, config
-from soc_jax.algos.adinfohrl import acting, losses
+from soc_jax.algos.adinfohrl import acting, losses, update
+from soc_jax.algos.adinfohrl import algorithm as adinfohrl_algorithm
 from soc_jax.algos.adinfohrl.networks import OptionNetwork
 
 # --- Initialisation. ---
@@ -260,6 +261,58 @@ def test_evaluation_takes_the_argmax_every_period(chain_setup):
     np.testing.assert_array_equal(beta[:, 0], ((t + 1) % 3 == 0).astype(np.float32))
     changed = (option[1:] != option[:-1]) & alive[1:]
     assert not changed[(t[1:] % 3) != 0].any()
+
+
+def test_window_targets_give_the_option_steps_inline_target_and_value(chain_setup):
+    # The option network's burst reads y's deterministic half and V(s) from values computed once
+    # per window: with the same key, y is the one computed from scratch, and V is V.
+    cfg, algo = chain_setup
+    nets, section = algo.agent, cfg.algo_section
+    state = jax.tree.map(lambda x: x[0], algo.init(algorithm.seed_keys(cfg)))
+    keys = jax.random.split(jax.random.key(3), 4)
+    n, s, a = 6, nets.observation_size, nets.action_size
+    batch = update.Step(
+        obs=jax.random.normal(keys[0], (n, s)),
+        action=jnp.tanh(jax.random.normal(keys[1], (n, a))),
+        reward=jax.random.normal(keys[2], (n,)),
+        terminal=jnp.array([0.0, 1.0, 0.0, 0.0, 1.0, 0.0]),
+        next_obs=jax.random.normal(keys[3], (n, s)),
+        log_behaviour=jnp.zeros(n),
+    )
+    key = jax.random.key(4)
+    inline = update.td3_targets(state.target, state.stats, batch, key, nets, section, 0.99, True)
+    targets = update.window_targets(state.target, state.stats, batch, nets, True)
+    drawn = update.drawn_td3_targets(
+        state.target, state.stats, batch, targets.next, key, nets, section, 0.99, True
+    )
+    np.testing.assert_allclose(drawn, inline, rtol=1e-6)
+    x = acting.network_inputs(state.stats, batch.obs, True)
+    _, q_twin = acting.option_actions_and_values(nets, state.target, x)
+    np.testing.assert_allclose(targets.value, losses.state_value(q_twin), rtol=1e-6)
+
+
+def test_the_option_burst_moves_only_the_option_network(chain_setup):
+    # What makes computing the window's targets once valid: nothing they read changes while the
+    # option network trains on the window.
+    cfg, algo = chain_setup
+    state = jax.tree.map(lambda x: x[0], algo.init(algorithm.seed_keys(cfg)))
+    fill = cfg.algo_section.option_window
+    data = jax.tree.map(
+        lambda x: jax.random.normal(jax.random.key(5), x.shape, x.dtype), state.buffer.data
+    )
+    state = state.replace(buffer=state.buffer.replace(data=data, position=fill, size=fill))
+    burst = jax.jit(functools.partial(adinfohrl_algorithm.option_updates, nets=algo.agent, cfg=cfg))
+    after, _ = burst(state, jax.random.key(6))
+
+    def same(a, b) -> bool:
+        pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+        return all(np.array_equal(x, y) for x, y in pairs)
+
+    assert same(state.target, after.target)
+    assert same(state.stats, after.stats)
+    assert same(state.params.actor, after.params.actor)
+    assert same(state.params.critic, after.params.critic)
+    assert not same(state.params.option, after.params.option)
 
 
 def test_config_keys_refuse_and_round_trip():

@@ -39,21 +39,26 @@ def _section(keys):
 
 def test_calls_per_transition_by_hand():
     # Defaults at 16 envs: one env-batch step per 16 transitions, one critic step per transition,
-    # an actor step every second one, 4000 option steps per 5000 transitions.
+    # an actor step every second one, the window's targets once and 4000 option steps per 5000
+    # transitions.
     cfg = _section(["num_envs=16"])
     assert adinfohrl_cost.calls_per_transition(cfg.algo_section, 16) == {
         "act and step the envs": 1 / 16,
         "critic step": 1.0,
         "actor step": 0.5,
+        "window targets": 1 / 5000,
         "option step": 0.8,
     }
-    cfg = _section(["updates_per_step=8", "policy_delay=4", "option_updates=1000"])
+    cfg = _section(
+        ["updates_per_step=8", "policy_delay=4", "option_window=2000", "option_updates=1000"]
+    )
     rates = adinfohrl_cost.calls_per_transition(cfg.algo_section, 4)
     assert rates == {
         "act and step the envs": 0.25,
         "critic step": 2.0,
         "actor step": 0.5,
-        "option step": 0.2,
+        "window targets": 1 / 2000,
+        "option step": 0.5,
     }
 
 
@@ -83,6 +88,18 @@ def test_a_timed_scan_does_its_parts_work(tiny_parts, part, changed):
             not np.array_equal(b, a) for b, a in zip(before_leaves, after_leaves, strict=True)
         )
         assert moved == (name == changed), name
+
+
+def test_the_window_targets_part_is_not_dead_code(tiny_parts):
+    # Its values feed the state through the stored rows, so XLA keeps the work: they differ after
+    # 3 calls, and no network has moved.
+    parts, state = tiny_parts
+    after = adinfohrl_cost._scan(parts["window targets"], state, repeats=3)(jax.random.key(5))
+    assert not np.array_equal(state.buffer.data.log_behaviour, after.buffer.data.log_behaviour)
+    for before_leaf, after_leaf in zip(
+        jax.tree.leaves(state.params), jax.tree.leaves(after.params), strict=True
+    ):
+        np.testing.assert_array_equal(before_leaf, after_leaf)
 
 
 def test_the_table_of_the_chain_probe(tmp_path, capsys):

@@ -98,16 +98,27 @@ def td3_updates(state: AdInfoHRLState, t: jax.Array, key: jax.Array, nets, cfg: 
 
 def option_updates(state: AdInfoHRLState, key: jax.Array, nets, cfg: Config):
     """`option_updates` minibatch steps of the option network on the newest `option_window`
-    transitions, the on-policy window: a later window holds none of them. -> (state, sums)."""
+    transitions, the on-policy window: a later window holds none of them. The window's target
+    values are computed once before the steps (`update.window_targets`). -> (state, sums)."""
     section = cfg.algo_section
     window = buffer_lib.newest(state.buffer, section.option_window)
+    targets = update.window_targets(
+        state.target, state.stats, window, nets, cfg.normalize_observations
+    )
 
     def one(state, k):
         k_sample, k_step = jax.random.split(k)
         idx = jax.random.randint(k_sample, (section.option_batch_size,), 0, section.option_window)
-        batch = jax.tree.map(lambda x: x[idx], window)
+        rows = lambda tree: jax.tree.map(lambda x: x[idx], tree)  # noqa: E731
         return update.option_step(
-            state, batch, k_step, nets, section, cfg.gamma, cfg.normalize_observations
+            state,
+            rows(window),
+            rows(targets),
+            k_step,
+            nets,
+            section,
+            cfg.gamma,
+            cfg.normalize_observations,
         )
 
     keys = jax.random.split(key, section.option_updates)

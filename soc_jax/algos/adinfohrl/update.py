@@ -4,6 +4,7 @@ skips itself where anything is non-finite."""
 
 from __future__ import annotations
 
+import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
@@ -35,6 +36,48 @@ def _count(c: Counters, finite: jax.Array) -> Counters:
     )
 
 
+@flax.struct.dataclass
+class NextOptions:
+    """What the TD3 target reads at s' before its draws: every option's target action mu'_o(s')
+    [B, K, A] and the target gating's logits Q'_1(s', mu'_o(s')) [B, K]."""
+
+    actions: jax.Array
+    gating: jax.Array
+
+
+def next_options(
+    target: AdInfoHRLParams, stats: RunningStats, next_obs: jax.Array, nets, normalize: bool
+) -> NextOptions:
+    x_next = network_inputs(stats, next_obs, normalize)
+    return NextOptions(*option_actions_and_gating_values(nets, target, x_next))
+
+
+def drawn_td3_targets(
+    target: AdInfoHRLParams,
+    stats: RunningStats,
+    batch: Step,
+    options: NextOptions,
+    key: jax.Array,
+    nets: AdInfoHRLNets,
+    section,
+    gamma: float,
+    normalize: bool,
+) -> jax.Array:
+    """y [B] from the next options' values: the next option drawn from the target gating, its
+    target actor's action smoothed by clipped noise, the twin target critics' minimum."""
+    k_option, k_noise = jax.random.split(key)
+    next_option = jax.random.categorical(k_option, losses.gating_log_probs(options.gating), axis=-1)
+    a_next = losses.smoothed_target_action(
+        k_noise,
+        losses.pick_action(options.actions, next_option),
+        section.target_noise,
+        section.noise_clip,
+    )
+    x_next = network_inputs(stats, batch.next_obs, normalize)
+    q_twin = nets.critic.apply(target.critic, x_next, a_next)
+    return losses.td3_target(batch.reward, batch.terminal, q_twin, gamma)
+
+
 def td3_targets(
     target: AdInfoHRLParams,
     stats: RunningStats,
@@ -45,17 +88,9 @@ def td3_targets(
     gamma: float,
     normalize: bool,
 ) -> jax.Array:
-    """y [B]: the next option drawn from the target gating, its target actor's action smoothed
-    by clipped noise, the twin target critics' minimum."""
-    k_option, k_noise = jax.random.split(key)
-    x_next = network_inputs(stats, batch.next_obs, normalize)
-    mu_next, q1_next = option_actions_and_gating_values(nets, target, x_next)
-    next_option = jax.random.categorical(k_option, losses.gating_log_probs(q1_next), axis=-1)
-    a_next = losses.smoothed_target_action(
-        k_noise, losses.pick_action(mu_next, next_option), section.target_noise, section.noise_clip
-    )
-    q_twin = nets.critic.apply(target.critic, x_next, a_next)
-    return losses.td3_target(batch.reward, batch.terminal, q_twin, gamma)
+    """y [B] (`drawn_td3_targets`) with the next options' values computed here."""
+    options = next_options(target, stats, batch.next_obs, nets, normalize)
+    return drawn_td3_targets(target, stats, batch, options, key, nets, section, gamma, normalize)
 
 
 def critic_step(
@@ -128,16 +163,49 @@ def actor_step(
     }
 
 
+@flax.struct.dataclass
+class WindowTargets:
+    """Per transition of the on-policy window, what its advantage reads from networks that do
+    not move while the option network trains on it (the targets change only in actor steps):
+    the next options' values at s' and V(s). [W]-leading."""
+
+    next: NextOptions
+    value: jax.Array
+
+
+def window_targets(
+    target: AdInfoHRLParams, stats: RunningStats, window: Step, nets, normalize: bool
+) -> WindowTargets:
+    """Once per window instead of once per minibatch row: the option network's minibatches
+    draw each transition about option_updates * option_batch_size / option_window = 40 times,
+    and every draw would repeat these all-option passes."""
+    x = network_inputs(stats, window.obs, normalize)
+    _, q_twin = option_actions_and_values(nets, target, x)
+    return WindowTargets(
+        next=next_options(target, stats, window.next_obs, nets, normalize),
+        value=losses.state_value(q_twin),
+    )
+
+
 def option_step(
-    state: AdInfoHRLState, batch: Step, key: jax.Array, nets, section, gamma, normalize
+    state: AdInfoHRLState,
+    batch: Step,
+    targets: WindowTargets,
+    key: jax.Array,
+    nets,
+    section,
+    gamma,
+    normalize,
 ) -> tuple[AdInfoHRLState, Metrics]:
     """One step of the option network on the advantage-weighted information objective with VAT;
-    A = y - V(s) from the target networks."""
+    A = y - V(s) from the target networks, with `targets` the batch's rows of the window's
+    `window_targets`. y's draws (next option, smoothing noise) are fresh at every step."""
     k_target, k_vat = jax.random.split(key)
-    y = td3_targets(state.target, state.stats, batch, k_target, nets, section, gamma, normalize)
+    y = drawn_td3_targets(
+        state.target, state.stats, batch, targets.next, k_target, nets, section, gamma, normalize
+    )
     x = network_inputs(state.stats, batch.obs, normalize)
-    _, q_twin = option_actions_and_values(nets, state.target, x)
-    advantage = y - losses.state_value(q_twin)
+    advantage = y - targets.value
     weights = losses.advantage_weights(advantage, batch.log_behaviour)
     sa = jnp.concatenate([x, batch.action], axis=-1)
     perturbed = losses.vat_inputs(k_vat, sa, section.vat_noise)
