@@ -282,8 +282,8 @@ def test_window_targets_give_the_option_steps_inline_target_and_value(chain_setu
     key = jax.random.key(4)
     inline = update.td3_targets(state.target, state.stats, batch, key, nets, section, 0.99, True)
     targets = update.window_targets(state.target, state.stats, batch, nets, True)
-    drawn = update.drawn_td3_targets(
-        state.target, state.stats, batch, targets.next, key, nets, section, 0.99, True
+    drawn = update.td3_targets(
+        state.target, state.stats, batch, key, nets, section, 0.99, True, targets.next
     )
     np.testing.assert_allclose(drawn, inline, rtol=1e-6)
     x = acting.network_inputs(state.stats, batch.obs, True)

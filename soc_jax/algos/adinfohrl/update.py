@@ -52,19 +52,22 @@ def next_options(
     return NextOptions(*option_actions_and_gating_values(nets, target, x_next))
 
 
-def drawn_td3_targets(
+def td3_targets(
     target: AdInfoHRLParams,
     stats: RunningStats,
     batch: Step,
-    options: NextOptions,
     key: jax.Array,
     nets: AdInfoHRLNets,
     section,
     gamma: float,
     normalize: bool,
+    options: NextOptions | None = None,
 ) -> jax.Array:
-    """y [B] from the next options' values: the next option drawn from the target gating, its
-    target actor's action smoothed by clipped noise, the twin target critics' minimum."""
+    """y [B]: the next option drawn from the target gating, its target actor's action smoothed
+    by clipped noise, the twin target critics' minimum. `options`: the batch's `next_options`
+    where they were computed before (None: computed here)."""
+    if options is None:
+        options = next_options(target, stats, batch.next_obs, nets, normalize)
     k_option, k_noise = jax.random.split(key)
     next_option = jax.random.categorical(k_option, losses.gating_log_probs(options.gating), axis=-1)
     a_next = losses.smoothed_target_action(
@@ -76,21 +79,6 @@ def drawn_td3_targets(
     x_next = network_inputs(stats, batch.next_obs, normalize)
     q_twin = nets.critic.apply(target.critic, x_next, a_next)
     return losses.td3_target(batch.reward, batch.terminal, q_twin, gamma)
-
-
-def td3_targets(
-    target: AdInfoHRLParams,
-    stats: RunningStats,
-    batch: Step,
-    key: jax.Array,
-    nets: AdInfoHRLNets,
-    section,
-    gamma: float,
-    normalize: bool,
-) -> jax.Array:
-    """y [B] (`drawn_td3_targets`) with the next options' values computed here."""
-    options = next_options(target, stats, batch.next_obs, nets, normalize)
-    return drawn_td3_targets(target, stats, batch, options, key, nets, section, gamma, normalize)
 
 
 def critic_step(
@@ -201,8 +189,8 @@ def option_step(
     A = y - V(s) from the target networks, with `targets` the batch's rows of the window's
     `window_targets`. y's draws (next option, smoothing noise) are fresh at every step."""
     k_target, k_vat = jax.random.split(key)
-    y = drawn_td3_targets(
-        state.target, state.stats, batch, targets.next, k_target, nets, section, gamma, normalize
+    y = td3_targets(
+        state.target, state.stats, batch, k_target, nets, section, gamma, normalize, targets.next
     )
     x = network_inputs(state.stats, batch.obs, normalize)
     advantage = y - targets.value
