@@ -22,22 +22,24 @@ def network_inputs(stats: RunningStats, obs: jax.Array, normalize: bool) -> jax.
     return normalization.normalize(stats, obs) if normalize else obs
 
 
+def _actions_and_values(nets: AdInfoHRLNets, params: AdInfoHRLParams, x: jax.Array, critic):
+    mu = nets.actor.apply(params.actor, x)
+    x_per_option = jnp.broadcast_to(x[:, None, :], mu.shape[:2] + x.shape[-1:])
+    return mu, critic(params.critic, x_per_option, mu)
+
+
 def option_actions_and_values(
     nets: AdInfoHRLNets, params: AdInfoHRLParams, x: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """(mu_o(s) [B, K, A], Q_i(s, mu_o(s)) [2, B, K]) at inputs x [B, S]."""
-    mu = nets.actor.apply(params.actor, x)
-    x_per_option = jnp.broadcast_to(x[:, None, :], mu.shape[:2] + x.shape[-1:])
-    return mu, nets.critic.apply(params.critic, x_per_option, mu)
+    return _actions_and_values(nets, params, x, nets.critic.apply)
 
 
 def option_actions_and_gating_values(
     nets: AdInfoHRLNets, params: AdInfoHRLParams, x: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """(mu_o(s) [B, K, A], Q_1(s, mu_o(s)) [B, K]): what the gating reads, without Q_2."""
-    mu = nets.actor.apply(params.actor, x)
-    x_per_option = jnp.broadcast_to(x[:, None, :], mu.shape[:2] + x.shape[-1:])
-    return mu, nets.first_critic(params.critic, x_per_option, mu)
+    return _actions_and_values(nets, params, x, nets.first_critic)
 
 
 def reselect(age: jax.Array) -> jax.Array:
