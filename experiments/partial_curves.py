@@ -17,7 +17,7 @@ import json
 import pathlib
 from typing import Any
 
-from soc_jax import files
+from soc_jax import files, metrics
 
 # Output name -> the evaluation record's key (one value per seed).
 SERIES = {
@@ -29,20 +29,28 @@ SERIES = {
 
 
 def curves(run_dir: pathlib.Path) -> dict[str, Any]:
-    """The run's env and its evaluation series, in step order; a series the run's records lack
-    (a run without options) is left out."""
-    metrics = run_dir / "metrics.jsonl"
-    if not metrics.is_file():
-        raise SystemExit(f"{run_dir}: no metrics.jsonl (not a run directory)")
-    records = [json.loads(x) for x in metrics.read_text().splitlines() if x]
-    evals = sorted((r for r in records if r.get("kind") == "eval"), key=lambda r: r["step"])
-    if not evals:
+    """The run's env and its evaluation series, in step order, [T][seeds] each (a non-finite
+    value is None); a series that not every evaluation records (a run without options) is left
+    out."""
+    path = run_dir / metrics.METRICS_FILE
+    if not path.is_file():
+        raise SystemExit(f"{run_dir}: no {metrics.METRICS_FILE} (not a run directory)")
+    series = {}
+    try:
+        for name, key in SERIES.items():
+            series[name] = metrics.read_eval_curves(path, key)
+    except metrics.MetricsFileError as err:
+        raise SystemExit(str(err)) from None
+    steps, _ = series["returns_per_seed"]
+    if not steps:
         raise SystemExit(f"{run_dir}: no evaluation records yet")
+    order = sorted(range(len(steps)), key=steps.__getitem__)
     config = json.loads((run_dir / "config.json").read_text())
-    out: dict[str, Any] = {"env": config["env"], "steps": [r["step"] for r in evals]}
-    for name, key in SERIES.items():
-        if all(key in r for r in evals):
-            out[name] = [[round(float(v), 3) for v in r[key]] for r in evals]
+    out: dict[str, Any] = {"env": config["env"], "steps": [steps[i] for i in order]}
+    for name, (key_steps, per_seed) in series.items():
+        if key_steps == steps:
+            per_eval = list(zip(*per_seed, strict=True))
+            out[name] = [[None if v is None else round(v, 3) for v in per_eval[i]] for i in order]
     return out
 
 

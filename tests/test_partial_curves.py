@@ -40,7 +40,7 @@ def test_evaluations_in_step_order_and_train_records_skipped(tmp_path):
         [
             _eval(20, [3.0, 4.0], **{"eval/option_duration": [2.0, 3.0]}),
             {"step": 15, "kind": "train", "eval/episode_return": [99.0, 99.0]},
-            # A resumed run appends: the evaluation at 10 comes after 20 in the file.
+            # Out of step order in the file (train.py keeps them in order): sorted on reading.
             _eval(10, [1.0, 2.0], **{"eval/option_duration": [1.5, 2.5]}),
         ],
     )
@@ -50,6 +50,15 @@ def test_evaluations_in_step_order_and_train_records_skipped(tmp_path):
     assert got["option_duration_per_seed"] == [[1.5, 2.5], [2.0, 3.0]]
     # Not in every evaluation record: left out rather than half-filled.
     assert "option_usage_min_per_seed" not in got
+
+
+def test_a_non_finite_value_stays_none_and_a_bad_line_is_named(tmp_path):
+    # metrics.jsonl stores NaN and inf as null.
+    run = _run_dir(tmp_path, "nan", "hopper", [_eval(10, [None, 2.0])])
+    assert partial_curves.curves(run)["returns_per_seed"] == [[None, 2.0]]
+    (run / "metrics.jsonl").write_text("{not json\n")
+    with pytest.raises(SystemExit, match="metrics.jsonl:1: not a JSON line"):
+        partial_curves.curves(run)
 
 
 def test_a_run_without_evaluations_is_refused_by_name(tmp_path):
