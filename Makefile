@@ -25,7 +25,7 @@ $(STAMP): pyproject.toml $(if $(EXTRA),FORCE,)
 	touch $(STAMP)
 
 test: install
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q --durations=15 tests
 
 train: install
 	$(PY) -m soc_jax.train $(TRAIN_OVERRIDES)
