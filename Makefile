@@ -12,7 +12,7 @@ EXTRAS := dev$(if $(EXTRA),$(comma)$(EXTRA),)
 BENCH_OUT ?= runs/bench.json
 TRAIN_OVERRIDES := env=$(ENV) $(if $(STEPS),total_steps=$(STEPS),) $(ARGS)
 
-.PHONY: FORCE install test train quickstart smoke bench compare lint clean
+.PHONY: FORCE install test train evaluate render plot quickstart smoke bench compare lint clean
 
 # Re-running is a no-op unless pyproject.toml changed (or EXTRA is given).
 install: $(STAMP)
@@ -29,6 +29,24 @@ test: install
 
 train: install
 	$(PY) -m soc_jax.train $(TRAIN_OVERRIDES)
+
+# `make evaluate RUN=runs/hopper/<stamp>`, `make render RUN=... ARGS="html=1"`: no activation needed.
+RUN ?=
+need-run = @test -n "$(RUN)" || { echo "give the run directory: make $@ RUN=runs/<env>/<stamp>"; exit 2; }
+
+evaluate: install
+	$(need-run)
+	$(PY) -m soc_jax.evaluate run_dir=$(RUN) $(ARGS)
+
+render: install
+	$(need-run)
+	$(PY) -m soc_jax.render run_dir=$(RUN) $(ARGS)
+
+# `make plot RUNS="runs/hopper/A runs/hopper/B"`.
+RUNS ?= $(RUN)
+plot: install
+	@test -n "$(RUNS)" || { echo "give the run directories: make plot RUNS=\"DIR ...\""; exit 2; }
+	$(PY) -m soc_jax.plot $(RUNS) $(ARGS)
 
 # Train briefly on hopper's cheap spring physics, then draw the option timeline and render an
 # mp4 of one episode into the run directory.

@@ -3,10 +3,18 @@
 
 from __future__ import annotations
 
+import shlex
+import sys
 from collections.abc import Sequence
 from typing import Any
 
 HELP_FLAGS = ("-h", "--help")
+
+
+def command(module: str, *args: object) -> str:
+    """A command line that runs `module` with this very interpreter, pasteable into a shell: it
+    works whether or not the user activated the virtualenv, and from any directory."""
+    return shlex.join([sys.executable, "-m", module, *map(str, args)])
 
 
 def wants_help(argv: Sequence[str]) -> bool:
@@ -45,8 +53,6 @@ def parse_key_values(
 def arguments_unless_help(argv: Sequence[str] | None, doc: str | None) -> list[str] | None:
     """The tool's arguments (`sys.argv[1:]` when `argv` is None); None once `doc` is printed
     for -h/--help."""
-    import sys
-
     args = list(sys.argv[1:] if argv is None else argv)
     if wants_help(args):
         print(doc)

@@ -18,7 +18,7 @@ import pathlib
 import sys
 from typing import Any
 
-from soc_jax import cli, errors, rundir
+from soc_jax import cli, console, errors, rundir
 from soc_jax import config as config_lib
 
 TRACE_FILE = "option_trace.json"
@@ -307,6 +307,7 @@ def format_per_option(quality: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    console.quiet_libraries()  # before JAX is imported
     argv = cli.arguments_unless_help(argv, __doc__)
     if argv is None:
         return 0

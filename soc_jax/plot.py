@@ -13,7 +13,7 @@ import pathlib
 import sys
 from typing import Any
 
-from soc_jax import cli
+from soc_jax import cli, console
 
 PLOT_FILE = "curves.png"
 PANELS = (
@@ -92,6 +92,7 @@ def plot_runs(runs: list[pathlib.Path], path: pathlib.Path) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    console.quiet_libraries()  # before JAX is imported
     argv = cli.arguments_unless_help(argv, __doc__)
     if argv is None:
         return 0

@@ -21,7 +21,7 @@ from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: no screen needed
 
-from soc_jax import cli  # noqa: E402
+from soc_jax import cli, console  # noqa: E402
 
 RENDER_KEYS = {
     "run_dir": str,
@@ -191,6 +191,7 @@ def render_run(args: dict[str, Any]) -> tuple[list[pathlib.Path], float, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    console.quiet_libraries()  # before JAX is imported
     argv = cli.arguments_unless_help(argv, __doc__)
     if argv is None:
         return 0

@@ -21,8 +21,8 @@ import sys
 import time
 from typing import Any, NamedTuple
 
+from soc_jax import cli, console, errors, files, rundir
 from soc_jax import config as config_lib
-from soc_jax import errors, files, rundir
 from soc_jax.config import Config, ConfigError
 from soc_jax.rundir import COMMAND_FILE, CONFIG_FILE
 
@@ -67,14 +67,13 @@ RESUME_MAY_CHANGE = ("resume", "total_steps", "compile_cache", "wandb", *config_
 
 
 def enable_compile_cache(cfg: Config) -> str | None:
-    """Point JAX's persistent compilation cache at its folder when `compile_cache` is on;
+    """Point JAX's persistent compilation cache at this CPU's folder when `compile_cache` is on;
     returns the folder (None when off)."""
     if not cfg.compile_cache:
         return None
     import jax
 
-    base = pathlib.Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser()
-    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(base / "soc_jax" / "jax")
+    folder = str(console.compile_cache_folder())
     jax.config.update("jax_compilation_cache_dir", folder)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     return folder
@@ -128,6 +127,21 @@ def _warn(text: str) -> None:
         print(f"warning: {text}", file=sys.stderr, flush=True)
 
 
+def resume_command(run_dir: pathlib.Path | str) -> str:
+    return cli.command("soc_jax.train", f"resume={run_dir}")
+
+
+def next_commands(cfg: Config, run_dir: pathlib.Path) -> list[str]:
+    """What a finished run suggests next: evaluating it, and watching an episode where the env
+    has physics to draw."""
+    from envs import names
+
+    lines = [f"evaluate it: {cli.command('soc_jax.evaluate', f'run_dir={run_dir}')}"]
+    if cfg.env not in names.PROBE_ENVS:
+        lines.append(f"watch it: {cli.command('soc_jax.render', f'run_dir={run_dir}')}")
+    return lines
+
+
 def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
     """Whether to resume (False: train from step 0); called with the run directory locked.
 
@@ -143,7 +157,7 @@ def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
     if steps and not resuming:
         raise RunError(
             f"run_dir={run_dir} already holds a run with checkpoints up to step {steps[-1]:,}; "
-            f"continue it with `python -m soc_jax.train resume={run_dir}` or choose another run_dir"
+            f"continue it with `{resume_command(run_dir)}` or choose another run_dir"
         )
     if steps or not has_run:
         return resuming
@@ -164,7 +178,7 @@ def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
 
 def write_run_files(run_dir: pathlib.Path, cfg: Config, argv: list[str]) -> None:
     files.write_atomic(run_dir / CONFIG_FILE, json.dumps(config_lib.to_dict(cfg), indent=2) + "\n")
-    command = "python -m soc_jax.train " + " ".join(shlex.quote(a) for a in argv)
+    command = shlex.join(["python", "-m", "soc_jax.train", *argv])
     with (run_dir / COMMAND_FILE).open("a", encoding="utf-8") as f:
         f.write(command + "\n")
     files.write_atomic(run_dir / VERSIONS_FILE, json.dumps(package_versions(), indent=2) + "\n")
@@ -361,7 +375,7 @@ def _reconcile_metrics(run_dir: pathlib.Path, meta: dict[str, Any], step: int) -
 def _resume_hint(checkpointer, run_dir: pathlib.Path) -> str:
     steps = checkpointer.steps()
     where = f"checkpoints up to step {steps[-1]:,} are intact" if steps else "no checkpoint yet"
-    return f"{where}; fix the cause, then `python -m soc_jax.train resume={run_dir}`"
+    return f"{where}; fix the cause, then `{resume_command(run_dir)}`"
 
 
 def _train_locked(cfg: Config, resuming: bool, argv: list[str], run_dir: pathlib.Path) -> None:
@@ -404,6 +418,7 @@ def _train_with_stop(cfg, resuming, argv, run_dir: pathlib.Path, stop: StopFlag)
         start_steps, last_eval = 0, None
         if resuming:
             state, meta, start_steps = _restore(checkpointer, state, run_dir)
+            _say(f"resuming {run_dir} at step {start_steps:,} of {cfg.total_steps:,}")
             saved_on = meta.get("devices", 1)
             if saved_on != placement.devices:
                 _say(f"  resharded from {saved_on} device(s) onto {placement.devices}")
@@ -541,16 +556,19 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
             if stopping and not done:
                 progress.message(
                     f"stopped by {stopping} at {steps:,} steps; checkpoint "
-                    f"saved. Resume with: python -m soc_jax.train resume={run_dir}"
+                    f"saved. Resume with: {resume_command(run_dir)}"
                 )
                 break
         else:
             progress.message(f"done: {steps:,} steps; run directory: {run_dir}")
+            for line in next_commands(cfg, run_dir):
+                progress.message(line)
     finally:
         logger.close()
 
 
 def main(argv: list[str] | None = None) -> int:
+    console.quiet_libraries()  # before JAX is imported
     argv = list(sys.argv[1:] if argv is None else argv)
     helps = ("-h", "--help", "help")
     if any(a in helps for a in argv):
@@ -581,8 +599,8 @@ def main(argv: list[str] | None = None) -> int:
             train(cfg, resuming, argv)
     except KeyboardInterrupt:  # a second Ctrl-C: out at once, the newest checkpoint kept
         print(
-            f"\nerror: interrupted; resume from the newest checkpoint with `python -m "
-            f"soc_jax.train resume={cfg.run_dir or '<run directory>'}` (a run with no checkpoint "
+            f"\nerror: interrupted; resume from the newest checkpoint with "
+            f"`{resume_command(cfg.run_dir or '<run directory>')}` (a run with no checkpoint "
             "yet restarts in place)",
             file=sys.stderr,
         )

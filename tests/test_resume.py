@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import shlex
 import shutil
 import signal
 import subprocess
@@ -170,7 +171,8 @@ def test_sigterm_finishes_the_chunk_checkpoints_and_resumes(tmp_path):
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
-    assert "Resume with: python -m soc_jax.train resume=" in out
+    # The interpreter's own path: the command works without activating the virtualenv.
+    assert f"Resume with: {shlex.join([sys.executable, '-m', 'soc_jax.train'])} resume=" in out
     stopped = checkpoint.Checkpointer(run, 3, create=False)
     last = stopped.steps()[-1]
     stopped.close()

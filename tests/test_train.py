@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import envs
-from soc_jax import algorithm, config, evaluate, train
+from soc_jax import algorithm, config, console, evaluate, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 FAST = [
@@ -350,10 +350,12 @@ def test_compile_cache_folder_and_switch(monkeypatch, tmp_path):
         monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
         monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
         cfg = config.parse_overrides(["env=bandit"])[0]
-        assert train.enable_compile_cache(cfg) == str(tmp_path / "soc_jax" / "jax")
-        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "soc_jax" / "jax")
+        # One folder per CPU: a program compiled for another CPU's features is never loaded.
+        folder = tmp_path / "soc_jax" / "jax" / console.cpu_key()
+        assert train.enable_compile_cache(cfg) == str(folder)
+        assert jax.config.jax_compilation_cache_dir == str(folder)
         monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "given"))
-        assert train.enable_compile_cache(cfg) == str(tmp_path / "given")
+        assert train.enable_compile_cache(cfg) == str(tmp_path / "given" / console.cpu_key())
         off = config.parse_overrides(["env=bandit", "compile_cache=0"])[0]
         assert train.enable_compile_cache(off) is None
     finally:
