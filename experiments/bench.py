@@ -1,25 +1,33 @@
 """Training throughput of SOC (K = 4, K = 1) against Brax's SAC at matched settings, seed scaling,
 and the FLOP/s of one `update_step` against a measured matrix-product peak. Run by `make bench`.
 
-One command measures every row side by side. Each row runs in its own worker process (this script
-with `--worker`), one after another, so that its compile time and peak memory are its own and not
-what an earlier row left behind; the persistent compilation cache is off in the workers.
+Each row runs in its own worker process (this script with `--worker`), so that its compile time
+and peak memory are its own; the persistent compilation cache is off in the workers. The rows of
+one env are timed side by side in interleaved rounds (`rounds.py`): the workers are started one
+after another, each compiles its chunk, runs two chunks (the first and a warm-up) and waits; then
+every round times `--round-chunks` chunks of each row in turn, A B C A B C ..., over a pipe to
+each worker. Each ratio is the median of its per-round ratios, with a 95 % interval. An A/A row,
+a second worker of SOC K = 4 (`soc-k4-twin`, timed last in each round, the farthest from its
+twin), gauges the noise: while its ratio's interval is wider than 10 % the bench adds rounds, up
+to `--max-minutes` in all, and calls no speed goal met or missed.
 
-    python experiments/bench.py                       # hopper and ant, about 15 min on 2 cores
-    python experiments/bench.py --envs hopper --chunks 4
+    python experiments/bench.py                       # hopper and ant; prints its time estimate
+    python experiments/bench.py --envs hopper --algos brax-sac soc-k4 --seeds
     python experiments/bench.py --envs hopper --algos --seeds --sharding 2   # the sharding row only
     BENCH_OUT=runs/bench.json make bench
 
 Protocol (same for every algorithm): env, backend, `num_envs`, `batch_size`, gradient updates per
 env-batch step and 256x256 networks are equal. A chunk (SOC) or epoch (Brax) is `chunk_steps` env
-steps per seed; the first is compiled, the second warms up, and steps/s is the total env steps of
-chunks 3.. divided by their wall time. SOC's compile time is the ahead-of-time compile of its
-chunk; Brax's, which compiles inside `train`, is its first epoch's time minus a steady epoch's.
+steps per seed; a row's steps/s is the median over rounds of its env steps over its wall time in
+the round. SOC's compile time is the ahead-of-time compile of its chunk; Brax's, which compiles
+inside `train`, is its first epoch's time minus the median timed epoch's. Brax's evaluation
+after each epoch is not timed (its `training/sps` leaves it out).
 
-`--sharding N` (opt-in: two more compiles) adds a row on the first env: K = 4's N seeds sharded
-over N devices, forced CPU devices in a worker of its own since JAX fixes the count when it starts,
-against the same N seeds vmapped on one device, timed chunk by chunk in turn in that one worker.
-Its ratio `seedsN-shardedN/vmap` is the sharded speed over the vmapped one.
+SOC's 1-seed rows also time, in each round, one jitted scan of 200 isolated `update_step`s (its
+FLOP/s), and the parent times the matrix-product peak in the same rounds. `--sharding N` (opt-in)
+adds a worker on the first env with forced CPU devices: K = 4's N seeds vmapped on one device and
+sharded over N, two items of the same rounds; `seedsN-shardedN/vmap` is the sharded speed over
+the vmapped one.
 """
 
 from __future__ import annotations
@@ -33,13 +41,13 @@ import pathlib
 import platform
 import resource
 import statistics
-import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
-import xla_cost  # this script's folder is first on sys.path
+import rounds  # this script's folder is first on sys.path
+import xla_cost
 
 from soc_jax import config as config_lib
 from soc_jax import files
@@ -62,6 +70,8 @@ ALGOS = (
     "ppoc",
     "adinfohrl",
 )
+# Every row of an env is resident at once (about 2.5 GB each on MJX): the headline rows by default.
+DEFAULT_ALGOS = ("soc-k4", "soc-k1", "brax-sac")
 # bench row -> `algo=` of an on-policy option-critic
 ROLLOUT_ALGOS = {"option-critic": "option_critic", "ppoc": "ppoc"}
 # A SOC row's name is soc-k<K><suffix>; the suffix names the keys it changes.
@@ -70,7 +80,19 @@ SOC_VARIANT_KEYS: dict[str, dict[str, Any]] = {
     "-learned": {"option_value_estimator": "learned"},
     "-paper": {"option_defaults": "paper", **config_lib.OPTION_DEFAULTS["paper"]},
 }
+# The speed targets of docs/performance.md, judged on a ratio's interval.
+GOALS = {"soc-k4/brax-sac": 1.0, "soc-k1/brax-sac": 1.3}
+TWIN = "soc-k4-twin"
+MATMUL = "matmul-peak"
 DEFAULT_OUT = "runs/bench.json"
+UPDATES_PER_SCAN = 200
+MATMUL_REPEATS = 5
+# For the estimate printed before anything runs: the 2-core CPU figures of docs/performance.md.
+PRIOR_COMPILE_S = 65.0
+PRIOR_STEPS_PER_S = {"brax-sac": 400.0, "soc-k1": 350.0}
+PRIOR_SOC_STEPS_PER_S = 200.0
+PRIOR_UPDATE_SCAN_S = 3.0
+PRIOR_RSS_MB = 2500.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,12 +106,20 @@ class Setting:
     updates_per_step: int = 8
     hidden_size: int = 256
     chunk_steps: int = 1024
-    chunks: int = 5  # chunks 1-2 compile and warm up; 3.. are timed
     buffer_size: int = 1_000_000
 
 
 # --------------------------------------------------------------------------------------------
-# Workers: each measures one row and prints it as the last line of stdout (JSON).
+# Workers: each builds one row's programs, compiles and warms them up, then times them on the
+# parent's commands (`rounds.Channel`).
+
+
+@dataclasses.dataclass
+class Program:
+    """A compiled row: what it says when ready, and its measures (repeats -> (work, seconds))."""
+
+    ready: dict[str, Any]
+    measures: dict[str, Callable[[int], tuple[float, float]]]
 
 
 def _peak_rss_mb() -> float:
@@ -116,9 +146,10 @@ def _soc_config(s: Setting, num_options: int, num_seeds: int, variant: str = "")
         assigner_window=min(2 * s.chunk_steps, s.buffer_size),
         assigner_batch=min(Config.assigner_batch, 2 * s.chunk_steps),
         buffer_size=s.buffer_size,
-        total_steps=s.chunk_steps * s.chunks,
-        eval_every=s.chunk_steps * s.chunks,
-        checkpoint_every=s.chunk_steps * s.chunks,
+        # The bench runs as many chunks as its rounds need; no chunk reads the step budget.
+        total_steps=s.chunk_steps * 2,
+        eval_every=s.chunk_steps * 2,
+        checkpoint_every=s.chunk_steps * 2,
         eval_episodes=1,
     )
     validate(cfg)
@@ -139,118 +170,83 @@ def _time_chunks(compiled, state, cfg, first_chunk: int, count: int, steps=None)
     return state, time.perf_counter() - start
 
 
-def _compile_and_time(algo, state, cfg, chunks: int):
-    """(compiled chunk, state after `chunks` chunks, compile seconds, seconds of chunks 3..)."""
+def _chunks(algo, state, cfg, steps=None):
+    """Compiles `algo`'s chunk and runs chunks 1-2 (not timed); returns (measure, its state box,
+    compile seconds, seconds of the warm-up chunk). The measure runs the next `repeats` chunks and
+    returns (env steps over all seeds, seconds)."""
     import jax.numpy as jnp
 
+    steps = steps or jnp.int32
     start = time.perf_counter()
-    compiled = algo.train_chunk.lower(state, jnp.int32(0)).compile()
+    compiled = algo.train_chunk.lower(state, steps(0)).compile()
     compile_s = time.perf_counter() - start
-    state, _ = _time_chunks(compiled, state, cfg, 0, 2)
-    state, seconds = _time_chunks(compiled, state, cfg, 2, chunks - 2)
-    return compiled, state, compile_s, seconds
+    box = {"state": state, "next": 0}
+
+    def measure(repeats: int) -> tuple[float, float]:
+        box["state"], seconds = _time_chunks(
+            compiled, box["state"], cfg, box["next"], repeats, steps
+        )
+        box["next"] += repeats
+        return cfg.chunk_steps * cfg.num_seeds * repeats, seconds
+
+    measure(1)
+    _, warm_s = measure(1)
+    return measure, box, compile_s, warm_s
 
 
 def soc_worker(
-    s: Setting, num_options: int, num_seeds: int, sequential: int, variant: str = ""
-) -> dict[str, Any]:
-    """Steady env steps/s of `num_seeds` vmapped seeds; with `sequential` > 0, also that many
-    1-seed runs one after another (the same program, one seed each)."""
-
+    s: Setting, num_options: int, num_seeds: int, variant: str = "", update: bool = False
+) -> Program:
+    """`num_seeds` vmapped seeds of SOC; with `update`, also its isolated update scan."""
     from soc_jax import algorithm
 
     cfg = _soc_config(s, num_options, num_seeds, variant)
     algo = algorithm.make_from_config(cfg, eval_episodes=1)
     state = algo.init(algorithm.seed_keys(cfg))
-    compiled, state, compile_s, seconds = _compile_and_time(algo, state, cfg, s.chunks)
-    timed_steps = cfg.chunk_steps * (s.chunks - 2) * num_seeds
-    row = {
-        "algo": f"soc-k{num_options}{variant}",
-        "num_seeds": num_seeds,
-        "steps_per_s": timed_steps / seconds,
+    measure, box, compile_s, chunk_s = _chunks(algo, state, cfg)
+    ready = {
         "compile_s": compile_s,
-        "updates_per_s": timed_steps / cfg.num_envs * cfg.updates_per_step / seconds,
+        "chunk_s": chunk_s,
+        "updates_per_env_step": cfg.updates_per_step / cfg.num_envs,
     }
-    if sequential:
-        total = 0.0
-        for i in range(sequential):
-            solo = dataclasses.replace(cfg, seed=cfg.seed + i)
-            one = algo.init(algorithm.seed_keys(solo))
-            one, _ = _time_chunks(compiled, one, cfg, 0, 2)
-            _, secs = _time_chunks(compiled, one, cfg, 2, s.chunks - 2)
-            total += secs
-        row["sequential"] = {
-            "num_seeds": sequential,
-            "steps_per_s": cfg.chunk_steps * (s.chunks - 2) * sequential / total,
-        }
-    if num_seeds == 1:
-        row.update(update_flops(algo, state, cfg))
-    del state
-    row["peak_rss_mb"] = _peak_rss_mb()
-    return row
+    measures = {"chunks": measure}
+    if update:
+        flops, measures["update"] = update_scan(algo, box["state"], cfg)
+        ready["update_gflop"] = flops / 1e9
+        ready["update_s"] = measures["update"](1)[1]
+    return Program(ready, measures)
 
 
-def sharded_worker(s: Setting, num_seeds: int, devices: int) -> dict[str, Any]:
-    """Steady env steps/s of K = 4's `num_seeds` seeds vmapped on one device and sharded over
-    `devices` (forced CPU devices when there is no accelerator), in one process: both compiled,
-    warmed up, then timed chunk by chunk in turn, so that a busy machine slows both alike."""
+def sharded_worker(s: Setting, num_seeds: int, devices: int) -> Program:
+    """K = 4's `num_seeds` seeds vmapped on one device ("vmap") and sharded over `devices`
+    ("sharded"; forced CPU devices when there is no accelerator), both in this one process."""
     from soc_jax import algorithm, sharding
 
     cfg = _soc_config(s, 4, num_seeds)
     base = algorithm.make_from_config(cfg, eval_episodes=1)
-    runs = []
-    for n in (1, devices):
+    ready: dict[str, Any] = {"updates_per_env_step": cfg.updates_per_step / cfg.num_envs}
+    measures = {}
+    for name, n in (("vmap", 1), ("sharded", devices)):
         placement = sharding.make(dataclasses.replace(cfg, devices=n))
         algo = sharding.place(base, placement, cfg)
         state = algo.init(placement.keys(algorithm.seed_keys(cfg)))
-        start = time.perf_counter()
-        compiled = algo.train_chunk.lower(state, placement.steps(0)).compile()
-        compile_s = time.perf_counter() - start
-        state, _ = _time_chunks(compiled, state, cfg, 0, 2, placement.steps)
-        runs.append(
-            {
-                "compiled": compiled,
-                "state": state,
-                "steps": placement.steps,
-                "compile_s": compile_s,
-                "seconds": 0.0,
-            }
-        )
-    for c in range(2, s.chunks):
-        for run in runs:
-            run["state"], seconds = _time_chunks(
-                run["compiled"], run["state"], cfg, c, 1, run["steps"]
-            )
-            run["seconds"] += seconds
-    timed_steps = cfg.chunk_steps * (s.chunks - 2) * num_seeds
-    vmapped, sharded = runs
-    return {
-        "algo": "soc-k4",
-        "num_seeds": num_seeds,
-        "steps_per_s": timed_steps / vmapped["seconds"],
-        "compile_s": vmapped["compile_s"],
-        "updates_per_s": timed_steps / cfg.num_envs * cfg.updates_per_step / vmapped["seconds"],
-        "sharded": {
-            "devices": devices,
-            "steps_per_s": timed_steps / sharded["seconds"],
-            "compile_s": sharded["compile_s"],
-        },
-        "peak_rss_mb": _peak_rss_mb(),
-    }
+        measures[name], _, compile_s, chunk_s = _chunks(algo, state, cfg, placement.steps)
+        ready[f"{name}_compile_s"], ready[f"{name}_chunk_s"] = compile_s, chunk_s
+    return Program(ready, measures)
 
 
-def update_flops(algo, state, cfg, updates: int = 200, repeats: int = 5) -> dict[str, float]:
-    """XLA's FLOP count of one `update_step`, and its achieved FLOP/s in isolation: a jitted scan
-    of `updates` updates on minibatches of the row's own buffer, best of `repeats` (the least
-    disturbed run on a shared machine). The scan returns only the parameters and mean metrics, so
-    no copy of the replay buffer is timed."""
+def update_scan(algo, state, cfg) -> tuple[float, Callable[[int], tuple[float, float]]]:
+    """XLA's FLOP count of one `update_step`, and a measure of its achieved FLOP/s in isolation:
+    `repeats` jitted scans of `UPDATES_PER_SCAN` updates on minibatches of the row's own buffer
+    -> (FLOPs, seconds). A scan returns only the parameters and mean metrics, so no copy of the
+    replay buffer is timed."""
     import jax
     import jax.numpy as jnp
 
     from soc_jax import buffer as buffer_lib
     from soc_jax.algos.soc.update import update_step
 
-    one_seed = jax.tree.map(lambda x: x[0], state)
+    one_seed = jax.tree.map(lambda x: x[0], state)  # a copy: the chunks donate their state
     batch = buffer_lib.sample(one_seed.buffer, jax.random.key(0), cfg.batch_size)
     step = jax.jit(functools.partial(update_step, agent=algo.agent, cfg=cfg))
     flops = xla_cost.compiled_flops(step.lower(one_seed, batch).compile())
@@ -261,88 +257,97 @@ def update_flops(algo, state, cfg, updates: int = 200, repeats: int = 5) -> dict
                 state, buffer_lib.sample(state.buffer, k, cfg.batch_size), algo.agent, cfg
             )
 
-        state, metrics = jax.lax.scan(body, state, jax.random.split(key, updates))
+        state, metrics = jax.lax.scan(body, state, jax.random.split(key, UPDATES_PER_SCAN))
         return state.params, jax.tree.map(jnp.mean, metrics)
 
     run = jax.jit(many).lower(one_seed, jax.random.key(1)).compile()
     jax.block_until_ready(run(one_seed, jax.random.key(1)))  # warm-up
-    seconds = []
-    for r in range(repeats):
+    keys = iter(range(2, 1 << 30))
+
+    def measure(repeats: int) -> tuple[float, float]:
         start = time.perf_counter()
-        jax.block_until_ready(run(one_seed, jax.random.key(2 + r)))
-        seconds.append(time.perf_counter() - start)
-    per_update = min(seconds) / updates
-    return {
-        "update_gflop": flops / 1e9,
-        "update_gflops_per_s": flops / per_update / 1e9,
-        "isolated_updates_per_s": 1.0 / per_update,
-    }
+        for _ in range(repeats):
+            jax.block_until_ready(run(one_seed, jax.random.key(next(keys))))
+        return flops * UPDATES_PER_SCAN * repeats, time.perf_counter() - start
+
+    return flops, measure
 
 
-def brax_sac_worker(s: Setting) -> dict[str, Any]:
-    """Brax's own SAC at the same settings; steps/s from Brax's per-epoch `training/sps`."""
+class _Stop(Exception):
+    """Ends Brax's training loop from its progress callback."""
+
+
+def brax_sac_worker(s: Setting, channel: rounds.Channel) -> None:
+    """Brax's own SAC at the same settings. Its training loop is Brax's: the worker times it from
+    inside the loop's per-epoch callback, which waits there for the parent's next command, and
+    reads each epoch's time from Brax's `training/sps`."""
     from brax import envs as brax_envs
     from brax.training.agents.sac import train as sac
 
     from soc_jax.config import Config
 
     defaults = Config()
-    epochs = s.chunks
-    records: list[dict[str, float]] = []
+    epochs = 1 << 20  # more than any bench runs: the parent's stop ends the loop
+    epoch_s: list[float] = []
+    timed: list[float] = []
+    commands = channel.commands()
+    pending = {"left": 0, "seconds": 0.0, "repeats": 0}
+    updates_per_env_step = s.updates_per_step / s.num_envs
 
     def progress(step: int, metrics: dict[str, Any]) -> None:
-        if "training/sps" in metrics:
-            records.append(
-                {
-                    "step": step,
-                    "sps": float(metrics["training/sps"]),
-                    "walltime": float(metrics["training/walltime"]),
-                }
-            )
+        if "training/sps" not in metrics:
+            return  # the evaluation before training
+        epoch_s.append(s.chunk_steps / float(metrics["training/sps"]))
+        if len(epoch_s) < 2:
+            return
+        if len(epoch_s) == 2:
+            ready = {"compile_s": epoch_s[0] - epoch_s[1], "chunk_s": epoch_s[1]}
+            ready.update(updates_per_env_step=updates_per_env_step, peak_rss_mb=_peak_rss_mb())
+            channel.send(ready=ready)
+        else:
+            timed.append(epoch_s[-1])
+            pending["left"] -= 1
+            pending["seconds"] += epoch_s[-1]
+            if pending["left"] > 0:
+                return
+            channel.send(work=s.chunk_steps * pending["repeats"], seconds=pending["seconds"])
+        command = next(commands, None)
+        if command is None:
+            raise _Stop
+        pending.update(left=command[1], seconds=0.0, repeats=command[1])
 
     env = brax_envs.get_environment(s.env, backend=s.backend)
-    sac.train(
-        environment=env,
-        num_timesteps=s.chunk_steps * (epochs + 1),  # the first chunk's worth is the prefill
-        episode_length=1000,
-        num_envs=s.num_envs,
-        num_eval_envs=1,
-        learning_rate=defaults.critic_lr,
-        discounting=defaults.gamma,
-        tau=defaults.tau,
-        batch_size=s.batch_size,
-        num_evals=epochs + 1,
-        normalize_observations=defaults.normalize_observations,
-        min_replay_size=s.chunk_steps,
-        max_replay_size=s.buffer_size,
-        grad_updates_per_step=s.updates_per_step,
-        deterministic_eval=True,
-        progress_fn=progress,
-        seed=0,
-    )
-    if len(records) != epochs:
-        raise RuntimeError(f"expected {epochs} Brax epochs, got {len(records)}")
-    epoch_s = [s.chunk_steps / r["sps"] for r in records]
-    steady = epoch_s[2:]
-    return {
-        "algo": "brax-sac",
-        "num_seeds": 1,
-        "steps_per_s": s.chunk_steps * len(steady) / sum(steady),
-        "compile_s": epoch_s[0] - statistics.median(steady),
-        "updates_per_s": s.chunk_steps
-        * len(steady)
-        / s.num_envs
-        * s.updates_per_step
-        / sum(steady),
-        "peak_rss_mb": _peak_rss_mb(),
-    }
+    try:
+        sac.train(
+            environment=env,
+            num_timesteps=s.chunk_steps * (epochs + 1),  # the first chunk's worth is the prefill
+            episode_length=1000,
+            num_envs=s.num_envs,
+            num_eval_envs=1,
+            learning_rate=defaults.critic_lr,
+            discounting=defaults.gamma,
+            tau=defaults.tau,
+            batch_size=s.batch_size,
+            num_evals=epochs + 1,
+            normalize_observations=defaults.normalize_observations,
+            min_replay_size=s.chunk_steps,
+            max_replay_size=s.buffer_size,
+            grad_updates_per_step=s.updates_per_step,
+            deterministic_eval=True,
+            progress_fn=progress,
+            seed=0,
+        )
+    except _Stop:
+        pass
+    else:
+        raise RuntimeError(f"Brax ran out of its {epochs} epochs before the bench stopped it")
+    compile_s = epoch_s[0] - statistics.median(timed or epoch_s[1:])
+    channel.send(result={"compile_s": compile_s, "peak_rss_mb": _peak_rss_mb()})
 
 
-def _section_algo_row(
-    label: str, s: Setting, chunk_steps: int, updates_per_chunk: float, own: list[str]
-) -> dict[str, Any]:
-    """Steady env steps/s of `soc_jax.train`'s algorithm `own` (its algo= and keys), one seed,
-    with the row's env and `num_envs`; `updates_per_chunk` says what its upd/s counts."""
+def _section_algo_row(s: Setting, chunk_steps: int, updates_per_chunk: float, own: list[str]):
+    """`soc_jax.train`'s algorithm `own` (its algo= and keys), one seed, with the row's env and
+    `num_envs`; `updates_per_chunk` says what its upd/s counts."""
 
     from soc_jax import algorithm, config
 
@@ -353,25 +358,22 @@ def _section_algo_row(
             f"backend={s.backend}",
             f"num_envs={s.num_envs}",
             f"chunk_steps={chunk_steps}",
-            f"total_steps={chunk_steps * s.chunks}",
+            f"total_steps={chunk_steps * 2}",
             "eval_episodes=1",
         ]
     )
     algo = algorithm.make_from_config(cfg, eval_episodes=1)
     state = algo.init(algorithm.seed_keys(cfg))
-    compiled, state, compile_s, seconds = _compile_and_time(algo, state, cfg, s.chunks)
-    timed_chunks = s.chunks - 2
-    return {
-        "algo": label,
-        "num_seeds": 1,
-        "steps_per_s": chunk_steps * timed_chunks / seconds,
+    measure, _, compile_s, chunk_s = _chunks(algo, state, cfg)
+    ready = {
         "compile_s": compile_s,
-        "updates_per_s": updates_per_chunk * timed_chunks / seconds,
-        "peak_rss_mb": _peak_rss_mb(),
+        "chunk_s": chunk_s,
+        "updates_per_env_step": updates_per_chunk / chunk_steps,
     }
+    return Program(ready, {"chunks": measure})
 
 
-def rollout_worker(s: Setting, row: str, num_options: int = 4) -> dict[str, Any]:
+def rollout_worker(s: Setting, row: str, num_options: int = 4) -> Program:
     """The row of an on-policy option-critic (`ROLLOUT_ALGOS[row]`): its chunk is the largest
     multiple of its rollouts that fits, at least one."""
     from soc_jax import config
@@ -381,10 +383,10 @@ def rollout_worker(s: Setting, row: str, num_options: int = 4) -> dict[str, Any]
     chunk_steps = max(s.chunk_steps // (per_update * s.num_envs), 1) * per_update * s.num_envs
     own = [algo_key, f"num_options={num_options}", f"hidden_size={s.hidden_size}"]
     updates = chunk_steps / (per_update * s.num_envs)
-    return _section_algo_row(row, s, chunk_steps, updates, own)
+    return _section_algo_row(s, chunk_steps, updates, own)
 
 
-def adinfohrl_worker(s: Setting, num_options: int = 4) -> dict[str, Any]:
+def adinfohrl_worker(s: Setting, num_options: int = 4) -> Program:
     """AdInfoHRL's row: the row's width (both layers), `updates_per_step`, buffer and chunk (its
     own minibatch sizes, 100, 400 and 50), learning from the first step, and an option window of
     one chunk with its default share of option updates (4000 per 5000 transitions), so every
@@ -410,33 +412,38 @@ def adinfohrl_worker(s: Setting, num_options: int = 4) -> dict[str, Any]:
         f"option_batch_size={min(defaults.option_batch_size, chunk_steps)}",
     ]
     updates = chunk_steps / s.num_envs * s.updates_per_step
-    return _section_algo_row("adinfohrl", s, chunk_steps, updates, own)
+    return _section_algo_row(s, chunk_steps, updates, own)
 
 
-def run_worker(spec: dict[str, Any]) -> dict[str, Any]:
+def run_worker(spec: dict[str, Any], channel: rounds.Channel) -> None:
     s = Setting(**spec["setting"])
+    if spec["algo"] == "brax-sac":
+        brax_sac_worker(s, channel)
+        return
     if spec.get("sharded"):
-        row = sharded_worker(s, spec["num_seeds"], spec["sharded"])
-    elif spec["algo"] == "brax-sac":
-        row = brax_sac_worker(s)
+        program = sharded_worker(s, spec["num_seeds"], spec["sharded"])
     elif spec["algo"] in ROLLOUT_ALGOS:
-        row = rollout_worker(s, spec["algo"])
+        program = rollout_worker(s, spec["algo"])
     elif spec["algo"] == "adinfohrl":
-        row = adinfohrl_worker(s)
+        program = adinfohrl_worker(s)
     else:
         name = spec["algo"].removeprefix("soc-k")
         variant = next((v for v in SOC_VARIANT_KEYS if v and name.endswith(v)), "")
         k = int(name.removesuffix(variant))
-        row = soc_worker(s, k, spec.get("num_seeds", 1), spec.get("sequential", 0), variant)
-    return {"env": s.env, "backend": s.backend, **row}
+        program = soc_worker(s, k, spec["num_seeds"], variant, spec.get("update", False))
+    ready = {**program.ready, "peak_rss_mb": _peak_rss_mb()}
+    channel.serve(program.measures, ready, lambda: {"peak_rss_mb": _peak_rss_mb()})
 
 
 # --------------------------------------------------------------------------------------------
-# The parent: plans the rows, runs the workers, prints the table, writes the JSON.
+# The parent: plans the rows, starts the workers, times the rounds, prints, writes the JSON.
 
 
-def matmul_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
-    """FLOP/s of a jitted f32 [n, n] @ [n, n], best of `repeats`: the peak the update is held to."""
+def matmul_measure(
+    n: int = 2048, repeats: int = MATMUL_REPEATS
+) -> Callable[[], tuple[float, float]]:
+    """A measure of the FLOP/s of a jitted f32 [n, n] @ [n, n], best of `repeats`: the peak the
+    update is held to."""
     import jax
     import jax.numpy as jnp
 
@@ -444,15 +451,19 @@ def matmul_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
     b = jax.random.normal(jax.random.key(1), (n, n), jnp.float32)
     matmul = jax.jit(jnp.matmul).lower(a, b).compile()
     jax.block_until_ready(matmul(a, b))
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
+
+    def once() -> float:
         jax.block_until_ready(matmul(a, b))
-        best = min(best, time.perf_counter() - start)
-    return 2.0 * n**3 / best / 1e9
+        return 2.0 * n**3
+
+    def measure() -> tuple[float, float]:
+        return 2.0 * n**3, min(rounds.timed(once)[1] for _ in range(repeats))
+
+    return measure
 
 
 def plan(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """One spec per worker: its setting, algo, seed count and `label` (its item in the rounds)."""
     specs = []
     for i, env in enumerate(args.envs):
         setting = dataclasses.asdict(
@@ -464,28 +475,181 @@ def plan(args: argparse.Namespace) -> list[dict[str, Any]]:
                 updates_per_step=args.updates_per_step,
                 hidden_size=args.hidden_size,
                 chunk_steps=args.chunk_steps,
-                chunks=args.chunks,
                 buffer_size=args.buffer_size,
             )
         )
         for algo in args.algos:
-            # Seed scaling on the first env only: the 1-seed row also times the sequential runs.
-            scaling = i == 0 and algo == "soc-k4" and args.seeds
-            sequential = max(args.seeds) if scaling else 0
+            update = algo.startswith("soc-")
             specs.append(
-                {"setting": setting, "algo": algo, "num_seeds": 1, "sequential": sequential}
+                {"setting": setting, "algo": algo, "num_seeds": 1, "label": algo, "update": update}
             )
-            if scaling:
+            # Seed scaling on the first env only, against the 1-seed row.
+            if i == 0 and algo == "soc-k4":
                 for n in args.seeds:
                     if n > 1:
-                        specs.append({"setting": setting, "algo": algo, "num_seeds": n})
+                        label = f"soc-k4-x{n}"
+                        specs.append(
+                            {"setting": setting, "algo": algo, "num_seeds": n, "label": label}
+                        )
         if i == 0 and args.sharding:
             n = args.sharding
-            specs.append({"setting": setting, "algo": "soc-k4", "num_seeds": n, "sharded": n})
+            label = f"soc-k4-x{n}-sharded"
+            specs.append(
+                {"setting": setting, "algo": "soc-k4", "num_seeds": n, "sharded": n, "label": label}
+            )
+        if "soc-k4" in args.algos:
+            specs.append({"setting": setting, "algo": "soc-k4", "num_seeds": 1, "label": TWIN})
     return specs
 
 
-def spawn(spec: dict[str, Any], cache_dir: str | None) -> dict[str, Any]:
+def items_of(spec: dict[str, Any]) -> list[tuple[str, str]]:
+    """(item, the worker's measure) for each thing a worker times in a round."""
+    if spec.get("sharded"):
+        n = spec["sharded"]
+        base = f"soc-k4-x{spec['num_seeds']}"
+        return [(f"{base}-vmap", "vmap"), (f"{base}-sharded{n}", "sharded")]
+    items = [(spec["label"], "chunks")]
+    if spec.get("update"):
+        items.append((f"{spec['label']}-update", "update"))
+    return items
+
+
+def round_order(specs: list[dict[str, Any]]) -> list[str]:
+    """The items of one env's round: the training rows in plan order, then the isolated updates
+    beside the matrix-product peak they are divided by, then the A/A twin, last so that the pair
+    it gauges is the farthest apart in the round."""
+    pairs = [pair for spec in specs for pair in items_of(spec)]
+    chunks = [item for item, measure in pairs if measure != "update" and item != TWIN]
+    updates = [item for item, measure in pairs if measure == "update"]
+    return (
+        chunks + updates + ([MATMUL] if updates else []) + ([TWIN] if TWIN in dict(pairs) else [])
+    )
+
+
+def ratio_pairs(items: Sequence[str]) -> dict[str, tuple[str, str]]:
+    """Each ratio the rounds give: name -> (numerator item, denominator item)."""
+    have = set(items)
+    pairs: dict[str, tuple[str, str]] = {}
+    for algo in ("soc-k4", "soc-k4-learned", "soc-k4-paper", "soc-k1"):
+        pairs[f"{algo}/brax-sac"] = (algo, "brax-sac")
+    for algo in ("soc-k4-learned", "soc-k4-paper"):
+        pairs[f"{algo}/soc-k4"] = (algo, "soc-k4")
+    for item in items:
+        if item.startswith("soc-k4-x") and item.endswith("-vmap"):
+            n = item.removeprefix("soc-k4-x").removesuffix("-vmap")
+            pairs[f"seeds{n}-sharded{n}/vmap"] = (f"soc-k4-x{n}-sharded{n}", item)
+        elif item.startswith("soc-k4-x") and "-" not in item.removeprefix("soc-k4-x"):
+            n = item.removeprefix("soc-k4-x")
+            # N seeds one after another run at the 1-seed row's speed.
+            pairs[f"seeds{n}-vmap/sequential"] = (item, "soc-k4")
+    pairs["soc-k4-update/matmul-peak"] = ("soc-k4-update", MATMUL)
+    pairs[f"{TWIN}/soc-k4"] = (TWIN, "soc-k4")
+    return {name: pair for name, pair in pairs.items() if set(pair) <= have}
+
+
+def ratios(rates: dict[str, list[float]]) -> dict[str, dict[str, float]]:
+    """Every ratio of one env's per-round `rates`: name -> {median, low, high}."""
+    return {name: rounds.ratio(rates, *pair) for name, pair in ratio_pairs(list(rates)).items()}
+
+
+def summarise_rows(
+    specs: list[dict[str, Any]],
+    ready: list[dict[str, Any]],
+    results: list[dict[str, Any]],
+    rates: dict[str, list[float]],
+) -> list[dict[str, Any]]:
+    """One row per worker: medians over rounds, with the per-row figures of its worker."""
+    rows = []
+    for spec, info, result in zip(specs, ready, results, strict=True):
+        s = spec["setting"]
+        row: dict[str, Any] = {"env": s["env"], "backend": s["backend"], "algo": spec["algo"]}
+        row.update(row=spec["label"], num_seeds=spec["num_seeds"])
+        main_item = items_of(spec)[0][0]
+        rate = rounds.summary(rates[main_item])
+        row["steps_per_s"] = rate["median"]
+        row["steps_per_s_interval"] = [rate["low"], rate["high"]]
+        row["compile_s"] = result.get(
+            "compile_s", info.get("compile_s", info.get("vmap_compile_s"))
+        )
+        row["updates_per_s"] = rate["median"] * info["updates_per_env_step"]
+        row["peak_rss_mb"] = result["peak_rss_mb"]
+        if "update_gflop" in info:
+            flops = statistics.median(rates[f"{spec['label']}-update"])
+            row["update_gflop"] = info["update_gflop"]
+            row["update_gflops_per_s"] = flops / 1e9
+            row["isolated_updates_per_s"] = flops / (info["update_gflop"] * 1e9)
+        if spec.get("sharded"):
+            n = spec["sharded"]
+            row["sharded"] = {
+                "devices": n,
+                "steps_per_s": statistics.median(rates[items_of(spec)[1][0]]),
+                "compile_s": info["sharded_compile_s"],
+            }
+        rows.append(row)
+    return rows
+
+
+def goals(table: dict[str, dict[str, float]]) -> dict[str, dict[str, Any]]:
+    """Each goal's verdict on one env's ratios, judged against the A/A gauge."""
+    gauge = table.get(f"{TWIN}/soc-k4")
+    return {
+        name: {"goal": goal, "verdict": rounds.verdict(table[name], goal, gauge)}
+        for name, goal in GOALS.items()
+        if name in table
+    }
+
+
+def estimate(specs: list[dict[str, Any]], min_rounds: int, round_chunks: int) -> dict[str, float]:
+    """Seconds of compiling and of `min_rounds` rounds, from the 2-core CPU priors."""
+    compile_s = round_s = 0.0
+    for spec in specs:
+        compile_s += PRIOR_COMPILE_S * (2 if spec.get("sharded") else 1)
+        steps = spec["setting"]["chunk_steps"] * spec["num_seeds"]
+        per_s = PRIOR_STEPS_PER_S.get(spec["algo"], PRIOR_SOC_STEPS_PER_S)
+        # warm-up: two chunks now; each round: the chunks of each item
+        chunk_s = steps / per_s
+        compile_s += 2 * chunk_s * len(items_of(spec))
+        round_s += round_chunks * chunk_s * (2 if spec.get("sharded") else 1)
+        round_s += PRIOR_UPDATE_SCAN_S if spec.get("update") else 0.0
+    return {"compile_s": compile_s, "rounds_s": min_rounds * round_s}
+
+
+def _available_mb() -> float | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
+def start_workers(specs, cache_dir, log) -> tuple[list[rounds.Worker], list[dict[str, Any]]]:
+    """Starts one env's workers one after another: each compiles alone, then waits. Refuses to
+    start one when the memory left is less than the largest worker so far would take."""
+    workers, ready = [], []
+    try:
+        for spec in specs:
+            need = max([r["peak_rss_mb"] for r in ready] or [PRIOR_RSS_MB])
+            available = _available_mb()
+            if available is not None and available < 1.2 * need:
+                raise SystemExit(
+                    f"{available:.0f} MB of memory left, a worker takes up to {need:.0f} MB: "
+                    "time fewer rows at once (--algos, --seeds)"
+                )
+            log(f"... {spec['setting']['env']} {spec['label']}: compiling")
+            worker = spawn(spec, cache_dir)
+            workers.append(worker)
+            ready.append(worker.ready())
+    except BaseException:
+        for worker in workers:
+            worker.kill()
+        raise
+    return workers, ready
+
+
+def spawn(spec: dict[str, Any], cache_dir: str | None) -> rounds.Worker:
     env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     if cache_dir:
@@ -493,52 +657,64 @@ def spawn(spec: dict[str, Any], cache_dir: str | None) -> dict[str, Any]:
     if spec.get("sharded"):  # the device count is fixed when JAX starts: the worker's own
         env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={spec['sharded']}"
     cmd = [sys.executable, __file__, "--worker", json.dumps(spec)]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(
-            f"worker {spec['setting']['env']}/{spec['algo']} failed "
-            f"(exit {done.returncode}):\n{done.stderr[-3000:]}"
+    return rounds.Worker(cmd, env, label=f"{spec['setting']['env']}/{spec['label']}")
+
+
+def bench_env(specs, args, deadline: float, matmul, log=print) -> dict[str, Any]:
+    """Compiles one env's workers, times them in rounds until settled or `deadline`, stops them;
+    returns the env's rows, ratios and rounds."""
+    workers, ready = start_workers(specs, args.compile_cache, log)
+    try:
+        where = {
+            item: (w, m)
+            for spec, w in zip(specs, workers, strict=True)
+            for item, m in items_of(spec)
+        }
+        order = round_order(specs)
+        chunk_keys = ("chunk_s", "vmap_chunk_s", "sharded_chunk_s")
+        per_round = sum(
+            args.round_chunks * sum(info.get(k, 0.0) for k in chunk_keys) + info.get("update_s", 0)
+            for info in ready
         )
-    return json.loads(done.stdout.strip().splitlines()[-1])
+        log(
+            f"{specs[0]['setting']['env']}: compiled; a round takes about {per_round:.0f} s, "
+            f"{args.rounds} rounds about {args.rounds * per_round / 60:.1f} min; more while the "
+            f"A/A spread is over {rounds.NOISE_LIMIT:.0%}, until "
+            f"{max(deadline - time.monotonic(), 0) / 60:.1f} min from now"
+        )
+
+        def measure(item: str) -> tuple[float, float]:
+            if item == MATMUL:
+                return matmul()
+            worker, name = where[item]
+            return worker.time(name, 1 if name == "update" else args.round_chunks)
+
+        gauge = (TWIN, "soc-k4") if TWIN in order else None
+        timing = rounds.interleave(measure, order, gauge, args.rounds, deadline, log=log)
+        results = [worker.stop() for worker in workers]
+    except BaseException:
+        for worker in workers:
+            worker.kill()
+        raise
+    rows = summarise_rows(specs, ready, results, timing["rates"])
+    table = ratios(timing["rates"])
+    count = len(timing["rates"][order[0]])
+    return {
+        "rows": rows,
+        "ratios": table,
+        "rounds": {"count": count, "round_chunks": args.round_chunks, "order": order, **timing},
+    }
 
 
-def ratios(rows: list[dict[str, Any]], peak: float) -> dict[str, dict[str, float]]:
-    """Per env: soc-k4/brax-sac, soc-k1/brax-sac (1 seed each), seedsN-vmap/sequential and the
-    update's achieved FLOP/s as a fraction of the matrix-product `peak`."""
-    out: dict[str, dict[str, float]] = {}
-    for env in dict.fromkeys(r["env"] for r in rows):
-        solo = {r["algo"]: r for r in rows if r["env"] == env and r["num_seeds"] == 1}
-        mine = out.setdefault(env, {})
-        for algo in ("soc-k4", "soc-k4-learned", "soc-k4-paper", "soc-k1"):
-            if algo in solo and "brax-sac" in solo:
-                mine[f"{algo}/brax-sac"] = (
-                    solo[algo]["steps_per_s"] / solo["brax-sac"]["steps_per_s"]
-                )
-        for algo in ("soc-k4-learned", "soc-k4-paper"):
-            if algo in solo and "soc-k4" in solo:
-                mine[f"{algo}/soc-k4"] = solo[algo]["steps_per_s"] / solo["soc-k4"]["steps_per_s"]
-        for r in rows:
-            if r["env"] == env and "sharded" in r:
-                key = f"seeds{r['num_seeds']}-sharded{r['sharded']['devices']}/vmap"
-                mine[key] = r["sharded"]["steps_per_s"] / r["steps_per_s"]
-        seq = solo.get("soc-k4", {}).get("sequential")
-        for r in rows:
-            if seq and r["env"] == env and r["algo"] == "soc-k4" and r["num_seeds"] > 1:
-                if r["num_seeds"] == seq["num_seeds"]:
-                    key = f"seeds{r['num_seeds']}-vmap/sequential"
-                    mine[key] = r["steps_per_s"] / seq["steps_per_s"]
-        if "update_gflops_per_s" in solo.get("soc-k4", {}):
-            mine["soc-k4-update/matmul-peak"] = solo["soc-k4"]["update_gflops_per_s"] / peak
-    return out
-
-
-def print_table(rows: list[dict[str, Any]], peak: float, ratio_table: dict[str, Any]) -> None:
-    head = f"{'env':<12}{'algo':<16}{'seeds':>6}{'steps/s':>10}{'compile_s':>11}{'rss_MB':>9}"
-    print(head + f"{'upd/s':>9}{'GFLOP/upd':>11}{'GFLOP/s':>9}")
+def print_table(rows: list[dict[str, Any]], tables: dict[str, Any], out: dict[str, Any]) -> None:
+    head = f"{'env':<12}{'row':<22}{'seeds':>6}{'steps/s':>10}{'interval':>14}{'compile_s':>11}"
+    print(head + f"{'rss_MB':>9}{'upd/s':>9}{'GFLOP/upd':>11}{'GFLOP/s':>9}")
     for r in rows:
+        low, high = r["steps_per_s_interval"]
         line = (
-            f"{r['env']:<12}{r['algo']:<16}{r['num_seeds']:>6}{r['steps_per_s']:>10.0f}"
-            f"{r['compile_s']:>11.1f}{r['peak_rss_mb']:>9.0f}{r['updates_per_s']:>9.0f}"
+            f"{r['env']:<12}{r['row']:<22}{r['num_seeds']:>6}{r['steps_per_s']:>10.0f}"
+            f"{f'{low:.0f}-{high:.0f}':>14}{r['compile_s']:>11.1f}{r['peak_rss_mb']:>9.0f}"
+            f"{r['updates_per_s']:>9.0f}"
         )
         if "update_gflop" in r:
             line += f"{r['update_gflop']:>11.3f}{r['update_gflops_per_s']:>9.1f}"
@@ -546,19 +722,19 @@ def print_table(rows: list[dict[str, Any]], peak: float, ratio_table: dict[str, 
         if "sharded" in r:
             sharded = r["sharded"]
             print(
-                f"{'':<12}{'  ...':<16}{r['num_seeds']:>6}{sharded['steps_per_s']:>10.0f}"
-                f"{sharded['compile_s']:>11.1f}  (sharded over {sharded['devices']} devices)"
+                f"{'':<12}{'  ...':<22}{r['num_seeds']:>6}{sharded['steps_per_s']:>10.0f}"
+                f"{'':>14}{sharded['compile_s']:>11.1f}  (over {sharded['devices']} devices)"
             )
-        if "sequential" in r:
-            seq = r["sequential"]
-            print(
-                f"{'':<12}{'  ...':<16}{seq['num_seeds']:>6}{seq['steps_per_s']:>10.0f}"
-                "  (one seed after another)"
-            )
-    print(f"matrix-product peak (f32 2048^3): {peak:.1f} GFLOP/s")
-    for env, rs in ratio_table.items():
-        for name, value in rs.items():
-            print(f"{env}: {name} = {value:.2f}")
+    if out["matmul_peak_gflops"]:
+        peak = out["matmul_peak_gflops"]
+        print(f"matrix-product peak (f32 2048^3, median over rounds): {peak:.1f} GFLOP/s")
+    for env, table in tables.items():
+        count = out["rounds"][env]["count"]
+        print(f"{env}: {count} rounds; {rounds.gauge_line(table.get(f'{TWIN}/soc-k4'), count)}")
+        for name, s in table.items():
+            print(f"{env}:   {name} = {rounds.describe(s)}")
+        for name, g in out["goals"][env].items():
+            print(f"{env}:   goal {name} >= {g['goal']}: {g['verdict']}")
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -567,7 +743,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--envs", nargs="+", default=["hopper", "ant"], choices=envs.ENV_NAMES)
-    p.add_argument("--algos", nargs="*", default=list(ALGOS), choices=ALGOS)
+    p.add_argument("--algos", nargs="*", default=list(DEFAULT_ALGOS), choices=ALGOS)
     p.add_argument("--backend", default="mjx", choices=envs.ENV_INFO["hopper"]["backends"])
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--batch-size", type=int, default=256)
@@ -579,7 +755,16 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--hidden-size", type=int, default=256)
     p.add_argument("--chunk-steps", type=int, default=1024, help="env steps per chunk per seed")
-    p.add_argument("--chunks", type=int, default=5, help="chunks per row (>= 3; 3.. are timed)")
+    p.add_argument(
+        "--rounds", type=int, default=rounds.MIN_ROUNDS, help="timing rounds at least (>= 5)"
+    )
+    p.add_argument("--round-chunks", type=int, default=2, help="chunks of each row per round")
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=60.0,
+        help="no round is added past this many minutes in all (the minimum rounds always run)",
+    )
     p.add_argument("--buffer-size", type=int, default=1_000_000)
     p.add_argument(
         "--seeds",
@@ -603,26 +788,33 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         help="persistent compilation cache for the workers (default: off)",
     )
     args = p.parse_args(argv)
-    if args.worker is None and args.chunks < 3:
-        p.error(f"--chunks must be >= 3 (chunks 1-2 are not timed), got {args.chunks}")
+    if args.worker is None and args.rounds < rounds.MIN_ROUNDS:
+        p.error(f"--rounds must be >= {rounds.MIN_ROUNDS}, got {args.rounds}")
+    if args.worker is None and args.round_chunks < 1:
+        p.error(f"--round-chunks must be >= 1, got {args.round_chunks}")
     return args
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = parse_args(argv)
     if args.worker is not None:
-        print(json.dumps(run_worker(json.loads(args.worker))), flush=True)
+        run_worker(json.loads(args.worker), rounds.Channel.from_stdio())
         return
     import jax
 
-    peak = matmul_peak_gflops()
-    rows = []
-    for spec in plan(args):
-        print(
-            f"... {spec['setting']['env']} {spec['algo']} x{spec.get('num_seeds', 1)}", flush=True
-        )
-        rows.append(spawn(spec, args.compile_cache))
-    out = {
+    specs = plan(args)
+    guess = estimate(specs, args.rounds, args.round_chunks)
+    total = (guess["compile_s"] + guess["rounds_s"]) / 60
+    print(
+        f"{len(specs)} workers over {len(args.envs)} env(s), at least {args.rounds} rounds of "
+        f"{args.round_chunks} chunks: about {total:.0f} min on a 2-core CPU (compiling "
+        f"{guess['compile_s'] / 60:.0f} min), at most {args.max_minutes:.0f} min with added rounds",
+        flush=True,
+    )
+    log = functools.partial(print, flush=True)
+    deadline = time.monotonic() + 60 * args.max_minutes
+    matmul = matmul_measure()
+    out: dict[str, Any] = {
         "machine": {
             "cpu_count": os.cpu_count(),
             "platform": platform.platform(),
@@ -630,11 +822,27 @@ def main(argv: Sequence[str] | None = None) -> None:
             "jax": jax.__version__,
         },
         "settings": {k: v for k, v in vars(args).items() if k not in ("worker", "out")},
-        "matmul_peak_gflops": peak,
-        "rows": rows,
     }
-    out["ratios"] = ratios(rows, peak)
-    print_table(rows, peak, out["ratios"])
+    rows: list[dict[str, Any]] = []
+    tables: dict[str, dict[str, dict[str, float]]] = {}
+    out["rounds"] = {}
+    for i, env in enumerate(args.envs):
+        env_specs = [spec for spec in specs if spec["setting"]["env"] == env]
+        # Each env left gets an equal share of the time left.
+        share = (deadline - time.monotonic()) / (len(args.envs) - i)
+        done = bench_env(env_specs, args, time.monotonic() + share, matmul, log)
+        rows += done["rows"]
+        tables[env] = done["ratios"]
+        out["rounds"][env] = done["rounds"]
+    peaks = [r for env in out["rounds"].values() for r in env["rates"].get(MATMUL, [])]
+    out["matmul_peak_gflops"] = statistics.median(peaks) / 1e9 if peaks else None
+    out["rows"] = rows
+    out["ratios"] = {env: {k: v["median"] for k, v in t.items()} for env, t in tables.items()}
+    out["ratio_intervals"] = {
+        env: {k: [v["low"], v["high"]] for k, v in t.items()} for env, t in tables.items()
+    }
+    out["goals"] = {env: goals(t) for env, t in tables.items()}
+    print_table(rows, tables, out)
     files.write_json_atomic(pathlib.Path(args.out), out, indent=2)
     print(f"wrote {args.out}")
 
