@@ -678,9 +678,13 @@ def bench_env(specs, args, deadline: float, matmul, log=print) -> dict[str, Any]
         )
         log(
             f"{specs[0]['setting']['env']}: compiled; a round takes about {per_round:.0f} s, "
-            f"{args.rounds} rounds about {args.rounds * per_round / 60:.1f} min; more while the "
-            f"A/A spread is over {rounds.NOISE_LIMIT:.0%}, until "
-            f"{max(deadline - time.monotonic(), 0) / 60:.1f} min from now"
+            f"{args.rounds} rounds about {args.rounds * per_round / 60:.1f} min"
+            + (
+                f"; more while the A/A spread is over {rounds.NOISE_LIMIT:.0%}, until "
+                f"{max(deadline - time.monotonic(), 0) / 60:.1f} min from now"
+                if TWIN in order
+                else ""
+            )
         )
 
         def measure(item: str) -> tuple[float, float]:
@@ -755,16 +759,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--hidden-size", type=int, default=256)
     p.add_argument("--chunk-steps", type=int, default=1024, help="env steps per chunk per seed")
-    p.add_argument(
-        "--rounds", type=int, default=rounds.MIN_ROUNDS, help="timing rounds at least (>= 5)"
-    )
+    rounds.add_arguments(p, max_minutes=60.0)
     p.add_argument("--round-chunks", type=int, default=2, help="chunks of each row per round")
-    p.add_argument(
-        "--max-minutes",
-        type=float,
-        default=60.0,
-        help="no round is added past this many minutes in all (the minimum rounds always run)",
-    )
     p.add_argument("--buffer-size", type=int, default=1_000_000)
     p.add_argument(
         "--seeds",
@@ -788,8 +784,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         help="persistent compilation cache for the workers (default: off)",
     )
     args = p.parse_args(argv)
-    if args.worker is None and args.rounds < rounds.MIN_ROUNDS:
-        p.error(f"--rounds must be >= {rounds.MIN_ROUNDS}, got {args.rounds}")
+    if args.worker is None:
+        rounds.check_arguments(p, args)
     if args.worker is None and args.round_chunks < 1:
         p.error(f"--round-chunks must be >= 1, got {args.round_chunks}")
     return args

@@ -1,8 +1,11 @@
 """Env steps per second for each env, physics backend and batch size; never imported by the package.
 
-Each configuration is compiled ahead of time (the compile time is reported), then a jitted
-`lax.scan` of `--steps` batched steps with uniform random actions is timed with
-`block_until_ready`; the table shows the median of `--repeats` runs. Run from the repo root:
+Each configuration is compiled ahead of time (the compile time is reported) and run once; then
+all are timed in interleaved rounds (`rounds.py`, as `make bench`), one jitted `lax.scan` of
+`--steps` batched steps with uniform random actions per configuration per round, with an A/A
+twin of the first configuration that gauges the noise. The table shows each configuration's
+median env steps/s over rounds and its speed over the first backend's at the same env and
+batch size, the median of the per-round ratios with a 95 % interval. Run from the repo root:
 
     python experiments/env_speed.py --envs hopper --backends mjx generalized positional spring
 """
@@ -10,11 +13,11 @@ Each configuration is compiled ahead of time (the compile time is reported), the
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import jax
+import rounds  # this script's folder is first on sys.path
 
 import envs
 
@@ -34,22 +37,24 @@ def make_rollout(env: envs.Env, steps: int):
     return rollout
 
 
-def measure(name: str, backend: str, num_envs: int, steps: int, repeats: int) -> dict:
-    """Compile time [s] and env steps/s (summed over the batch) of one configuration."""
+def build(name: str, backend: str, num_envs: int, steps: int) -> tuple[float, Callable[[], float]]:
+    """(compile seconds, a run of one timed scan that returns its env steps) of one
+    configuration, compiled and run once."""
     env = envs.make_env(name, backend=backend, num_envs=num_envs)
     key = jax.random.key(0)
     k_reset, key = jax.random.split(key)
-    state = jax.block_until_ready(jax.jit(env.reset)(k_reset))
+    box = {"state": jax.block_until_ready(jax.jit(env.reset)(k_reset)), "key": key}
     start = time.perf_counter()
-    rollout = jax.jit(make_rollout(env, steps)).lower(state, key).compile()
+    rollout = jax.jit(make_rollout(env, steps)).lower(box["state"], key).compile()
     compile_s = time.perf_counter() - start
-    seconds = []
-    for k_run in jax.random.split(key, repeats + 1):  # the first run is a warm-up
-        start = time.perf_counter()
-        state = jax.block_until_ready(rollout(state, k_run))
-        seconds.append(time.perf_counter() - start)
-    run_s = statistics.median(seconds[1:])
-    return {"compile_s": compile_s, "run_s": run_s, "steps_per_s": num_envs * steps / run_s}
+
+    def run() -> float:
+        box["key"], k_run = jax.random.split(box["key"])
+        box["state"] = jax.block_until_ready(rollout(box["state"], k_run))
+        return float(num_envs * steps)
+
+    run()  # warm-up
+    return compile_s, run
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -58,21 +63,37 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--backends", nargs="+", default=list(envs.ENV_INFO["hopper"]["backends"]))
     parser.add_argument("--num-envs", nargs="+", type=int, default=[16, 128])
     parser.add_argument("--steps", type=int, default=100, help="steps per timed scan")
-    parser.add_argument("--repeats", type=int, default=3, help="timed scans (median reported)")
-    return parser.parse_args(argv)
+    rounds.add_arguments(parser, max_minutes=10.0)
+    args = parser.parse_args(argv)
+    rounds.check_arguments(parser, args)
+    return args
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = parse_args(argv)
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; {args.steps} steps per scan")
-    print(f"{'env':<12} {'backend':<12} {'num_envs':>8} {'compile_s':>10} {'steps/s':>10}")
+    configs, compile_s, runs = {}, {}, {}
     for name in args.envs:
         # Probe envs are pure JAX and ignore the backend: time them once.
         for backend in args.backends if envs.ENV_INFO[name]["backends"] else ["jax"]:
             for num_envs in args.num_envs:
-                r = measure(name, backend, num_envs, args.steps, args.repeats)
-                row = f"{name:<12} {backend:<12} {num_envs:>8} {r['compile_s']:>10.1f}"
-                print(f"{row} {r['steps_per_s']:>10,.0f}", flush=True)
+                item = f"{name} {backend} {num_envs}"
+                configs[item] = (name, backend, num_envs)
+                compile_s[item], runs[item] = build(name, backend, num_envs, args.steps)
+    first = next(iter(runs))
+    timing, twin = rounds.side_by_side(runs, first, args.rounds, args.max_minutes)
+    rates = timing["rates"]
+    configs[twin], compile_s[twin] = configs[first], compile_s[first]
+    head = f"{'env':<12} {'backend':<12} {'num_envs':>8} {'compile_s':>10} {'steps/s':>10}"
+    print(f"{head}  speed over the first backend")
+    for item, (name, backend, num_envs) in configs.items():
+        base = next(i for i, c in configs.items() if (c[0], c[2]) == (name, num_envs))
+        row = f"{name:<12} {backend if item != twin else 'A/A-twin':<12} {num_envs:>8}"
+        median = rounds.summary(rates[item])["median"]
+        over = rounds.describe(rounds.ratio(rates, item, base))
+        print(f"{row} {compile_s[item]:>10.1f} {median:>10,.0f}  {over}")
+    count = len(rates[first])
+    print(f"{count} rounds; {rounds.gauge_line(rounds.ratio(rates, twin, first), count)}")
 
 
 if __name__ == "__main__":

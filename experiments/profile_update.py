@@ -3,9 +3,12 @@ or without its non-finite skip) against Brax's SAC `sgd_step`, at the bench's se
 
 Each variant is one jitted scan of `--updates` updates on uniform minibatches of a 20k replay
 buffer of random transitions (the update's cost does not depend on the data). All variants are
-compiled first, then timed round-robin `--rounds` times, so machine noise hits them alike; the
-table gives the best and the median round. This is the measurement behind experiments/PERF.md's
-"where the update's time goes"; `make bench` measures whole training loops.
+compiled and run once first, then timed in interleaved rounds (`rounds.py`, as `make bench`),
+one scan per variant per round, with an A/A twin of soc-k4 that gauges the noise; rounds are
+added while the twin's interval is wider than 10 %, up to `--max-minutes`. The table gives each
+variant's median updates/s over rounds and its speed over Brax's, the median of the per-round
+ratios with a 95 % interval. This is the measurement behind experiments/PERF.md's "where the
+update's time goes"; `make bench` measures whole training loops.
 
     python experiments/profile_update.py --env hopper
 """
@@ -14,12 +17,11 @@ from __future__ import annotations
 
 import argparse
 import functools
-import statistics
-import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import xla_cost  # this script's folder is first on sys.path
+import rounds  # this script's folder is first on sys.path
+import xla_cost
 
 BUFFER = 20_000
 
@@ -168,6 +170,9 @@ def _compile(fn: Callable, state: Any) -> Callable:
     return jax.jit(fn).lower(state, jax.random.key(0)).compile()
 
 
+BRAX = "brax-sac sgd_step"
+
+
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     import envs
 
@@ -175,8 +180,26 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--env", default="hopper", choices=envs.ENV_NAMES)
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--updates", type=int, default=200, help="updates per timed scan")
-    p.add_argument("--rounds", type=int, default=7, help="round-robin timing rounds")
-    return p.parse_args(argv)
+    rounds.add_arguments(p, max_minutes=10.0)
+    args = p.parse_args(argv)
+    rounds.check_arguments(p, args)
+    return args
+
+
+def report(timing: dict[str, Any], flops: dict[str, float], twin: str) -> list[str]:
+    """The table's lines: each variant's median updates/s and its speed over Brax's."""
+    rates = timing["rates"]
+    count = len(rates[BRAX])
+    lines = [
+        f"{'variant':<30} {'median upd/s':>13} {'GFLOP/upd':>10}  speed over {BRAX}",
+    ]
+    for name, per_round in rates.items():
+        median = rounds.summary(per_round)["median"]
+        gflop = f"{flops[name] / 1e9:>10.3f}" if name in flops else f"{'':>10}"
+        over = rounds.describe(rounds.ratio(rates, name, BRAX))
+        lines.append(f"{name:<30} {median:>13.1f} {gflop}  {over}")
+    lines.append(f"{count} rounds; {rounds.gauge_line(rounds.ratio(rates, twin, 'soc-k4'), count)}")
+    return lines
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -190,22 +213,21 @@ def main(argv: Sequence[str] | None = None) -> None:
         "soc-k1": lambda: soc(1, gate=True, vmapped=False),
         "soc-k1, vmapped over 1 seed": lambda: soc(1, gate=True, vmapped=True),
         "soc-k1, no non-finite skip": lambda: soc(1, gate=False, vmapped=False),
-        "brax-sac sgd_step": lambda: brax_variant(args.env, args.batch_size, args.updates),
+        BRAX: lambda: brax_variant(args.env, args.batch_size, args.updates),
     }
     built = {name: make() for name, make in variants.items()}
-    seconds: dict[str, list[float]] = {name: [] for name in built}
-    for _ in range(args.rounds):
-        for name, (run, state, _) in built.items():
-            jax.block_until_ready(run(state, jax.random.key(1)))
-            start = time.perf_counter()
-            jax.block_until_ready(run(state, jax.random.key(2)))
-            seconds[name].append(time.perf_counter() - start)
-    print(f"{args.env}, batch {args.batch_size}, {args.updates} updates/scan, {args.rounds} rounds")
-    print(f"{'variant':<30} {'best upd/s':>11} {'median upd/s':>13} {'GFLOP/upd':>10}")
-    for name, (_, _, flops) in built.items():
-        best = args.updates / min(seconds[name])
-        median = args.updates / statistics.median(seconds[name])
-        print(f"{name:<30} {best:>11.1f} {median:>13.1f} {flops / 1e9:>10.3f}")
+
+    def scan(run: Callable, state: Any) -> float:
+        jax.block_until_ready(run(state, jax.random.key(2)))
+        return float(args.updates)
+
+    runs = {name: functools.partial(scan, run, state) for name, (run, state, _) in built.items()}
+    for run in runs.values():
+        run()  # warm-up
+    timing, twin = rounds.side_by_side(runs, "soc-k4", args.rounds, args.max_minutes)
+    print(f"{args.env}, batch {args.batch_size}, {args.updates} updates/scan")
+    flops = {name: f for name, (_, _, f) in built.items()}
+    print("\n".join(report(timing, flops, twin)))
 
 
 if __name__ == "__main__":

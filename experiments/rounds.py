@@ -34,6 +34,7 @@ MIN_ROUNDS = 5
 BOOTSTRAP_FROM = 10  # under this many rounds a bootstrap's 2.5 % tails are a single round
 NOISE_LIMIT = 0.10
 RESAMPLES = 2000
+MARK = "@rounds "  # starts every message line of a worker
 
 # measure(item) -> (work done, seconds it took); the rate is work / seconds
 Measure = Callable[[str], tuple[float, float]]
@@ -89,7 +90,7 @@ def gauge_line(gauge: Mapping[str, float] | None, count: int, limit: float = NOI
     if gauge is None:
         return f"intervals {kind}; no A/A gauge"
     noisy = spread(gauge) > limit
-    word = f"wider than {limit:.0%}: no goal is judged" if noisy else f"within {limit:.0%}"
+    word = f"wider than {limit:.0%}: too noisy to judge a goal" if noisy else f"within {limit:.0%}"
     return f"intervals {kind}; A/A {describe(gauge)}, spread {spread(gauge):.1%}, {word}"
 
 
@@ -131,6 +132,43 @@ def interleave(
     return {"seconds": seconds, "rates": rates}
 
 
+def add_arguments(parser: Any, max_minutes: float) -> None:
+    """The options of every script that times in rounds: --rounds and --max-minutes."""
+    parser.add_argument(
+        "--rounds", type=int, default=MIN_ROUNDS, help=f"timing rounds at least (>= {MIN_ROUNDS})"
+    )
+    parser.add_argument(
+        "--max-minutes",
+        type=float,
+        default=max_minutes,
+        help="no round is added past this many minutes (the minimum rounds always run)",
+    )
+
+
+def check_arguments(parser: Any, args: Any) -> None:
+    if args.rounds < MIN_ROUNDS:
+        parser.error(f"--rounds must be >= {MIN_ROUNDS}, got {args.rounds}")
+
+
+def side_by_side(
+    runs: Mapping[str, Callable[[], float]],
+    twin_of: str,
+    min_rounds: int = MIN_ROUNDS,
+    max_minutes: float | None = None,
+    log: Callable[[str], None] | None = None,
+) -> tuple[dict[str, dict[str, list[float]]], str]:
+    """Times compiled, warmed-up `runs` of this process (each does its work and returns how much)
+    in rounds, with an A/A twin of `twin_of` timed last, the farthest from it in a round; returns
+    the timing and the twin's item."""
+    twin = f"{twin_of} (A/A twin)"
+    items = {**runs, twin: runs[twin_of]}
+    deadline = None if max_minutes is None else time.monotonic() + 60.0 * max_minutes
+    timing = interleave(
+        lambda item: timed(items[item]), list(items), (twin, twin_of), min_rounds, deadline, log=log
+    )
+    return timing, twin
+
+
 def timed(run: Callable[[], float]) -> tuple[float, float]:
     """(work, seconds) of `run()`, which does the work and returns how much it did."""
     start = time.perf_counter()
@@ -158,7 +196,7 @@ class Channel:
         return cls(sys.stdin, outgoing)
 
     def send(self, **message: Any) -> None:
-        self.outgoing.write(json.dumps(message) + "\n")
+        self.outgoing.write(MARK + json.dumps(message) + "\n")
         self.outgoing.flush()
 
     def commands(self) -> Iterator[tuple[str, int]]:
@@ -200,13 +238,13 @@ class Worker:
         )
 
     def _receive(self) -> dict[str, Any]:
-        line = self._proc.stdout.readline()
-        if not line:
-            code = self._proc.wait()
-            self._stderr.seek(0)
-            tail = self._stderr.read()[-3000:]
-            raise RuntimeError(f"worker {self.label} failed (exit {code}):\n{tail}")
-        return json.loads(line)
+        for line in self._proc.stdout:
+            if line.startswith(MARK):  # not what a library printed before `from_stdio`
+                return json.loads(line.removeprefix(MARK))
+        code = self._proc.wait()
+        self._stderr.seek(0)
+        tail = self._stderr.read()[-3000:]
+        raise RuntimeError(f"worker {self.label} failed (exit {code}):\n{tail}")
 
     def _send(self, **command: Any) -> None:
         self._proc.stdin.write(json.dumps(command) + "\n")

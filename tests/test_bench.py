@@ -162,6 +162,29 @@ def test_bench_env_times_every_row_in_rounds_and_summarises_the_medians(monkeypa
     assert twin["row"] == bench.TWIN and twin["algo"] == "soc-k4"
 
 
+STUB_WORKER = f"""
+import sys
+sys.path.insert(0, {str(SCRIPT.parent)!r})
+import rounds
+print("a library's line before the channel")
+channel = rounds.Channel.from_stdio()
+print("and one after it")
+measures = {{"chunks": lambda n: (10.0 * n, 0.5 * n)}}
+channel.serve(measures, {{"compile_s": 1.5}}, lambda: {{"peak_rss_mb": 7.0}})
+"""
+
+
+def test_the_pipe_handshake_ignores_stray_prints_and_reports_a_dead_worker():
+    worker = rounds.Worker([sys.executable, "-c", STUB_WORKER], label="stub")
+    assert worker.ready() == {"compile_s": 1.5}
+    assert worker.time("chunks", 3) == (30.0, 1.5)
+    assert worker.time("chunks", 1) == (10.0, 0.5)
+    assert worker.stop() == {"peak_rss_mb": 7.0}
+    dead = rounds.Worker([sys.executable, "-c", "import sys; sys.exit('no JAX here')"], label="x")
+    with pytest.raises(RuntimeError, match=r"worker x failed \(exit 1\):\nno JAX here"):
+        dead.ready()
+
+
 def test_bench_smoke_writes_rows_ratios_and_rounds(tmp_path):
     out = tmp_path / "bench.json"
     cmd = [

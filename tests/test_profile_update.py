@@ -27,3 +27,17 @@ def test_the_ungated_variant_trains_and_drops_the_skips_work():
         assert _moved(state.params, params)
         runs[gate] = flops
     assert 0 < runs[False] < runs[True]
+
+
+def test_the_report_divides_each_variant_by_brax_round_by_round():
+    twin = "soc-k4 (A/A twin)"
+    speed = [1.0, 2.0, 0.5, 1.0, 1.5]  # the machine's, per round
+    rates = {
+        "soc-k4": [100.0 * s for s in speed],
+        profile_update.BRAX: [200.0 * s for s in speed],
+        twin: [100.0 * s for s in speed],
+    }
+    lines = profile_update.report({"rates": rates}, {"soc-k4": 0.9e9}, twin)
+    k4 = next(line for line in lines if line.startswith("soc-k4 "))
+    assert k4.split()[1:] == ["100.0", "0.900", "0.500", "[0.500,", "0.500]"]
+    assert lines[-1].startswith("5 rounds; intervals min-max; A/A 1.000 [1.000, 1.000]")
