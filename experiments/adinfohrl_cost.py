@@ -59,12 +59,13 @@ def _parts(cfg: Any, buffer_fill: int) -> tuple[dict[str, Callable], Any]:
 
     import envs
     from soc_jax import buffer as buffer_lib
-    from soc_jax.algos.adinfohrl import acting, algorithm, losses, update
+    from soc_jax import options
+    from soc_jax.algos.adinfohrl import acting, algorithm, update
     from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets
 
     class DenseActorNets(AdInfoHRLNets):
         def assigned_actions(self, actor_params, obs, option, tile=None):
-            return losses.pick_action(self.actor.apply(actor_params, obs), option)
+            return options.active_row(self.actor.apply(actor_params, obs), option)
 
     section = cfg.algo_section
     env = envs.make_env(

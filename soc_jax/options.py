@@ -43,8 +43,14 @@ def greedy_options(
 
 
 def active(values: jax.Array, option: jax.Array) -> jax.Array:
-    """Each row's value for its active option, e.g. beta_w(s'). [N, K], [N] -> [N]."""
-    return jnp.take_along_axis(values, option[:, None], axis=1)[:, 0]
+    """Each row's value for its option w, e.g. beta_w(s'). [..., K], [...] -> [...]."""
+    return jnp.take_along_axis(values, option[..., None], axis=-1)[..., 0]
+
+
+def active_row(rows: jax.Array, option: jax.Array) -> jax.Array:
+    """Each row's vector for its option w, e.g. the mean mu_w(s) of its policy.
+    [..., K, D], [...] -> [..., D]."""
+    return jnp.take_along_axis(rows, option[..., None, None], axis=-2)[..., 0, :]
 
 
 def sample_termination(key: jax.Array, beta: jax.Array, option: jax.Array) -> jax.Array:

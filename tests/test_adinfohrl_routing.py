@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from soc_jax.algos.adinfohrl import losses, routing
+from soc_jax import options
+from soc_jax.algos.adinfohrl import routing
 from soc_jax.algos.adinfohrl.networks import make_nets
 
 
@@ -65,7 +66,7 @@ def test_routed_actions_and_their_gradient_are_the_dense_ones(tiny_nets, tile):
     nets, params, x, option = tiny_nets
 
     def dense(actor):
-        return losses.pick_action(nets.actor.apply(actor, x), option)
+        return options.active_row(nets.actor.apply(actor, x), option)
 
     def routed(actor):
         return nets.assigned_actions(actor, x, option, tile)

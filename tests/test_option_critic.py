@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from soc_jax import config, evaluate, train
+from soc_jax.algos.on_policy.losses import option_bootstrap
 from soc_jax.algos.option_critic import acting, losses
 
 GAMMA = 0.5
@@ -44,7 +45,7 @@ def test_n_step_returns_stop_at_a_terminal_and_bootstrap_at_a_truncation():
 def test_bootstrap_continues_the_option_or_takes_the_best_one(beta, expected):
     q_next = jnp.array([[1.0, 3.0, 2.0]])
     beta_next = jnp.array([[beta, 0.9, 0.9]])
-    u = losses.option_bootstrap(q_next, beta_next, jnp.array([0]))
+    u = option_bootstrap(q_next, beta_next, jnp.array([0]))
     np.testing.assert_allclose(np.asarray(u), [expected], rtol=1e-6)
 
 

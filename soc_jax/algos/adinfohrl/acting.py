@@ -10,7 +10,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from soc_jax import evaluation_trace, normalization, step_sums
+from soc_jax import evaluation_trace, normalization, options, step_sums
 from soc_jax.algos import common
 from soc_jax.algos.adinfohrl import losses
 from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets, AdInfoHRLParams
@@ -72,9 +72,9 @@ def env_step(
     select = reselect(state.option_age)
     option = jnp.where(select, fresh, state.option)
     # b(a | s) is the exploration Gaussian times pi(o | s) of the option where it was chosen.
-    option_log_prob = jnp.where(select, losses.pick(log_pi, fresh), state.option_log_prob)
+    option_log_prob = jnp.where(select, options.active(log_pi, fresh), state.option_log_prob)
     noise = section.exploration_noise * jax.random.normal(k_noise, (n, a))
-    policy_action = jnp.clip(losses.pick_action(mu, option) + noise, -1.0, 1.0)
+    policy_action = jnp.clip(options.active_row(mu, option) + noise, -1.0, 1.0)
     uniform = jax.random.uniform(k_uniform, (n, a), minval=-1.0, maxval=1.0)
     action = jnp.where(random_phase, uniform, policy_action)
     log_behaviour = jnp.where(
@@ -149,7 +149,7 @@ def eval_trace(
         option = jnp.where(need_option, greedy, option)
         extras = {"option_entropy": losses.entropy(jax.nn.softmax(q1, axis=-1))}
         return evaluation_trace.Acted(
-            option, losses.pick_action(mu, option), mu, jnp.full_like(mu, log_std), extras
+            option, options.active_row(mu, option), mu, jnp.full_like(mu, log_std), extras
         )
 
     def end(age, next_obs, option, done, key):

@@ -9,16 +9,6 @@ import jax
 import jax.numpy as jnp
 
 
-def pick(values: jax.Array, option: jax.Array) -> jax.Array:
-    """values[..., option] per row. [B, K] and [B] -> [B]."""
-    return jnp.take_along_axis(values, option[:, None], axis=-1)[:, 0]
-
-
-def pick_action(actions: jax.Array, option: jax.Array) -> jax.Array:
-    """The action of each row's option. [B, K, A] and [B] -> [B, A]."""
-    return jnp.take_along_axis(actions, option[:, None, None], axis=1)[:, 0]
-
-
 def gating_log_probs(q1: jax.Array) -> jax.Array:
     """log pi(o | s) = log softmax over o of Q_1(s, mu_o(s)). [..., K] -> [..., K]."""
     return jax.nn.log_softmax(q1, axis=-1)

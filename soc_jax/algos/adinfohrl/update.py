@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from soc_jax.algos import nonfinite
 from soc_jax.algos.adinfohrl import losses
 from soc_jax.algos.adinfohrl.acting import (
     network_inputs,
@@ -17,23 +18,8 @@ from soc_jax.algos.adinfohrl.acting import (
 )
 from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets, AdInfoHRLParams
 from soc_jax.algos.adinfohrl.types import AdInfoHRLState, Step
-from soc_jax.types import Counters, Metrics, RunningStats
-
-
-def _all_finite(tree) -> jax.Array:
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
-
-
-def _keep(finite: jax.Array, new, old):
-    return jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, old)
-
-
-def _count(c: Counters, finite: jax.Array) -> Counters:
-    skipped = (~finite).astype(jnp.int32)
-    return c.replace(
-        nonfinite_updates=c.nonfinite_updates + skipped,
-        consecutive_nonfinite=jnp.where(finite, 0, c.consecutive_nonfinite + 1),
-    )
+from soc_jax.options import active_row
+from soc_jax.types import Metrics, RunningStats
 
 
 @flax.struct.dataclass
@@ -72,7 +58,7 @@ def td3_targets(
     next_option = jax.random.categorical(k_option, losses.gating_log_probs(options.gating), axis=-1)
     a_next = losses.smoothed_target_action(
         k_noise,
-        losses.pick_action(options.actions, next_option),
+        active_row(options.actions, next_option),
         section.target_noise,
         section.noise_clip,
     )
@@ -92,14 +78,13 @@ def critic_step(
         return losses.critic_loss(q, y), q
 
     (loss, q), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params.critic)
-    updates, opt = nets.critic_tx.update(grads, state.critic_opt, state.params.critic)
-    finite = jnp.isfinite(loss) & _all_finite(grads)
-    critic = _keep(finite, optax.apply_updates(state.params.critic, updates), state.params.critic)
-    c = _count(state.counters, finite)
+    critic, opt, finite = nonfinite.apply_if_finite(
+        nets.critic_tx, loss, grads, state.critic_opt, state.params.critic
+    )
     new_state = state.replace(
         params=state.params.replace(critic=critic),
-        critic_opt=_keep(finite, opt, state.critic_opt),
-        counters=c.replace(step=c.step + 1),
+        critic_opt=opt,
+        counters=nonfinite.count_skips(state.counters, finite),
     )
     return new_state, {
         "critic/loss": loss,
@@ -127,21 +112,19 @@ def actor_step(
         return losses.actor_loss(nets.first_critic(state.params.critic, x, mu))
 
     loss, grads = jax.value_and_grad(loss_fn)(state.params.actor)
-    updates, opt = nets.actor_tx.update(grads, state.actor_opt, state.params.actor)
-    finite = jnp.isfinite(loss) & _all_finite(grads)
-    actor = _keep(finite, optax.apply_updates(state.params.actor, updates), state.params.actor)
+    actor, opt, finite = nonfinite.apply_if_finite(
+        nets.actor_tx, loss, grads, state.actor_opt, state.params.actor
+    )
     params = state.params.replace(actor=actor)
-    tau = section.tau
-    polyak = lambda new, old: jax.tree.map(lambda p, t: tau * p + (1 - tau) * t, new, old)  # noqa: E731
     target = state.target.replace(
-        actor=polyak(params.actor, state.target.actor),
-        critic=polyak(params.critic, state.target.critic),
+        actor=optax.incremental_update(params.actor, state.target.actor, section.tau),
+        critic=optax.incremental_update(params.critic, state.target.critic, section.tau),
     )
     new_state = state.replace(
         params=params,
-        target=_keep(finite, target, state.target),
-        actor_opt=_keep(finite, opt, state.actor_opt),
-        counters=_count(state.counters, finite),
+        target=nonfinite.select(finite, target, state.target),
+        actor_opt=opt,
+        counters=nonfinite.count_skips(state.counters, finite, counts_as_step=False),
     )
     usage = jnp.mean(jax.nn.one_hot(option, nets.num_options), axis=0)
     return new_state, {
@@ -211,13 +194,13 @@ def option_step(
         )
 
     (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params.option)
-    updates, opt = nets.option_tx.update(grads, state.option_opt, state.params.option)
-    finite = jnp.isfinite(loss) & _all_finite(grads)
-    option = _keep(finite, optax.apply_updates(state.params.option, updates), state.params.option)
+    option, opt, finite = nonfinite.apply_if_finite(
+        nets.option_tx, loss, grads, state.option_opt, state.params.option
+    )
     new_state = state.replace(
         params=state.params.replace(option=option),
-        option_opt=_keep(finite, opt, state.option_opt),
-        counters=_count(state.counters, finite),
+        option_opt=opt,
+        counters=nonfinite.count_skips(state.counters, finite, counts_as_step=False),
     )
     return new_state, {
         "option/loss": loss,

@@ -1,8 +1,8 @@
-"""Option-critic acting: terminations sampled at s_t, epsilon-greedy options on Q_Omega, a step of
-every env of a seed's batch, and the deterministic evaluation trace.
+"""How option-critic and PPOC act: terminations sampled at s_t, a step of every env of a seed's
+batch, and the deterministic evaluation trace.
 
-How a new option is chosen is an argument (`Choose`, `Greedy`), so that PPOC, whose policy over
-options is a learned softmax, acts through the same step and trace.
+How a new option is chosen is an argument (`Choose`, `Greedy`): option-critic's is epsilon-greedy
+on Q_Omega, PPOC's a learned softmax policy over options.
 """
 
 from __future__ import annotations
@@ -15,9 +15,8 @@ import jax.numpy as jnp
 
 from soc_jax import evaluation_trace, normalization, options, step_sums
 from soc_jax.algos import common
-from soc_jax.algos.option_critic.losses import pick
-from soc_jax.algos.option_critic.networks import OptionCriticNets, OptionCriticParams
-from soc_jax.algos.option_critic.types import OptionCriticState, RolloutStep
+from soc_jax.algos.on_policy.networks import OptionCriticNets, OptionCriticParams
+from soc_jax.algos.on_policy.types import OptionCriticState, RolloutStep
 from soc_jax.types import Metrics, RunningStats
 
 # (key, params, inputs x [N, O], Q_Omega(x) [N, K]) -> the options to start [N] int32
@@ -28,24 +27,6 @@ Greedy = Callable[[Any, jax.Array, jax.Array], jax.Array]
 
 def network_inputs(stats: RunningStats, obs: jax.Array, normalize: bool) -> jax.Array:
     return normalization.normalize(stats, obs) if normalize else obs
-
-
-def epsilon_greedy(key: jax.Array, q: jax.Array, epsilon: float) -> jax.Array:
-    """argmax_w Q_Omega(s, w), or with probability eps a uniform option. [N, K] -> [N] int32."""
-    k_explore, k_uniform = jax.random.split(key)
-    n, k = q.shape
-    uniform = jax.random.randint(k_uniform, (n,), 0, k, jnp.int32)
-    explore = jax.random.uniform(k_explore, (n,)) < epsilon
-    return jnp.where(explore, uniform, options.greedy_options(q))
-
-
-def epsilon_greedy_choice(epsilon: float) -> Choose:
-    return lambda key, params, x, q: epsilon_greedy(key, q, epsilon)
-
-
-def greedy_on_q(params: Any, x: jax.Array, q: jax.Array) -> jax.Array:
-    del params, x
-    return options.greedy_options(q)
 
 
 def env_step(
@@ -61,8 +42,8 @@ def env_step(
     terminated = options.sample_termination(k_term, beta, state.option) & ~start
     need_option = start | terminated
     option = jnp.where(need_option, choose(k_choose, state.params, x, q), state.option)
-    mu_w = jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0]
-    log_std_w = jnp.take_along_axis(log_std, option[:, None, None], axis=1)[:, 0]
+    mu_w = options.active_row(mu, option)
+    log_std_w = options.active_row(log_std, option)
     pre_tanh = mu_w + jnp.exp(log_std_w) * jax.random.normal(k_action, mu_w.shape)
     next_env = env.step(env_state, jnp.tanh(pre_tanh), k_env)
 
@@ -105,7 +86,7 @@ def env_step(
             episode_return=episode_return,
             reward=next_env.reward,
         ),
-        "sum/beta": jnp.sum(pick(beta, state.option) * (1.0 - start)),
+        "sum/beta": jnp.sum(options.active(beta, state.option) * (1.0 - start)),
         "sum/beta_steps": jnp.sum(1.0 - start.astype(jnp.float32)),
     }
     return new_state, step, metrics
@@ -119,10 +100,10 @@ def eval_trace(
     env: Any,
     normalize: bool,
     eval_termination: str,
-    greedy: Greedy = greedy_on_q,
+    greedy: Greedy,
 ) -> Metrics:
     """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): `greedy`
-    options (argmax Q_Omega), mean actions, terminations by `eval_termination` at s'.
+    options, mean actions, terminations by `eval_termination` at s'.
 
     Returns the per-step [T, N] arrays of `evaluation_trace.run_trace`, so that
     `evaluation_trace.summarize_trace` reports options the same way for every algorithm.
@@ -132,7 +113,7 @@ def eval_trace(
         x = network_inputs(stats, obs, normalize)
         q, _, mu, log_std = nets.apply(params, x)
         option = jnp.where(need_option, greedy(params, x, q), option)
-        action = jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
+        action = jnp.tanh(options.active_row(mu, option))
         return evaluation_trace.Acted(option, action, mu, log_std, {})
 
     def beta_at(next_obs):

@@ -1,5 +1,6 @@
-"""Option-critic's networks: per-option Gaussian policies on [s, one-hot w], the option-value
-critic Q_Omega(s, .) and the termination heads beta(s, .), each with 2 tanh hidden layers."""
+"""The networks of option-critic and PPOC: per-option Gaussian policies on [s, one-hot w], the
+option-value critic Q_Omega(s, .) and the termination heads beta(s, .), each with 2 tanh hidden
+layers. PPOC adds its policy over options (`soc_jax/algos/ppoc/networks.py`)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from soc_jax.config import Config
 from soc_jax.networks import MLP
 
 
@@ -111,4 +113,17 @@ def make_nets(
         observation_size=observation_size,
         action_size=action_size,
         num_options=k,
+    )
+
+
+def nets_from_config(cfg: Config, observation_size: int, action_size: int) -> OptionCriticNets:
+    section = cfg.algo_section
+    return make_nets(
+        cfg.num_options,
+        observation_size,
+        action_size,
+        section.hidden_size,
+        (cfg.log_std_min, cfg.log_std_max),
+        section.learning_rate,
+        section.max_grad_norm,
     )

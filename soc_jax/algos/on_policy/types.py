@@ -1,4 +1,5 @@
-"""Option-critic's containers. Every leaf is an array: jittable, vmappable, checkpointable."""
+"""The containers of option-critic and PPOC. Every leaf is an array: jittable, vmappable,
+checkpointable."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import flax.struct
 import jax
 import optax
 
-from soc_jax.algos.option_critic.networks import OptionCriticParams
+from soc_jax.algos.on_policy.networks import OptionCriticParams
 from soc_jax.types import Counters, RunningStats
 
 

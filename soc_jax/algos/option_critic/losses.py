@@ -1,29 +1,14 @@
-"""Option-critic's targets and losses as pure functions of arrays: the bootstrap U, n-step option
-returns, the termination advantage, and the three losses of one update."""
+"""Option-critic's targets and losses as pure functions of arrays: n-step option returns, the
+termination advantage, and the three losses of one update."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 
+from soc_jax import options
+from soc_jax.algos.on_policy.losses import tanh_gaussian_entropy
 from soc_jax.networks import tanh_gaussian_log_prob
-
-
-def pick(values: jax.Array, option: jax.Array) -> jax.Array:
-    """values[..., w] at each row's option: [..., K], [...] -> [...]."""
-    return jnp.take_along_axis(values, option[..., None], axis=-1)[..., 0]
-
-
-def option_bootstrap(
-    q_next: jax.Array, beta_next: jax.Array, option: jax.Array, v_next: jax.Array | None = None
-) -> jax.Array:
-    """U(s', w) = (1 - beta_w(s')) Q_Omega(s', w) + beta_w(s') V_Omega(s'): the value of arriving
-    at s' with option w, which goes on unless it terminates, and then a new one is chosen, worth
-    V_Omega(s') = `v_next` [...], by default max_v Q_Omega(s', v) (the greedy choice).
-    q_next, beta_next [..., K], option [...] -> [...]."""
-    beta_w = pick(beta_next, option)
-    v = jnp.max(q_next, axis=-1) if v_next is None else v_next
-    return (1.0 - beta_w) * pick(q_next, option) + beta_w * v
 
 
 def n_step_option_returns(
@@ -60,16 +45,7 @@ def epsilon_greedy_value(q: jax.Array, epsilon: float) -> jax.Array:
 def termination_advantage(q: jax.Array, option: jax.Array, epsilon: float, xi: float) -> jax.Array:
     """Q_Omega(s, w) - V_Omega(s) + xi: the termination loss beta_w(s) times it, minimised,
     lowers beta where w beats the option policy by more than -xi and raises it elsewhere."""
-    return pick(q, option) - epsilon_greedy_value(q, epsilon) + xi
-
-
-def tanh_gaussian_entropy(pre_tanh: jax.Array, mu: jax.Array, log_std: jax.Array) -> jax.Array:
-    """One-sample estimate -log pi(a) of the entropy of the tanh-Gaussian policy at its sample
-    u = pre_tanh, reparameterised (u = mu + std * noise, the noise held fixed) so that its
-    gradient reaches mu and std. The tanh's log-det makes a saturating action cost entropy: the
-    pre-tanh Gaussian's entropy would reward an ever wider std. [..., A] -> [...]."""
-    noise = jax.lax.stop_gradient((pre_tanh - mu) / jnp.exp(log_std))
-    return -tanh_gaussian_log_prob(mu + jnp.exp(log_std) * noise, mu, log_std)
+    return options.active(q, option) - epsilon_greedy_value(q, epsilon) + xi
 
 
 def option_critic_losses(
@@ -92,17 +68,17 @@ def option_critic_losses(
     action's Gaussian sample; option [B] the option that acted at s_t and prev_option [B] the one
     active before it, whose termination was sampled at s_t (not where s_t starts an episode).
     """
-    q_w = pick(q, option)
+    q_w = options.active(q, option)
     value_loss = 0.5 * jnp.mean((q_w - returns) ** 2)
-    mu_w = jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0]
-    log_std_w = jnp.take_along_axis(log_std, option[:, None, None], axis=1)[:, 0]
+    mu_w = options.active_row(mu, option)
+    log_std_w = options.active_row(log_std, option)
     log_prob = tanh_gaussian_log_prob(pre_tanh, mu_w, log_std_w)
     advantage = jax.lax.stop_gradient(returns - q_w)
     entropy = tanh_gaussian_entropy(pre_tanh, mu_w, log_std_w)
     policy_loss = -jnp.mean(log_prob * advantage) - entropy_weight * jnp.mean(entropy)
     beta_advantage = jax.lax.stop_gradient(termination_advantage(q, prev_option, epsilon, xi))
     continuing = 1.0 - episode_start
-    termination_loss = jnp.mean(pick(beta, prev_option) * beta_advantage * continuing)
+    termination_loss = jnp.mean(options.active(beta, prev_option) * beta_advantage * continuing)
     return {
         "value_loss": value_loss,
         "policy_loss": policy_loss,

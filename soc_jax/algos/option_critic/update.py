@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import optax
 
+from soc_jax.algos import nonfinite
+from soc_jax.algos.on_policy.acting import network_inputs
+from soc_jax.algos.on_policy.losses import option_bootstrap
+from soc_jax.algos.on_policy.networks import OptionCriticNets
+from soc_jax.algos.on_policy.types import OptionCriticState, RolloutStep
 from soc_jax.algos.option_critic import losses as losses_lib
-from soc_jax.algos.option_critic.acting import network_inputs
-from soc_jax.algos.option_critic.networks import OptionCriticNets
-from soc_jax.algos.option_critic.types import OptionCriticState, RolloutStep
-from soc_jax.types import Counters, Metrics
+from soc_jax.types import Metrics
 
 
 def rollout_returns(
@@ -25,29 +26,10 @@ def rollout_returns(
     x_next = network_inputs(state.stats, rollout.next_obs, normalize)
     q_next = nets.option_value.apply(state.target.option_value, x_next)
     beta_next = nets.termination.apply(state.target.termination, x_next)
-    bootstrap = losses_lib.option_bootstrap(q_next, beta_next, rollout.option)
+    bootstrap = option_bootstrap(q_next, beta_next, rollout.option)
     return losses_lib.n_step_option_returns(
         rollout.reward, rollout.terminal, rollout.episode_end, bootstrap, gamma
     )
-
-
-def _all_finite(tree) -> jax.Array:
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
-
-
-def apply_if_finite(params, opt, grads, total: jax.Array, tx, counters: Counters):
-    """One optimiser step, skipped (params and optimiser kept, counted) where the loss or a
-    gradient is not finite. -> (params, opt, counters, finite [] bool)."""
-    updates, new_opt = tx.update(grads, opt, params)
-    finite = jnp.isfinite(total) & _all_finite(grads)
-    keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, old)  # noqa: E731
-    skipped = (~finite).astype(jnp.int32)
-    counters = counters.replace(
-        step=counters.step + 1,
-        nonfinite_updates=counters.nonfinite_updates + skipped,
-        consecutive_nonfinite=jnp.where(finite, 0, counters.consecutive_nonfinite + 1),
-    )
-    return keep(optax.apply_updates(params, updates), params), keep(new_opt, opt), counters, finite
 
 
 def update_step(
@@ -86,9 +68,8 @@ def update_step(
         return total, parts
 
     (total, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
-    params, opt, counters, finite = apply_if_finite(
-        state.params, state.opt, grads, total, nets.tx, state.counters
-    )
+    params, opt, finite = nonfinite.apply_if_finite(nets.tx, total, grads, state.opt, state.params)
+    counters = nonfinite.count_skips(state.counters, finite)
     copy = finite & (counters.step % section.target_every == 0)
     target = jax.tree.map(lambda p, t: jnp.where(copy, p, t), params, state.target)
     new_state = state.replace(params=params, target=target, opt=opt, counters=counters)

@@ -1,5 +1,6 @@
-"""PPOC as an `Algorithm`: option-critic's rollouts of all workers and evaluation, a softmax
-policy over options choosing where an option ends, and PPO's update after every rollout."""
+"""PPOC as an `Algorithm`: the rollouts of all workers and the evaluation it shares with
+option-critic (`soc_jax/algos/on_policy/`), a softmax policy over options choosing where an
+option ends, and PPO's update after every rollout."""
 
 from __future__ import annotations
 
@@ -10,21 +11,22 @@ import jax
 import jax.numpy as jnp
 
 from soc_jax.algorithm import Algorithm
-from soc_jax.algos.option_critic import algorithm as option_critic
-from soc_jax.algos.option_critic.types import OptionCriticState
+from soc_jax.algos.on_policy import networks as on_policy_networks
+from soc_jax.algos.on_policy import rollouts
+from soc_jax.algos.on_policy.types import OptionCriticState
 from soc_jax.algos.ppoc.networks import PPOCNets, extend
 from soc_jax.algos.ppoc.update import update_step
 from soc_jax.config import Config
 
 
 def nets_from_config(cfg: Config, observation_size: int, action_size: int) -> PPOCNets:
-    base = option_critic.nets_from_config(cfg, observation_size, action_size)
+    base = on_policy_networks.nets_from_config(cfg, observation_size, action_size)
     return extend(base, cfg.algo_section.hidden_size)
 
 
 def init_state(key: jax.Array, nets: PPOCNets, env: Any) -> OptionCriticState:
     # No target network: each rollout's values come from the networks that collected it.
-    return OptionCriticState(**option_critic.initial_fields(key, nets, env), target=None)
+    return OptionCriticState(**rollouts.initial_fields(key, nets, env), target=None)
 
 
 def sampled_choice(nets: PPOCNets):
@@ -49,7 +51,7 @@ def greedy_choice(nets: PPOCNets):
 
 def make_ppoc(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
     nets = nets_from_config(cfg, env.observation_size, env.action_size)
-    return option_critic.rollout_algorithm(
+    return rollouts.rollout_algorithm(
         cfg,
         env,
         eval_env,

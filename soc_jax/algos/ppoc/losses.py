@@ -8,7 +8,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from soc_jax.algos.option_critic.losses import pick, tanh_gaussian_entropy
+from soc_jax import options
+from soc_jax.algos.on_policy.losses import tanh_gaussian_entropy
 from soc_jax.networks import tanh_gaussian_log_prob
 
 
@@ -69,7 +70,7 @@ def termination_advantage(
     """Q_Omega(s, w) - V_Omega(s) + xi: the termination loss beta_w(s) times it, minimised,
     lowers beta where w beats a new choice by pi_Omega by more than -xi and raises it
     elsewhere."""
-    return pick(q, option) - option_policy_value(q, logits) + xi
+    return options.active(q, option) - option_policy_value(q, logits) + xi
 
 
 def normalized(x: jax.Array, weight: jax.Array) -> jax.Array:
@@ -108,15 +109,15 @@ def ppoc_losses(
 ) -> dict[str, jax.Array]:
     """The losses of a minibatch, from the networks at its states: q, beta, logits [B, K] and
     mu, log_std [B, K, A]."""
-    mu_w = jnp.take_along_axis(mu, batch.option[:, None, None], axis=1)[:, 0]
-    log_std_w = jnp.take_along_axis(log_std, batch.option[:, None, None], axis=1)[:, 0]
+    mu_w = options.active_row(mu, batch.option)
+    log_std_w = options.active_row(log_std, batch.option)
     log_prob = tanh_gaussian_log_prob(batch.pre_tanh, mu_w, log_std_w)
     policy_loss, clip_fraction = clipped_surrogate(
         log_prob - batch.old_log_prob, batch.advantage, clip
     )
     log_pi_omega = jax.nn.log_softmax(logits, axis=-1)
     option_loss, option_clip_fraction = clipped_surrogate(
-        pick(log_pi_omega, batch.option) - batch.old_option_log_prob,
+        options.active(log_pi_omega, batch.option) - batch.old_option_log_prob,
         batch.option_advantage,
         clip,
         batch.new_option,
@@ -125,10 +126,12 @@ def ppoc_losses(
     beta_advantage = jax.lax.stop_gradient(termination_advantage(q, logits, batch.prev_option, xi))
     continuing = 1.0 - batch.episode_start
     return {
-        "value_loss": 0.5 * jnp.mean((pick(q, batch.option) - batch.returns) ** 2),
+        "value_loss": 0.5 * jnp.mean((options.active(q, batch.option) - batch.returns) ** 2),
         "policy_loss": policy_loss,
         "option_policy_loss": option_loss,
-        "termination_loss": jnp.mean(pick(beta, batch.prev_option) * beta_advantage * continuing),
+        "termination_loss": jnp.mean(
+            options.active(beta, batch.prev_option) * beta_advantage * continuing
+        ),
         "entropy": jnp.mean(tanh_gaussian_entropy(batch.pre_tanh, mu_w, log_std_w)),
         "option_entropy": jnp.mean(option_entropy),
         "clip_fraction": clip_fraction,

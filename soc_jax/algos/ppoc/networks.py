@@ -9,7 +9,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from soc_jax.algos.option_critic.networks import OptionCriticNets, OptionValues
+from soc_jax.algos.on_policy.networks import OptionCriticNets, OptionValues
 
 
 @flax.struct.dataclass

@@ -6,10 +6,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from soc_jax.algos.option_critic.acting import network_inputs
-from soc_jax.algos.option_critic.losses import option_bootstrap, pick
-from soc_jax.algos.option_critic.types import OptionCriticState, RolloutStep
-from soc_jax.algos.option_critic.update import apply_if_finite
+from soc_jax import options
+from soc_jax.algos import nonfinite
+from soc_jax.algos.on_policy.acting import network_inputs
+from soc_jax.algos.on_policy.losses import option_bootstrap
+from soc_jax.algos.on_policy.types import OptionCriticState, RolloutStep
 from soc_jax.algos.ppoc import losses as losses_lib
 from soc_jax.algos.ppoc.networks import PPOCNets
 from soc_jax.networks import tanh_gaussian_log_prob
@@ -42,17 +43,16 @@ def prepare(
         rollout.reward,
         rollout.terminal,
         rollout.episode_end,
-        pick(q, rollout.option),
+        options.active(q, rollout.option),
         bootstrap,
         gamma,
         section.gae_lambda,
     )
     option_advantages = returns - losses_lib.option_policy_value(q, logits)
-    w = rollout.option[..., None, None]
     old_log_prob = tanh_gaussian_log_prob(
         rollout.pre_tanh,
-        jnp.take_along_axis(mu, w, axis=-2)[..., 0, :],
-        jnp.take_along_axis(log_std, w, axis=-2)[..., 0, :],
+        options.active_row(mu, rollout.option),
+        options.active_row(log_std, rollout.option),
     )
     rows = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731  [T, N, ...] -> [T * N, ...]
     new_option = rows(rollout.new_option)
@@ -64,7 +64,9 @@ def prepare(
         episode_start=rows(rollout.episode_start),
         new_option=new_option,
         old_log_prob=rows(old_log_prob),
-        old_option_log_prob=rows(pick(jax.nn.log_softmax(logits, axis=-1), rollout.option)),
+        old_option_log_prob=rows(
+            options.active(jax.nn.log_softmax(logits, axis=-1), rollout.option)
+        ),
         advantage=losses_lib.normalized(rows(advantages), jnp.ones_like(new_option)),
         option_advantage=losses_lib.normalized(rows(option_advantages), new_option),
         returns=rows(returns),
@@ -111,9 +113,8 @@ def update_step(
         params, opt, counters = carry
         mb = jax.tree.map(lambda a: a[idx], batch)
         (total, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb)
-        params, opt, counters, finite = apply_if_finite(
-            params, opt, grads, total, nets.tx, counters
-        )
+        params, opt, finite = nonfinite.apply_if_finite(nets.tx, total, grads, opt, params)
+        counters = nonfinite.count_skips(counters, finite)
         return (params, opt, counters), {**parts, "total": total, "skipped": ~finite}
 
     (params, opt, counters), steps = jax.lax.scan(

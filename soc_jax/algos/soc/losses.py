@@ -9,6 +9,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from soc_jax import options
 from soc_jax.algos.soc import clustering
 from soc_jax.algos.soc.networks import Assigner
 from soc_jax.networks import sample_tanh_gaussian
@@ -77,12 +78,11 @@ def policy_loss(
     """
     k = alpha.shape[0]
     mu, log_std = policy_apply(policy_params, obs)  # [B, K, A]
-    idx = option[:, None, None]
-    mu_w = jnp.take_along_axis(mu, idx, axis=1)[:, 0]  # [B, A]
-    log_std_w = jnp.take_along_axis(log_std, idx, axis=1)[:, 0]
+    mu_w = options.active_row(mu, option)  # [B, A]
+    log_std_w = options.active_row(log_std, option)
     action, log_prob = sample_tanh_gaussian(key, mu_w, log_std_w)  # [B, A], [B]
     q = critic_apply(critic_params, obs, action)  # [2, B, K]
-    q_w = jnp.take_along_axis(jnp.min(q, axis=0), option[:, None], axis=1)[:, 0]  # [B]
+    q_w = options.active(jnp.min(q, axis=0), option)  # [B]
     alpha_w = jax.lax.stop_gradient(alpha)[option]
     loss = _per_option_mean(alpha_w * log_prob - q_w, option, k)
     return loss, {
@@ -226,7 +226,7 @@ def option_value_loss(
     that a one-sample Q_Omega carries. Args: obs [B, O]; option [B]; target y [B] (held constant).
     """
     q = option_value_apply(option_value_params, obs)  # [B, K]
-    q_w = jnp.take_along_axis(q, option[:, None], axis=1)[:, 0]
+    q_w = options.active(q, option)
     loss = 0.5 * jnp.mean((q_w - jax.lax.stop_gradient(target)) ** 2)
     return loss, {"option_value/loss": loss, "option_value/q": jnp.mean(q_w)}
 

@@ -56,9 +56,8 @@ def policy_act(
         logits = q_omega / temperature
         greedy = options.greedy_options(q_omega, temperature, params.option_bias)
     mu, log_std = agent.policy.apply(params.policy, x)  # [N, K, A]
-    idx = option[:, None, None]
-    mu_w = jnp.take_along_axis(mu, idx, axis=1)[:, 0]
-    log_std_w = jnp.take_along_axis(log_std, idx, axis=1)[:, 0]
+    mu_w = options.active_row(mu, option)
+    log_std_w = options.active_row(log_std, option)
     action = jnp.tanh(mu_w + jnp.exp(log_std_w) * jax.random.normal(k_action, mu_w.shape))
     return option, action, logits, greedy
 
@@ -101,7 +100,7 @@ def greedy_choice(
     if agent.has_options:
         greedy = options.greedy_options(q_omega, temperature, params.option_bias)
         option = jnp.where(need_option, greedy, prev_option)
-    return option, jnp.tanh(jnp.take_along_axis(mu, option[:, None, None], axis=1)[:, 0])
+    return option, jnp.tanh(options.active_row(mu, option))
 
 
 def termination_probs(

@@ -12,6 +12,7 @@ import optax
 
 from soc_jax import buffer as buffer_lib
 from soc_jax import normalization, options
+from soc_jax.algos import nonfinite
 from soc_jax.algos.soc import clustering, losses, option_assignment, policy_over_options, targets
 from soc_jax.algos.soc.networks import Agent, Assigner
 from soc_jax.algos.soc.types import AssignerState, DeliberationState, Params, SOCState
@@ -25,25 +26,16 @@ ACTING_EMA = 0.01  # rate of the acting options' mean beta: about the last 100 e
 RAMP_SHARE = 0.25
 
 
-def _all_finite(tree) -> jax.Array:
-    leaves = jax.tree.leaves(tree)
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
-
-
-def _select(pred: jax.Array, on_true, on_false):
-    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
-
-
-def _apply_gradients(finite: jax.Array, grads: Params, old, agent: Agent, cfg: Config):
+def _apply_gradients(finite: jax.Array, grads: Params, state: SOCState, agent: Agent, cfg: Config):
     """(params, opt, target critic, target option value) after an optimizer step and the Polyak
-    updates; `old` if not finite."""
-    p, opt, target, target_omega = old
-    updates, opt = agent.tx.update(grads, opt, p)
-    params = optax.apply_updates(p, updates)
-    target = optax.incremental_update(params.critic, target, cfg.tau)  # (new, old)
+    updates; the state's own if not finite."""
+    params, opt = nonfinite.apply_where(finite, agent.tx, grads, state.opt, state.params)
+    old_targets = (state.target_critic, state.target_option_value)
+    target = optax.incremental_update(params.critic, state.target_critic, cfg.tau)  # (new, old)
+    target_omega = state.target_option_value
     if target_omega is not None:
         target_omega = optax.incremental_update(params.option_value, target_omega, cfg.tau)
-    return _select(finite, (params, opt, target, target_omega), old)
+    return params, opt, *nonfinite.select(finite, (target, target_omega), old_targets)
 
 
 def net_inputs(state: SOCState, obs: jax.Array, cfg: Config) -> jax.Array:
@@ -278,14 +270,12 @@ def update_step(
     if agent.has_options:
         trained["termination"] = (l_b, g_b)
     finite_by_loss = {
-        name: jnp.isfinite(loss) & _all_finite(g) for name, (loss, g) in trained.items()
+        name: jnp.isfinite(loss) & nonfinite.all_finite(g) for name, (loss, g) in trained.items()
     }
     finite = jnp.all(jnp.stack(list(finite_by_loss.values())))
-    params, opt, target, target_omega = _apply_gradients(
-        finite, grads, (p, state.opt, state.target_critic, state.target_option_value), agent, cfg
-    )
+    params, opt, target, target_omega = _apply_gradients(finite, grads, state, agent, cfg)
     if deliberation is not None:
-        deliberation = _select(finite, deliberation, state.deliberation)
+        deliberation = nonfinite.select(finite, deliberation, state.deliberation)
     if cfg.option_usage_rule == "sinkhorn" and p.option_bias is not None:
         # A fixed T gives a ratio of exactly 1: b is unchanged.
         new_temperature = policy_over_options.temperature(params, cfg.option_temperature)
@@ -295,13 +285,7 @@ def update_step(
             )
         )
 
-    c = state.counters
-    skipped = (~finite).astype(jnp.int32)
-    counters = c.replace(
-        step=c.step + 1,
-        nonfinite_updates=c.nonfinite_updates + skipped,
-        consecutive_nonfinite=(c.consecutive_nonfinite + 1) * skipped,
-    )
+    counters = nonfinite.count_skips(state.counters, finite)
     new_state = state.replace(
         params=params,
         target_critic=target,
@@ -344,11 +328,7 @@ def _policy_distribution(
 ) -> tuple[jax.Array, jax.Array]:
     """Pre-tanh Gaussian (mu, log_std) [B, A] of option[b] at obs[b]."""
     mu, log_std = agent.policy.apply(state.params.policy, net_inputs(state, obs, cfg))
-    idx = option[:, None, None]
-    return (
-        jnp.take_along_axis(mu, idx, axis=1)[:, 0],
-        jnp.take_along_axis(log_std, idx, axis=1)[:, 0],
-    )
+    return options.active_row(mu, option), options.active_row(log_std, option)
 
 
 def _set_centres(assigner_params, centres: jax.Array):
@@ -450,9 +430,8 @@ def assigner_step(
         (_, metrics), g = jax.value_and_grad(losses.assigner_loss, has_aux=True)(
             params, agent.assigner, xb, p_window[idx], noise, pair, d_act, weights, cfg.dec_nu
         )
-        ok = _all_finite(g)
-        updates, new_opt = agent.assigner_tx.update(g, opt, params)
-        params, opt = _select(ok, (optax.apply_updates(params, updates), new_opt), (params, opt))
+        ok = nonfinite.all_finite(g)
+        params, opt = nonfinite.apply_where(ok, agent.assigner_tx, g, opt, params)
         refit = (phase * cfg.assigner_updates + i + 1) % cfg.kmeans_every == 0
         params = jax.lax.cond(
             refit, lambda q: _refit_centres(q, agent, x, None, cfg), lambda q: q, params

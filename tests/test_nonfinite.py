@@ -1,0 +1,57 @@
+"""The optimiser step every algorithm skips where a loss or a gradient is not finite."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from soc_jax.algos import nonfinite
+from soc_jax.types import Counters
+
+PARAMS = {"w": jnp.array([1.0, -2.0]), "b": jnp.array(0.5)}
+GRADS = {"w": jnp.array([0.5, 0.25]), "b": jnp.array(-1.0)}
+
+
+def _step(loss, grads, opt_state=None):
+    tx = optax.adam(0.1)
+    opt_state = tx.init(PARAMS) if opt_state is None else opt_state
+    return nonfinite.apply_if_finite(tx, jnp.asarray(loss), grads, opt_state, PARAMS), opt_state
+
+
+def test_a_finite_step_is_the_optimiser_s_own():
+    (params, opt_state, finite), _ = _step(1.0, GRADS)
+    tx = optax.adam(0.1)
+    updates, expected_opt = tx.update(GRADS, tx.init(PARAMS), PARAMS)
+    expected = optax.apply_updates(PARAMS, updates)
+    assert bool(finite)
+    for name in PARAMS:
+        np.testing.assert_array_equal(params[name], expected[name])
+    assert int(opt_state[0].count) == int(expected_opt[0].count) == 1
+
+
+@pytest.mark.parametrize(
+    "loss, grads",
+    [
+        (jnp.nan, GRADS),  # a NaN loss whose gradients happen to be finite
+        (1.0, {**GRADS, "w": jnp.array([0.5, jnp.inf])}),
+        (1.0, {**GRADS, "b": jnp.array(jnp.nan)}),
+    ],
+)
+def test_a_nonfinite_loss_or_gradient_keeps_params_and_optimiser(loss, grads):
+    (params, opt_state, finite), before = _step(loss, grads)
+    assert not bool(finite)
+    for name in PARAMS:
+        np.testing.assert_array_equal(params[name], PARAMS[name])
+    assert int(opt_state[0].count) == int(before[0].count) == 0
+    np.testing.assert_array_equal(opt_state[0].mu["w"], before[0].mu["w"])
+
+
+def test_skips_are_counted_and_a_finite_update_ends_the_streak():
+    c = Counters.zeros()
+    for finite in (False, False, True, False):
+        c = nonfinite.count_skips(c, jnp.asarray(finite))
+    assert (int(c.step), int(c.nonfinite_updates), int(c.consecutive_nonfinite)) == (4, 3, 1)
+    c = nonfinite.count_skips(c, jnp.asarray(False), counts_as_step=False)
+    assert (int(c.step), int(c.nonfinite_updates), int(c.consecutive_nonfinite)) == (4, 4, 2)
