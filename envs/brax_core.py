@@ -17,8 +17,6 @@ warnings.filterwarnings("ignore", message="Brax System, piplines and environment
 with contextlib.redirect_stdout(io.StringIO()):
     from brax import envs as brax_envs
 
-BACKENDS = ("mjx", "generalized", "positional", "spring")
-
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class BraxCore:

@@ -23,6 +23,14 @@ BRAX_ENVS = (
     "swimmer",
     "walker2d",
 )
+# Brax's physics pipelines. Most envs build on each of them; swimmer's constructor refuses all
+# but `generalized` (brax 0.14.2: "Unsupported backend"), so it has no MJX run. `fast` has no
+# physics and takes any backend. The first backend of an env is the one its runs default to.
+BACKENDS = ("mjx", "generalized", "positional", "spring")
+ENV_BACKENDS: dict[str, tuple[str, ...]] = {
+    **{name: BACKENDS for name in BRAX_ENVS},
+    "swimmer": ("generalized",),
+}
 # The Brax envs with tuned, measured presets and documented sizes (docs/envs.md).
 TUNED_ENVS = ("hopper", "ant", "walker2d", "halfcheetah", "reacher")
 PROBE_ENVS = ("bandit", "chain")  # pure JAX, with closed-form optimal values

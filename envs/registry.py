@@ -31,12 +31,12 @@ _BULLET = {
 # built env.
 ENV_INFO: dict[str, dict[str, Any]] = {
     **{
-        name: {"backends": brax_core.BACKENDS, "bullet": None}
+        name: {"backends": names.ENV_BACKENDS[name], "bullet": None}
         for name in names.ENV_NAMES
         if name in names.BRAX_ENVS
     },
     **{
-        name: {**info, "backends": brax_core.BACKENDS, "bullet": _BULLET[name]}
+        name: {**info, "backends": names.ENV_BACKENDS[name], "bullet": _BULLET[name]}
         for name, info in _BRAX_INFO.items()
     },
     **{name: {**info, "backends": (), "bullet": None} for name, info in probe.PROBE_INFO.items()},

@@ -61,7 +61,7 @@ SAVED_WITHOUT_OPTION_DEFAULTS = "paper"
 CHOICES: dict[str, tuple[str, ...]] = {
     "algo": algos.ALGO_NAMES,
     "env": env_names.ENV_NAMES,
-    "backend": ("mjx", "generalized", "positional", "spring"),
+    "backend": env_names.BACKENDS,
     "option_assignment": ("dec", "executed"),
     "critic_heads": ("assigned", "all"),
     "termination_reg_mode": ("absolute", "relative"),
@@ -381,8 +381,12 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
 
 def preset(env: str) -> dict[str, Any]:
     """The preset of `env` (its canonical name): its own, or the locomotion one for a Brax env
-    that has none."""
-    return ENV_PRESETS.get(env, _LOCOMOTION)
+    that has none; an env without the default backend gets its own first one."""
+    own = ENV_PRESETS.get(env, _LOCOMOTION)
+    backends = env_names.ENV_BACKENDS.get(env, ())
+    if backends and Config.backend not in backends:
+        return {**own, "backend": backends[0]}
+    return own
 
 
 SECTION_FIELD = "algo_section"
@@ -607,6 +611,13 @@ def validate(cfg: Config) -> None:
     """Raise ConfigError naming the first bad key and what it expects."""
     for key in CHOICES:
         _check_choice(key, getattr(cfg, key))
+    backends = env_names.ENV_BACKENDS.get(cfg.env, ())
+    if backends and cfg.backend not in backends:
+        raise ConfigError(
+            f"backend={cfg.backend!r}: env={cfg.env} has no {cfg.backend} physics in Brax; "
+            f"expected {' or '.join(backends)}"
+            + (f" (leave backend out for {backends[0]})" if len(backends) > 1 else "")
+        )
     # Every float key, including ones added later: NaN or inf only surfaces much later as a
     # non-finite loss that no longer names the value.
     for key, field in FIELDS.items():

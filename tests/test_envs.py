@@ -234,7 +234,9 @@ def test_env_names_and_info_agree():
     assert set(envs.ENV_NAMES) == set(envs.BRAX_ENVS) | set(envs.PROBE_ENVS)
     assert list(envs.ENV_INFO) == list(envs.ENV_NAMES)
     for name in envs.BRAX_ENVS:
-        assert envs.ENV_INFO[name]["backends"] == ("mjx", "generalized", "positional", "spring")
+        every = ("mjx", "generalized", "positional", "spring")
+        expected = ("generalized",) if name == "swimmer" else every
+        assert envs.ENV_INFO[name]["backends"] == expected
 
 
 def test_static_env_list_is_brax_registry():
