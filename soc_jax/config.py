@@ -106,7 +106,11 @@ class Config:
     num_envs: int = _field(16, "parallel envs per seed")
     # Budget and schedule (env transitions per seed).
     total_steps: int = _field(200_000, "env transitions per seed to train for")
-    chunk_steps: int = _field(2_000, "env transitions per jitted chunk (host syncs once per chunk)")
+    chunk_steps: int = _field(
+        2_000,
+        "env transitions per jitted chunk (host syncs once per chunk); on the command line a "
+        "target unless given: the preset's, fitted to total_steps, eval_every, checkpoint_every",
+    )
     learning_starts: int = _field(10_000, "transitions of warm-up (no updates) before learning")
     warmup_actions: str = _field(
         "uniform", "warm-up acts with uniform options and actions, or the untrained policy (Brax)"
@@ -389,6 +393,99 @@ def preset(env: str) -> dict[str, Any]:
     return own
 
 
+# The step counts of a run: env transitions per seed, summed over its parallel envs.
+STEP_KEYS = (
+    "total_steps",
+    "eval_every",
+    "learning_starts",
+    "checkpoint_every",
+    "chunk_steps",
+    "assigner_window",
+)
+
+
+def step_unit(cfg: Config) -> tuple[int, str]:
+    """The env steps per seed that every chunk must be a multiple of, and what they are: one
+    env-batch step (num_envs), or one rollout of an on-policy algorithm."""
+    section = cfg.algo_section
+    unit = section.steps_per_update(cfg.num_envs) if section is not None else cfg.num_envs
+    if unit == cfg.num_envs:
+        return unit, f"num_envs={cfg.num_envs}"
+    return unit, f"rollout_length x num_envs = {unit}"
+
+
+def _round_up(value: int, multiple: int) -> int:
+    return -(-value // multiple) * multiple
+
+
+def fit_schedule(cfg: Config, chunk_fixed: bool) -> tuple[Config, str | None]:
+    """`cfg` with step counts that whole chunks reach, and a line saying what was rounded (None
+    when nothing was).
+
+    A chunk is one compiled program, so total_steps must be a whole number of chunks. With
+    `chunk_fixed` (given on the command line, or a saved run's) the chunk stays as it is, but
+    for rounding to a multiple of `step_unit`, and total_steps rounds up. Otherwise chunk_steps
+    (the preset's) is a target: it is kept where it divides total_steps, else the chunk of a
+    quarter to all of the target that adds the fewest steps to total_steps is chosen, dividing
+    eval_every and checkpoint_every where one can, and those two round to whole chunks.
+    Values validate() refuses are left for it to name.
+    """
+    counts = (cfg.num_envs, cfg.total_steps, cfg.chunk_steps, cfg.eval_every, cfg.checkpoint_every)
+    if min(counts) <= 0:
+        return cfg, None
+    unit, what = step_unit(cfg)
+    if unit <= 0:
+        return cfg, None
+    target = cfg.chunk_steps
+    if chunk_fixed:
+        chunk = target if target % unit == 0 else max(unit, round(target / unit) * unit)
+        changed = {"chunk_steps": chunk, "total_steps": _round_up(cfg.total_steps, chunk)}
+    elif target % unit == 0 and cfg.total_steps % target == 0 and cfg.eval_every >= target:
+        return cfg, None  # what every run before fitting existed got: the same chunks
+    else:
+        top = max(unit, target // unit * unit)
+        candidates = range(max(unit, _round_up(top // 4, unit)), top + 1, unit)
+        changed = min(
+            (_fitted_to(cfg, chunk) for chunk in candidates),
+            key=lambda fit: (_distance(cfg, fit), -fit["chunk_steps"]),
+        )
+    rounded = [
+        f"{key}={getattr(cfg, key)} to {value:,}"
+        for key, value in changed.items()
+        if value != getattr(cfg, key) and (key != "chunk_steps" or chunk_fixed)
+    ]
+    fitted = dataclasses.replace(cfg, **changed)
+    if not rounded:
+        return fitted, None
+    return fitted, (
+        f"rounded {_listed(rounded)}: whole chunks of {fitted.chunk_steps:,} env steps "
+        f"per seed, a multiple of {what}"
+    )
+
+
+def _listed(items: list[str]) -> str:
+    return " and ".join([", ".join(items[:-1]), items[-1]] if len(items) > 1 else items)
+
+
+def _fitted_to(cfg: Config, chunk: int) -> dict[str, int]:
+    """The step counts on chunks of `chunk`: total_steps rounded up, and the intervals that
+    fall inside the run rounded to the nearest whole number of chunks."""
+    total = _round_up(cfg.total_steps, chunk)
+    fit = {"chunk_steps": chunk, "total_steps": total}
+    for key in ("eval_every", "checkpoint_every"):
+        every = getattr(cfg, key)
+        if every % chunk and every < total:
+            fit[key] = max(chunk, round(every / chunk) * chunk)
+    return fit
+
+
+def _distance(cfg: Config, fit: dict[str, int]) -> float:
+    """How far the fitted counts are from those asked for, relatively, summed."""
+    return sum(
+        abs(v - getattr(cfg, k)) / getattr(cfg, k) for k, v in fit.items() if k != "chunk_steps"
+    )
+
+
 SECTION_FIELD = "algo_section"
 FIELDS: dict[str, dataclasses.Field] = {
     f.name: f for f in dataclasses.fields(Config) if f.name != SECTION_FIELD
@@ -478,18 +575,38 @@ def _coerce(key: str, text: str, algo: str = algos.DEFAULT_ALGO) -> Any:
                 raise ValueError
             return lowered in ("1", "true", "yes")
         if kind is int:
-            try:
-                return int(text)  # exact, however large (the range is validate's job)
-            except ValueError:
-                value = float(text)  # "1e6" is a valid int
-            if not value.is_integer():
-                raise ValueError
-            return int(value)
+            return parse_count(text)
         if kind is float:
             return float(text)
         return text
     except ValueError:
-        raise ConfigError(f"{key}={text!r}: expected {kind.__name__}") from None
+        example = " such as 100000, 100k, 1.5M or 1e6" if key in STEP_KEYS else ""
+        raise ConfigError(f"{key}={text!r}: expected {kind.__name__}{example}") from None
+
+
+# Counts as people write them: 100k, 1.5M (and 1e6, which float() reads).
+_SUFFIXES = {"k": 1_000, "m": 1_000_000}
+
+
+def parse_count(text: str) -> int:
+    """`"200000"`, `"200k"`, `"1.5M"`, `"1e6"` -> an exact int; ValueError for a fraction or
+    anything else."""
+    try:
+        return int(text)  # exact, however large (the range is validate's job)
+    except ValueError:
+        pass
+    scale = _SUFFIXES.get(text[-1:].lower(), 1)
+    number = text[:-1] if scale > 1 else text
+    if not number or number[-1:].isalpha():  # "k" alone, "1kk"
+        raise ValueError(text)
+    try:
+        exact = int(number) * scale
+    except ValueError:
+        value = float(number) * scale
+        if not math.isfinite(value) or not value.is_integer():
+            raise ValueError(text) from None
+        exact = int(value)
+    return exact
 
 
 def help_text(argv: Sequence[str] = ()) -> str:
@@ -500,6 +617,8 @@ def help_text(argv: Sequence[str] = ()) -> str:
     in `argv` are marked too. Raises ConfigError for a bad key or value in `argv`.
     """
     cfg, overrides = parse_overrides(argv, check=False)
+    if not cfg.resume:
+        cfg, _ = fit_schedule(cfg, chunk_fixed="chunk_steps" in overrides)
     from_preset = preset(cfg.env)
     lines = [
         "usage: python -m soc_jax.train [key=value ...]",

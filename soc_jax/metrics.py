@@ -158,9 +158,15 @@ def _numeric(value: Any) -> bool:
 class Progress:
     """One updating line on a terminal; plain lines (one per `every` calls) when piped."""
 
-    def __init__(self, total_steps: int, start_steps: int = 0, stream=None):
+    def __init__(
+        self, total_steps: int, start_steps: int = 0, stream=None, learning_starts: int = 0
+    ):
         self.total, self._stream = total_steps, stream
         self._t0, self._s0 = time.time(), start_steps
+        # Warm-up chunks (no updates) run many times faster than learning ones: a rate that
+        # counted them would promise an end far too early. Timing starts after the last one.
+        self._learning_starts = learning_starts
+        self._timing = start_steps >= learning_starts
 
     @property
     def stream(self):
@@ -179,8 +185,14 @@ class Progress:
         last_eval: list[float] | None,
         force_line: bool = False,
     ) -> None:
-        elapsed = time.time() - self._t0
-        rate = (steps - self._s0) / elapsed if elapsed > 0 else 0.0
+        now = time.time()
+        if not self._timing:
+            if steps >= self._learning_starts:
+                self._t0, self._s0, self._timing = now, steps, True
+            rate = 0.0
+        else:
+            elapsed = now - self._t0
+            rate = (steps - self._s0) / elapsed if elapsed > 0 else 0.0
         eta = (self.total - steps) / rate if rate > 0 else float("nan")
         frac = steps / self.total
         evals = "" if last_eval is None else " eval " + "/".join(f"{r:.1f}" for r in last_eval)

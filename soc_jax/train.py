@@ -79,15 +79,19 @@ def enable_compile_cache(cfg: Config) -> str | None:
     return folder
 
 
-def resolve_config(argv: list[str]) -> tuple[Config, bool]:
-    """Parse the command line; with `resume=`, the saved config plus an optional new total_steps."""
+def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Config, bool]:
+    """Parse the command line; with `resume=`, the saved config plus an optional new total_steps.
+    The step counts are fitted to whole chunks; what was rounded is appended to `notes`."""
     resume = next((a.partition("=")[2] for a in argv if a.startswith("resume=")), "")
     if resume and not any(a.startswith("algo=") for a in argv):
         # The saved run's algorithm decides which keys the command line may name.
         saved = rundir.read_config(pathlib.Path(resume), f"resume={resume}")
         argv = [f"algo={saved.algo}", *argv]
     cfg, overrides = config_lib.parse_overrides(argv, check=False)
+    notes = [] if notes is None else notes
     if not cfg.resume:
+        cfg, note = config_lib.fit_schedule(cfg, chunk_fixed="chunk_steps" in overrides)
+        notes.extend([note] if note else [])
         config_lib.validate(cfg)
         return cfg, False
     run_dir = pathlib.Path(cfg.resume)
@@ -106,6 +110,9 @@ def resolve_config(argv: list[str]) -> tuple[Config, bool]:
         )
     changed = {k: overrides[k] for k in RESUME_MAY_CHANGE[1:] if k in overrides}
     cfg = dataclasses.replace(saved, **changed, resume=str(run_dir), run_dir=str(run_dir))
+    # The saved chunk stays: the run resumes with the meaning it was started with.
+    cfg, note = config_lib.fit_schedule(cfg, chunk_fixed=True)
+    notes.extend([note] if note else [])
     try:
         config_lib.validate(cfg)
     except ConfigError as err:
@@ -515,8 +522,10 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
 
     logger = _logger(cfg, run_dir, start_steps)
     logger.write_config(config_lib.to_dict(cfg), start_steps)
-    # Started after compiling: its rate and ETA count only chunks and evaluations.
-    progress = metrics_lib.Progress(cfg.total_steps, start_steps)
+    # Started after compiling: its rate and ETA count only learning chunks and evaluations.
+    section = cfg.algo_section
+    warm_up = cfg.learning_starts if section is None else getattr(section, "learning_starts", 0)
+    progress = metrics_lib.Progress(cfg.total_steps, start_steps, learning_starts=warm_up)
     steps = start_steps
     try:
         while steps < cfg.total_steps:
@@ -579,7 +588,8 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_BAD_INPUT
         return 0
     try:
-        cfg, resuming = resolve_config(argv)
+        notes: list[str] = []
+        cfg, resuming = resolve_config(argv, notes)
         if cfg.wandb:
             from soc_jax import wandb_mirror
 
@@ -592,6 +602,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     enable_compile_cache(cfg)
+    for note in notes if hosts.is_primary() else ():
+        print(f"note: {note}", flush=True)
     # Process 0 alone speaks; errors (stderr) still come from every process.
     quiet = open(os.devnull, "w") if not hosts.is_primary() else None
     try:
