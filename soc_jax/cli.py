@@ -17,6 +17,30 @@ def command(module: str, *args: object) -> str:
     return shlex.join([sys.executable, "-m", module, *map(str, args)])
 
 
+def edit_distance(a: str, b: str) -> int:
+    """Insertions, deletions, substitutions and swaps of two neighbours that turn a into b."""
+    rows = [list(range(len(b) + 1))]
+    for i, x in enumerate(a, 1):
+        row = [i]
+        for j, y in enumerate(b, 1):
+            row.append(min(rows[-1][j] + 1, row[j - 1] + 1, rows[-1][j - 1] + (x != y)))
+            if i > 1 and j > 1 and x == b[j - 2] and a[i - 2] == y:
+                row[j] = min(row[j], rows[-2][j - 2] + 1)
+        rows.append(row)
+    return rows[-1][-1]
+
+
+def closest(word: str, choices: Sequence[str]) -> str | None:
+    """The choice fewest edits away from `word`, if a typo could explain it (at most a third of
+    its letters, at least one); the earliest of a tie. difflib's ratio would instead match
+    `lerning_rate` to `learning_starts`, which shares more letters."""
+    scored = [(edit_distance(word, c), i, c) for i, c in enumerate(choices)]
+    if not scored:
+        return None
+    distance, _, best = min(scored)
+    return best if distance <= max(1, len(word) // 3) else None
+
+
 def wants_help(argv: Sequence[str]) -> bool:
     return any(a in HELP_FLAGS for a in argv)
 
@@ -37,7 +61,11 @@ def parse_key_values(
     for arg in argv:
         key, sep, value = arg.partition("=")
         if not sep or key not in kinds:
-            raise error(f"bad argument {arg!r}; expected key=value with key in {', '.join(kinds)}")
+            near = closest(key, list(kinds)) if sep else None
+            hint = f"; did you mean {near!r}?" if near else ""
+            raise error(
+                f"bad argument {arg!r}{hint} (expected key=value with key in {', '.join(kinds)})"
+            )
         try:
             args[key] = kinds[key](value)
         except ValueError:

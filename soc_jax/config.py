@@ -9,15 +9,15 @@ seed, summed over that seed's parallel envs: the x-axis of every learning curve.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
+import textwrap
 import types
 import typing
 from collections.abc import Sequence
 from typing import Any
 
 from envs import names as env_names  # pure Python: importing it does not import Brax
-from soc_jax import algos  # pure Python too: the algorithm names and their key sections
+from soc_jax import algos, cli  # pure Python too: the algorithm names, their key sections
 
 # The option keys' two sets of defaults, chosen by `option_defaults`: the paper's, and the set
 # that makes options last about 10 steps and share the steps evenly (docs/decisions.md, "Two
@@ -630,7 +630,7 @@ def help_text(argv: Sequence[str] = ()) -> str:
     for name, field in algo_fields(cfg.algo).items():
         own = section is not None and name not in SHARED_KEYS
         kind = _field_type(cfg.algo, name).__name__
-        choices = f" {{{'|'.join(CHOICES[name])}}}" if name in CHOICES else ""
+        choices = f" {{{' | '.join(CHOICES[name])}}}" if name in CHOICES else ""
         if name in overrides:
             origin = " [given]"
         elif name in option_set and option_set[name] != field.default:
@@ -640,13 +640,34 @@ def help_text(argv: Sequence[str] = ()) -> str:
         else:
             origin = ""
         value = f"{value_of(cfg, name)!r:<12}"
-        lines.append(f"  {name:<24} {kind:<5} {value} {field.metadata['doc']}{choices}{origin}")
+        entry = f"  {name:<24} {kind:<5} {value} {field.metadata['doc']}{choices}{origin}"
+        lines.extend(_wrapped(entry, indent=HELP_DOC_COLUMN))
     lines.append("")
-    lines.append(
-        f"env presets: {', '.join(ENV_PRESETS)}; every other Brax env gets the locomotion preset"
+    lines.extend(
+        _wrapped(
+            f"env presets: {', '.join(ENV_PRESETS)}; every other Brax env gets the locomotion "
+            "preset. `env=X --help` shows the values a run on X would use; `algo=A --help` A's "
+            "keys.",
+            indent=0,
+        )
     )
-    lines.append("`env=X --help` shows the values a run on X would use; `algo=A --help` A's keys.")
     return "\n".join(lines)
+
+
+HELP_WIDTH = 100  # columns of --help, which a terminal of 100 shows without folding
+HELP_DOC_COLUMN = 46  # where a key's description starts: 2 + 24 + 1 + 5 + 1 + 12 + 1
+
+
+def _wrapped(text: str, indent: int) -> list[str]:
+    """`text` in lines of at most HELP_WIDTH columns (a word longer than a line keeps its own),
+    the continuation lines indented to `indent`."""
+    return textwrap.wrap(
+        text,
+        width=HELP_WIDTH,
+        subsequent_indent=" " * indent,
+        break_long_words=False,
+        break_on_hyphens=False,
+    )
 
 
 def _refuse_key(key: str, algo: str) -> ConfigError:
@@ -656,8 +677,18 @@ def _refuse_key(key: str, algo: str) -> ConfigError:
             f"{key} is a key of algo={'|'.join(owners)}, not of algo={algo} "
             f"(`algo={algo} --help` lists its keys)"
         )
-    close = difflib.get_close_matches(key, algo_fields(algo), n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
+    own = cli.closest(key, list(algo_fields(algo)))
+    other = cli.closest(key, [k for a in algos.ALGO_NAMES for k in algo_fields(a)])
+    if (
+        other
+        and other not in algo_fields(algo)
+        and (own is None or cli.edit_distance(key, other) < cli.edit_distance(key, own))
+    ):
+        return ConfigError(
+            f"unknown key {key!r}; did you mean {other!r}, a key of "
+            f"algo={'|'.join(_owners(other))}? (`algo={algo} --help` lists this run's keys)"
+        )
+    hint = f"; did you mean {own!r}?" if own else ""
     return ConfigError(f"unknown key {key!r}{hint} (see --help for all keys)")
 
 

@@ -82,6 +82,7 @@ def plot_runs(runs: list[pathlib.Path], path: pathlib.Path) -> list[str]:
             ax.set_title(
                 plotting.scale_to_training(ax, np.concatenate(trained), np.concatenate(untrained))
             )
+        plotting.label_steps(ax)
         ax.set_xlabel("env steps")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)

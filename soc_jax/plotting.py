@@ -28,6 +28,22 @@ def figure(panels: int, cols: int = 3, size: tuple[float, float] = (4.8, 3.6)):
     return fig, list(axes.flat[:panels])
 
 
+def steps_label(value: float, _position: Any = None) -> str:
+    """An env-step count as a tick label: 0, 500, 1.5k, 200k, 1.5M."""
+    for scale, suffix in ((1e6, "M"), (1e3, "k")):
+        if abs(value) >= scale:
+            return f"{value / scale:.4g}{suffix}"
+    return f"{value:.4g}"
+
+
+def label_steps(ax: Any) -> None:
+    """Ticks of env steps in k and M, few enough that 7-digit counts do not overlap."""
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
+    ax.xaxis.set_major_formatter(FuncFormatter(steps_label))
+
+
 def draw_band(ax: Any, steps: Any, values: Any, color: Any, label: str) -> tuple[Any, Any]:
     """The mean over seeds as a line and the min-max range as a band. values [seeds, T], None
     or NaN where a seed has no value. Returns the band's (values after step 0, values at step

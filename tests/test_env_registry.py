@@ -18,8 +18,10 @@ def _help_env_names() -> list[str]:
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         assert train.main(["--help"]) == 0
-    line = next(line for line in out.getvalue().splitlines() if line.split()[:1] == ["env"])
-    return re.search(r"\{([^}]*)\}", line).group(1).split("|")
+    lines = out.getvalue().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("  env "))
+    entry = " ".join(line.strip() for line in lines[start : start + 8])
+    return re.search(r"\{([^}]*)\}", entry).group(1).split(" | ")
 
 
 HELP_ENVS = _help_env_names()

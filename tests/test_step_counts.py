@@ -126,7 +126,7 @@ def test_a_saved_run_resumes_on_its_own_chunks(tmp_path):
 
 def test_help_shows_the_fitted_chunk(capsys):
     assert train.main(["total_steps=3000", "--help"]) == 0
-    line = next(x for x in capsys.readouterr().out.splitlines() if x.split()[:1] == ["chunk_steps"])
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("  chunk_steps "))
     assert line.split()[2] == "1504"
 
 

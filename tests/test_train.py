@@ -91,7 +91,23 @@ def test_every_float_key_refuses_non_finite_values(value):
 
 
 def _help_line(text: str, name: str) -> str:
-    return next(line for line in text.splitlines() if line.strip().startswith(name + " "))
+    """A key's entry of --help, its wrapped lines joined again."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"  {name} "))
+    entry = [lines[start]]
+    for line in lines[start + 1 :]:
+        if not line.startswith(" " * config.HELP_DOC_COLUMN):
+            break
+        entry.append(line.strip())
+    return " ".join(entry)
+
+
+@pytest.mark.parametrize("argv", [[], ["algo=option_critic"], ["algo=ppoc"], ["algo=adinfohrl"]])
+def test_help_fits_100_columns(argv, capsys):
+    assert train.main([*argv, "env=humanoidstandup", "--help"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert max(len(line) for line in lines) <= 100
+    assert len(lines) > 20
 
 
 def test_help_lists_every_key_with_type_and_value(capsys):
