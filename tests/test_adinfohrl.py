@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+import tolerances
 
 import envs
 from soc_jax import algorithm, config
@@ -285,10 +286,14 @@ def test_window_targets_give_the_option_steps_inline_target_and_value(chain_setu
     drawn = update.td3_targets(
         state.target, state.stats, batch, key, nets, section, 0.99, True, targets.next
     )
-    np.testing.assert_allclose(drawn, inline, rtol=1e-6)
+    # Two programs over the same critic: each entry sums the layers' fan-ins (at most 2 x 8
+    # here) and a softmax over the K options.
+    terms = s + a + 2 * 8 + 4
+    np.testing.assert_allclose(drawn, inline, **tolerances.float32(terms, inline))
     x = acting.network_inputs(state.stats, batch.obs, True)
     _, q_twin = acting.option_actions_and_values(nets, state.target, x)
-    np.testing.assert_allclose(targets.value, losses.state_value(q_twin), rtol=1e-6)
+    value = losses.state_value(q_twin)
+    np.testing.assert_allclose(targets.value, value, **tolerances.float32(terms, value))
 
 
 def test_the_option_burst_moves_only_the_option_network(chain_setup):

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerances
 
 from soc_jax import options
 from soc_jax.algos.adinfohrl import routing
@@ -63,20 +64,25 @@ def tiny_nets():
 
 @pytest.mark.parametrize("tile", [None, 1, 2, 11])
 def test_routed_actions_and_their_gradient_are_the_dense_ones(tiny_nets, tile):
+    # The same algebra in two layouts: compared in float64, where only a wrong gather or a
+    # misrouted row, not the reassociated float32 sums, can move an entry.
     nets, params, x, option = tiny_nets
+    with jax.enable_x64(True):
+        actor, x64 = tolerances.float64((params.actor, x))
 
-    def dense(actor):
-        return options.active_row(nets.actor.apply(actor, x), option)
+        def dense(actor):
+            return options.active_row(nets.actor.apply(actor, x64), option)
 
-    def routed(actor):
-        return nets.assigned_actions(actor, x, option, tile)
+        def routed(actor):
+            return nets.assigned_actions(actor, x64, option, tile)
 
-    np.testing.assert_allclose(routed(params.actor), dense(params.actor), rtol=1e-6, atol=1e-6)
-    weights = jax.random.normal(jax.random.key(3), (11, 2))
-    g_dense = jax.grad(lambda a: jnp.sum(weights * dense(a)))(params.actor)
-    g_routed = jax.grad(lambda a: jnp.sum(weights * routed(a)))(params.actor)
-    for d, r in zip(jax.tree.leaves(g_dense), jax.tree.leaves(g_routed), strict=True):
-        np.testing.assert_allclose(r, d, rtol=1e-5, atol=1e-6)
+        assert routed(actor).dtype == jnp.float64
+        np.testing.assert_allclose(routed(actor), dense(actor), **tolerances.FLOAT64)
+        weights = jax.random.normal(jax.random.key(3), (11, 2), jnp.float64)
+        g_dense = jax.grad(lambda a: jnp.sum(weights * dense(a)))(actor)
+        g_routed = jax.grad(lambda a: jnp.sum(weights * routed(a)))(actor)
+        for d, r in zip(jax.tree.leaves(g_dense), jax.tree.leaves(g_routed), strict=True):
+            np.testing.assert_allclose(r, d, **tolerances.FLOAT64)
     # Option 1's actor gets a gradient only from its own rows: drop them and it gets none.
     others = jnp.where(option == 1, 0, option)
     g_without = jax.grad(lambda a: jnp.sum(nets.assigned_actions(a, x, others, tile)))(params.actor)
@@ -87,16 +93,19 @@ def test_routed_actions_and_their_gradient_are_the_dense_ones(tiny_nets, tile):
 def test_first_critic_is_the_twins_first(tiny_nets):
     nets, params, x, option = tiny_nets
     action = jnp.tanh(jax.random.normal(jax.random.key(4), (11, 2)))
+    # Two programs: each value sums the layers' fan-ins, (5 + 2) + 8 + 6 terms.
+    twins_first = nets.critic.apply(params.critic, x, action)[0]
     np.testing.assert_allclose(
         nets.first_critic(params.critic, x, action),
-        nets.critic.apply(params.critic, x, action)[0],
-        rtol=1e-6,
+        twins_first,
+        **tolerances.float32(21, twins_first),
     )
     # Per option, as the gating reads it: [B, K, A] actions give [B, K] values.
     mu = nets.actor.apply(params.actor, x)
     x_per_option = jnp.broadcast_to(x[:, None, :], mu.shape[:2] + x.shape[-1:])
+    twins_first = nets.critic.apply(params.critic, x_per_option, mu)[0]
     np.testing.assert_allclose(
         nets.first_critic(params.critic, x_per_option, mu),
-        nets.critic.apply(params.critic, x_per_option, mu)[0],
-        rtol=1e-6,
+        twins_first,
+        **tolerances.float32(21, twins_first),
     )

@@ -4,6 +4,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tolerances
 from absl.testing import absltest
 
 from soc_jax.algos.soc import clustering
@@ -99,8 +100,12 @@ class BalancedTargetTest(chex.TestCase):
         # the balanced target is the row-normalised q^2, which is DEC's target here.
         q_half = jax.nn.softmax(jax.random.normal(jax.random.key(6), (8, 2)), axis=-1)
         q = jnp.concatenate([q_half, q_half[:, ::-1]])
+        # Ten balancing passes, each normalising over the 16 rows and the 2 columns, against
+        # one: probabilities of size <= 1.
         np.testing.assert_allclose(
-            clustering.balanced_target(q, 10), clustering.target_distribution(q), rtol=1e-5
+            clustering.balanced_target(q, 10),
+            clustering.target_distribution(q),
+            **tolerances.float32(10 * (16 + 2), 1.0),
         )
 
     def test_zero_probabilities_stay_finite(self):

@@ -7,6 +7,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tolerances
 from absl.testing import absltest
 
 from soc_jax import networks
@@ -141,12 +142,18 @@ class PolicyLossTest(chex.TestCase):
         log_std = self.POLICY["log_std"][self.OPTION]
         pre_tanh = mu + jnp.exp(log_std) * jax.random.normal(key, mu.shape)
         log_prob = _reference_log_prob(pre_tanh, mu, log_std)  # [B]
-        np.testing.assert_allclose(metrics["policy/log_prob"], log_prob, rtol=1e-5, atol=1e-6)
+        # The package's log-prob against this one: A = 1 term each, of a few ops on log_std,
+        # the squashing and log(2 pi); the losses add B of them, scaled by alpha <= 3.
+        np.testing.assert_allclose(
+            metrics["policy/log_prob"], log_prob, **tolerances.float32(8, log_prob)
+        )
         q_w = jnp.array([1.0, 3.0, -2.0, 4.0])
         per_tuple = alpha[self.OPTION] * log_prob - q_w
         expected = jnp.mean(per_tuple[:2]) + jnp.mean(per_tuple[2:])  # options 0 and 2
-        np.testing.assert_allclose(loss, expected, rtol=1e-5)
-        np.testing.assert_allclose(metrics["policy/entropy"], -jnp.mean(log_prob), rtol=1e-5)
+        np.testing.assert_allclose(loss, expected, **tolerances.float32(8 + B, per_tuple))
+        np.testing.assert_allclose(
+            metrics["policy/entropy"], -jnp.mean(log_prob), **tolerances.float32(8 + B, log_prob)
+        )
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_option_without_tuples_gets_zero_gradient(self):
@@ -302,6 +309,15 @@ class TerminationLossTest(chex.TestCase):
         self.assertLess(float(grads(False, c)[1, 1]), 0.0)
 
 
+def _largest(tree) -> float:
+    return max(float(jnp.max(jnp.abs(leaf))) for leaf in jax.tree.leaves(tree))
+
+
+# The SOC and SAC programs below differ in their sums: an entry adds at most the layers' fan-ins
+# (obs 3 + action 2, then two layers of 8) and a batch mean over B rows.
+TERMS = 3 + 2 + 8 + 8 + B
+
+
 class SacReductionTest(chex.TestCase):
     """K = 1 and beta = 0: the SOC target and losses are SAC's, on the same params and keys."""
 
@@ -368,18 +384,18 @@ class SacReductionTest(chex.TestCase):
         key = jax.random.key(3)
         y_sac, y_soc = self._sac_target(key), self._soc_target(key)
         chex.assert_shape(y_soc, (B, 1))
-        np.testing.assert_allclose(y_soc[:, 0], y_sac, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(y_soc[:, 0], y_sac, **tolerances.float32(TERMS, y_sac))
         np.testing.assert_allclose(y_sac[1], self.reward[1])  # the terminal row
         soc = lambda p: losses.critic_loss(
             p, self.agent.critic.apply, self.obs, self.action, y_soc, jnp.ones((B, 1))
         )[0]
         sac = lambda p: self._sac_critic_loss(p, y_sac)
-        np.testing.assert_allclose(soc(self.critic_params), sac(self.critic_params), rtol=1e-5)
+        np.testing.assert_allclose(
+            soc(self.critic_params), sac(self.critic_params), **tolerances.float32(TERMS, y_sac)
+        )
+        g_sac = jax.grad(sac)(self.critic_params)
         chex.assert_trees_all_close(
-            jax.grad(soc)(self.critic_params),
-            jax.grad(sac)(self.critic_params),
-            rtol=1e-4,
-            atol=1e-6,
+            jax.grad(soc)(self.critic_params), g_sac, **tolerances.float32(TERMS, _largest(g_sac))
         )
 
     def test_policy_and_temperature_losses(self):
@@ -402,17 +418,26 @@ class SacReductionTest(chex.TestCase):
         (l_sac, log_pi), g_sac = jax.value_and_grad(
             lambda p: self._sac_policy_loss(p, key), has_aux=True
         )(self.policy_params)
-        np.testing.assert_allclose(l_soc, l_sac, rtol=1e-5)
-        np.testing.assert_allclose(m_soc["policy/log_prob"], log_pi, rtol=1e-5, atol=1e-6)
-        chex.assert_trees_all_close(g_soc, g_sac, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(l_soc, l_sac, **tolerances.float32(TERMS, log_pi))
+        np.testing.assert_allclose(
+            m_soc["policy/log_prob"], log_pi, **tolerances.float32(TERMS, log_pi)
+        )
+        chex.assert_trees_all_close(g_soc, g_sac, **tolerances.float32(TERMS, _largest(g_sac)))
 
         soc_alpha = lambda la: losses.alpha_loss(
             la, m_soc["policy/log_prob"], option, self.ENTROPY
         )[0]
         sac_alpha = lambda la: self._sac_alpha_loss(la[0], log_pi)
-        np.testing.assert_allclose(soc_alpha(self.log_alpha), sac_alpha(self.log_alpha), rtol=1e-5)
+        alpha_terms = log_pi + self.ENTROPY
         np.testing.assert_allclose(
-            jax.grad(soc_alpha)(self.log_alpha), jax.grad(sac_alpha)(self.log_alpha), rtol=1e-5
+            soc_alpha(self.log_alpha),
+            sac_alpha(self.log_alpha),
+            **tolerances.float32(TERMS, alpha_terms),
+        )
+        np.testing.assert_allclose(
+            jax.grad(soc_alpha)(self.log_alpha),
+            jax.grad(sac_alpha)(self.log_alpha),
+            **tolerances.float32(TERMS, alpha_terms),
         )
 
 

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerances
 
 from soc_jax import algorithm, evaluation_trace
 from soc_jax.algos.soc import algorithm as soc_algorithm
@@ -124,7 +125,12 @@ def test_greedy_evaluation_values_are_the_mean_actions_q(setup):
     got = targets.mean_action_values(setup.agent, state.params, obs, mu)
     for w in range(setup.cfg.num_options):
         q = setup.agent.critic.apply(state.params.critic, obs, jnp.tanh(mu[:, w]))  # [2, N, K]
-        np.testing.assert_allclose(got[:, w], jnp.min(q[:, :, w], axis=0), rtol=1e-5)
+        # Another program over the same critic: a value sums obs + action, then two hidden
+        # layers' fan-ins.
+        terms = 2 + 2 * setup.cfg.hidden_size
+        np.testing.assert_allclose(
+            got[:, w], jnp.min(q[:, :, w], axis=0), **tolerances.float32(terms, q)
+        )
 
 
 def test_terminal_states_join_the_running_statistics(setup):
@@ -263,8 +269,9 @@ def test_the_trace_records_the_entropy_of_pi_omega_at_each_visited_state(chain_t
         lambda x: np.asarray(x)[None], evaluation_trace.summarize_trace(trace, K)
     )
     alive = trace["alive"]
+    entropies = trace["option_entropy"][alive]
     np.testing.assert_allclose(
         evaluation_metrics(summary)["eval/option_policy_entropy"],
-        [trace["option_entropy"][alive].mean()],
-        rtol=1e-5,
+        [entropies.mean()],
+        **tolerances.float32(entropies.size, entropies),  # a mean over the alive steps
     )

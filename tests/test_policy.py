@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerances
 
 import envs
 from soc_jax import algorithm, checkpoint, policy
@@ -40,12 +41,19 @@ def _replay(pi: policy.Policy, trace: dict, key: jax.Array):
     return np.stack(actions), np.stack(chosen)
 
 
+def _action_tolerance(pi) -> dict[str, float]:
+    """The loaded policy and the evaluation are two programs over one network: a mean action
+    sums the fan-ins of its layers (obs, then two hidden layers), squashed into [-1, 1]."""
+    hidden = pi.cfg.hidden_size
+    return tolerances.float32(pi.observation_size + 2 * hidden, 1.0)
+
+
 def test_loaded_policy_acts_as_the_evaluation(bandit_run):
     pi = policy.load(bandit_run, seed=1)
     assert pi.step == 600 and (pi.observation_size, pi.action_size) == (1, 1)
     trace = _evaluation_trace(pi, 4, jax.random.key(3))
     actions, chosen = _replay(pi, trace, jax.random.key(4))
-    np.testing.assert_allclose(actions, trace["action"], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(actions, trace["action"], **_action_tolerance(pi))
     np.testing.assert_array_equal(chosen, trace["option"])
     # Seed 1 is its own network, not seed 0's.
     other = policy.load(bandit_run, seed=0, step=400)
@@ -88,7 +96,7 @@ def test_options_persist_until_they_terminate(tmp_path):
     actions, chosen = _replay(pi, trace, jax.random.key(6))
     alive = trace["alive"].astype(bool)
     np.testing.assert_array_equal(chosen[alive], trace["option"][alive])
-    np.testing.assert_allclose(actions[alive], trace["action"][alive], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(actions[alive], trace["action"][alive], **_action_tolerance(pi))
     kept = (chosen[1:] == chosen[:-1]) & alive[1:]
     assert kept.any() and (~trace["option_end"][alive]).any()
 

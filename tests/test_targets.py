@@ -11,6 +11,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tolerances
 from absl.testing import absltest
 
 from soc_jax.algos.soc import targets
@@ -125,10 +126,18 @@ class OptionValuesTest(chex.TestCase):
         mu, log_std = _stub_policy(policy, jnp.zeros((B, O)))
         log_prob = _reference_log_prob(key, mu, log_std)  # [B, K]
         expected_q = Q_MIN - jnp.array([0.5, 2.0]) * log_prob
-        np.testing.assert_allclose(q_omega, expected_q, rtol=1e-5, atol=1e-5)
+        # The package's log-prob against the reference's (a few ops per A = 1 entry), scaled by
+        # alpha <= 2 and offset by Q; the softmax and the value then sum over K.
+        terms = 8 + K
+        np.testing.assert_allclose(q_omega, expected_q, **tolerances.float32(terms, expected_q))
         expected_pi = jax.nn.softmax(expected_q / TEMPERATURE, axis=-1)
-        np.testing.assert_allclose(pi_omega, expected_pi, rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(v_omega, jnp.sum(expected_pi * expected_q, -1), rtol=1e-5)
+        scale = expected_q / TEMPERATURE  # the softmax's error is relative to its logits'
+        np.testing.assert_allclose(pi_omega, expected_pi, **tolerances.float32(terms, scale))
+        np.testing.assert_allclose(
+            v_omega,
+            jnp.sum(expected_pi * expected_q, -1),
+            **tolerances.float32(2 * terms, expected_q),
+        )
         self.assertTrue(np.all(np.isfinite(q_omega)))
 
     def test_per_option_q_takes_each_options_own_action(self):
@@ -190,9 +199,12 @@ class SoftOptionTargetTest(chex.TestCase):
 
         ones, zeros = jnp.ones((B, K)), jnp.zeros((B, K))
         expected_v = reward[:, None] + GAMMA * v_omega[:, None] * ones
-        np.testing.assert_allclose(y(ones, live), expected_v, rtol=1e-6)
-        np.testing.assert_allclose(y(zeros, live), reward[:, None] + GAMMA * q_omega, rtol=1e-6)
-        np.testing.assert_allclose(y(0.5 * ones, dead), reward[:, None] * ones, rtol=1e-6)
+        # r + gamma u in two programs (one may fuse it into a multiply-add): two terms of the
+        # inputs' size, which can cancel, so the tolerance is absolute.
+        tol = tolerances.float32(4, jnp.concatenate([reward, q_omega.ravel(), v_omega]))
+        np.testing.assert_allclose(y(ones, live), expected_v, **tol)
+        np.testing.assert_allclose(y(zeros, live), reward[:, None] + GAMMA * q_omega, **tol)
+        np.testing.assert_allclose(y(0.5 * ones, dead), reward[:, None] * ones, **tol)
 
     def test_no_gradient_flows_into_the_target(self):
         def total(reward, u_next):

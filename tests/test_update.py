@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerances
 
 from soc_jax import algorithm, normalization
 from soc_jax import buffer as buffer_lib
@@ -75,7 +76,8 @@ def test_update_step_keeps_tree_and_counts(setup, state0, batch):
     expected = jax.tree.map(
         lambda q, t: tau * q + (1.0 - tau) * t, new.params.critic, state0.target_critic
     )
-    chex.assert_trees_all_close(new.target_critic, expected, rtol=1e-6, atol=1e-7)
+    # Two terms an entry, each about the size of the parameter: a few ulps apart at most.
+    chex.assert_trees_all_close(new.target_critic, expected, **tolerances.float32(2, 1.0))
     chex.assert_trees_all_equal(new.buffer, state0.buffer)  # the update reads no buffer
     assert all(jnp.shape(v) == () for v in metrics.values())
     _assert_all_finite((new.params, metrics))
@@ -116,13 +118,19 @@ def test_update_step_vmapped_over_seeds(setup, state0, batch, vupdate):
     same_key = state0.replace(key=s1.key)
     new, metrics = vupdate(_stack(s1, same_key), batch)
     np.testing.assert_array_equal(new.counters.step, np.ones(2))
+    # The vmapped program sums in its own order: a gradient entry adds the batch and the
+    # layers' fan-ins, and Adam's first step moves a parameter of size ~1 by lr times a ratio
+    # of such sums.
+    tol = tolerances.float32(B + 2 * setup.cfg.hidden_size + 4, 1.0)
     for i, state in enumerate((s1, same_key)):  # each slice is that seed's own update
         solo, solo_metrics = setup.update(state, batch)
         chex.assert_trees_all_close(
-            jax.tree.map(lambda x, i=i: x[i], new.params), solo.params, rtol=1e-5, atol=1e-6
+            jax.tree.map(lambda x, i=i: x[i], new.params), solo.params, **tol
         )
         np.testing.assert_allclose(
-            metrics["policy/loss"][i], solo_metrics["policy/loss"], rtol=1e-5, atol=1e-6
+            metrics["policy/loss"][i],
+            solo_metrics["policy/loss"],
+            **tolerances.float32(B + 2 * setup.cfg.hidden_size + 4, solo_metrics["policy/loss"]),
         )
     critic_leaf = jax.tree.leaves(new.params.critic)[0]
     assert not np.allclose(critic_leaf[0], critic_leaf[1])  # the two seeds differ
