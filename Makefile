@@ -12,7 +12,7 @@ EXTRAS := dev$(if $(EXTRA),$(comma)$(EXTRA),)
 BENCH_OUT ?= runs/bench.json
 TRAIN_OVERRIDES := env=$(ENV) $(if $(STEPS),total_steps=$(STEPS),) $(ARGS)
 
-.PHONY: FORCE install test train evaluate render plot quickstart smoke bench compare lint clean
+.PHONY: FORCE install test train evaluate render plot quickstart smoke bench compare timings lint clean
 
 # Re-running is a no-op unless pyproject.toml changed (or EXTRA is given).
 install: $(STAMP)
@@ -65,6 +65,10 @@ bench: install
 
 compare: install
 	$(PY) experiments/compare.py $(ARGS)
+
+# A fresh clone's install, quickstart, first progress line and make test, timed (docs/timings.md).
+timings:
+	$(PYTHON) experiments/timings.py $(ARGS)
 
 lint: install
 	$(PY) -m ruff check soc_jax envs tests experiments
