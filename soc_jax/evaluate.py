@@ -16,6 +16,8 @@ import dataclasses
 import json
 import pathlib
 import sys
+import time
+from collections.abc import Callable
 from typing import Any
 
 from soc_jax import cli, console, errors, rundir
@@ -196,7 +198,7 @@ def plot_embedding(trace: dict[str, Any], num_options: int, path: pathlib.Path, 
         ax.set_title(f"PCA of {name}")
         ax.set_xticks([])
         ax.set_yticks([])
-    axes[0][0].legend(markerscale=4, loc="best", fontsize=8)
+        ax.legend(markerscale=4, loc="best", fontsize=8)  # each panel read on its own
     fig.suptitle(title)
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
@@ -230,6 +232,10 @@ def trace_keys(cfg: Any) -> Any:
     return jax.vmap(lambda k: jax.random.fold_in(k, TRACE_KEY_TAG))(seed_keys(cfg))
 
 
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
 def evaluate_run(
     run_dir: pathlib.Path,
     episodes: int,
@@ -237,13 +243,21 @@ def evaluate_run(
     out: pathlib.Path,
     termination: str = "",
     option_values: str = "",
+    say: Callable[[str], None] = _say,
 ) -> dict[str, Any]:
     import jax
 
+    start = time.time()
+    say(f"restoring {run_dir} ...")
     cfg, algo, parts, restored = load_run(run_dir, episodes, step, termination, option_values)
+    say(f"  checkpoint of step {restored:,} restored in {time.time() - start:.0f} s")
+    start = time.time()
+    # One compiled program runs every episode of every seed: its stages, not a per-episode bar.
+    say(f"compiling and running {episodes} episode(s) on each of {cfg.num_seeds} seed(s) ...")
     keys = trace_keys(cfg)
     trace = jax.device_get(algo.trace(parts, keys))
     quality = option_quality(algo, trace, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
+    say(f"  done in {time.time() - start:.0f} s")
     records = episode_records(trace)
     out.mkdir(parents=True, exist_ok=True)
     result = {

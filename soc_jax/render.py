@@ -6,10 +6,10 @@ Brax's three.js viewer (`soc_jax.viewer`), to turn and zoom in a browser with no
 MuJoCo's offscreen renderer draws the frames. It needs an OpenGL backend without a screen: EGL
 (Debian's libegl1 and libegl-mesa0, picked by default here) or OSMesa (libosmesa6; set
 MUJOCO_GL=osmesa); both run on a CPU machine. The frame's top rows are a bar in the active
-option's colour, with the same colours as `soc_jax.evaluate`'s option timeline. The video goes
-to `<run_dir>/eval/episode_seed<seed>.mp4` and the page beside it as `.html`, unless `out=FILE`
-names another path (its suffix replaced by each file's own). The page needs no OpenGL here:
-`mp4=0 html=1` writes it alone.
+option's colour, with the same colours as `soc_jax.evaluate`'s option timeline, and its number.
+The video goes to `<run_dir>/eval/episode_seed<seed>.mp4` and the page beside it as `.html`,
+unless `out=FILE` names another path (its suffix replaced by each file's own). The page needs no
+OpenGL here: `mp4=0 html=1` writes it alone.
 """
 
 from __future__ import annotations
@@ -112,9 +112,44 @@ def frames(mj_model, physics: list[Any], chosen: list[int], colours, width: int,
             mujoco.mj_forward(mj_model, data)
             renderer.update_scene(data, camera=camera)
             frame = np.array(renderer.render())
-            frame[:BAR_ROWS] = colours[option]
-            out.append(frame)
+            out.append(option_bar(frame, option, colours))
     return out
+
+
+# 3x5 pixel digits, one string of rows per digit ("#" lit): enough to print the option number
+# on the bar without a font library.
+DIGITS = (
+    ("###", "#.#", "#.#", "#.#", "###"),
+    (".#.", "##.", ".#.", ".#.", "###"),
+    ("###", "..#", "###", "#..", "###"),
+    ("###", "..#", "###", "..#", "###"),
+    ("#.#", "#.#", "###", "..#", "..#"),
+    ("###", "#..", "###", "..#", "###"),
+    ("###", "#..", "###", "#.#", "###"),
+    ("###", "..#", ".#.", ".#.", ".#."),
+    ("###", "#.#", "###", "#.#", "###"),
+    ("###", "#.#", "###", "..#", "###"),
+)
+DIGIT_SCALE = 2  # 6x10 pixels a digit, inside the 12-row bar
+
+
+def option_bar(frame, option: int, colours):
+    """`frame` with its top BAR_ROWS rows in the option's colour and the option's number on
+    them, black or white, whichever reads on that colour (the timeline's legend names colours
+    by number; on the video the number says it directly)."""
+    import numpy as np
+
+    frame[:BAR_ROWS] = colours[option]
+    luminance = float(np.dot(colours[option], (0.299, 0.587, 0.114)))
+    ink = np.uint8(0 if luminance > 128 else 255)
+    top, left = (BAR_ROWS - 5 * DIGIT_SCALE) // 2, 4
+    for digit in str(int(option)):
+        lit = np.array([[c == "#" for c in row] for row in DIGITS[int(digit)]])
+        mask = np.kron(lit, np.ones((DIGIT_SCALE, DIGIT_SCALE), dtype=bool))
+        area = frame[top : top + mask.shape[0], left : left + mask.shape[1]]
+        area[mask[: area.shape[0], : area.shape[1]]] = ink
+        left += mask.shape[1] + DIGIT_SCALE
+    return frame
 
 
 def write_mp4(path: pathlib.Path, images: list[Any], fps: int = FPS) -> None:

@@ -59,3 +59,20 @@ def test_edit_distance_counts_a_swap_as_one_edit():
 def test_the_small_tools_suggest_too():
     with pytest.raises(evaluate.EvaluateError, match=r"^bad argument 'episods=3'; did you mean"):
         evaluate.parse_args(["run_dir=R", "episods=3"])
+
+
+@pytest.mark.parametrize("option", [0, 3, 12])
+def test_the_video_bar_shows_the_option_number_in_ink_that_reads(option):
+    import numpy as np
+
+    from soc_jax import render
+
+    colours = render.option_colours(13)
+    frame = np.full((40, 60, 3), 7, np.uint8)
+    render.option_bar(frame, option, colours)
+    bar = frame[: render.BAR_ROWS]
+    ink = np.any(bar != colours[option], axis=-1)
+    lit = sum(row.count("#") for d in str(option) for row in render.DIGITS[int(d)])
+    assert ink.sum() == lit * render.DIGIT_SCALE**2
+    assert len(np.unique(bar[ink], axis=0)) == 1  # one ink, black or white
+    assert np.all(frame[render.BAR_ROWS :] == 7)  # the picture below is untouched
