@@ -9,10 +9,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerances
 
 from soc_jax import config, options
 from soc_jax.algos.soc import algorithm as soc_algorithm
 from soc_jax.algos.soc import policy_over_options, rollout, targets
+
+# A bias or action computed while acting, against the same computed here: two programs whose
+# sums run over the networks' fan-ins (obs + action, two hidden layers) and a mean over the envs.
+ACTING_TERMS = 2 + 2 * helpers.TINY["hidden_size"] + helpers.TINY["num_envs"]
 
 
 def test_balance_step_hand_computed():
@@ -173,7 +178,9 @@ def test_acting_adjusts_the_bias_by_the_unbiased_marginal(balanced_by):
     _, _, logits, _ = _acting_of_env_step(adjusted, state, jax.random.key(2))
     marginal = jnp.mean(jax.nn.softmax(logits, axis=-1), axis=0)
     expected = policy_over_options.adjustment_step(state.params.option_bias, marginal, 0.1, 1.0)
-    np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        acted.params.option_bias, expected, **tolerances.float32(ACTING_TERMS, logits)
+    )
     assert not np.allclose(acted.params.option_bias, state.params.option_bias)
     # The warm-up acts uniformly: its marginal is uniform and pulls p towards it.
     warm, _, _ = step(state, jax.random.key(2), np.bool_(False))
@@ -228,8 +235,7 @@ def test_the_first_sinkhorn_step_is_the_logit_adjustment():
     np.testing.assert_allclose(
         policy_over_options.balancing_potentials(logits, iterations=1),
         policy_over_options.adjustment_step(jnp.zeros(3), marginal, 1.0, 1.0),
-        rtol=1e-5,
-        atol=1e-6,
+        **tolerances.float32(16 + 3, logits),  # a softmax over 3, a mean over 16 rows
     )
 
 
@@ -368,7 +374,9 @@ def test_recent_usage_bias_is_the_running_mean_of_the_drawn_states_potentials(re
     expected = policy_over_options.sinkhorn_step(
         state.params.option_bias, logits / temperature, 0.5
     )
-    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        got, expected, **tolerances.float32(ACTING_TERMS, logits / temperature)
+    )
     assert not np.allclose(got, state.params.option_bias)
 
 
@@ -456,7 +464,11 @@ def test_a_training_iteration_sets_the_bias_from_the_recent_states():
         setup.agent,
         setup.cfg,
     )
-    np.testing.assert_allclose(out.params.option_bias, expected, rtol=1e-5, atol=1e-6)
+    # The iteration's program against this one: the states' option values sum the networks'
+    # fan-ins; the potentials are option values over T = 1, of size ~1.
+    np.testing.assert_allclose(
+        out.params.option_bias, expected, **tolerances.float32(ACTING_TERMS, 1.0)
+    )
     assert not np.allclose(out.params.option_bias, state.params.option_bias)
 
 
@@ -514,7 +526,11 @@ def test_greedy_acting_chooses_by_the_soft_values_with_the_bias(soft_greedy):
     option, action = rollout.greedy_act(p, state.stats, obs, prev, need, setup.agent, setup.cfg)
     expected = jnp.where(need, options.greedy_options(q, temperature, bias), prev)
     np.testing.assert_array_equal(option, expected)
-    np.testing.assert_allclose(action, jnp.tanh(mu[jnp.arange(4), expected]), rtol=1e-6)
+    np.testing.assert_allclose(
+        action,
+        jnp.tanh(mu[jnp.arange(4), expected]),
+        **tolerances.float32(ACTING_TERMS, 1.0),  # mu from another program, squashed
+    )
     # The mean action's values are another estimate: the run's key picks between them.
     mean_cfg = helpers.tiny_config(option_usage_balance=0.1)
     q_mean = targets.greedy_option_values(

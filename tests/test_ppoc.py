@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerances
 
 from soc_jax import config, train
 from soc_jax.algos.option_critic import losses as option_critic_losses
@@ -91,7 +92,11 @@ def test_gae_at_lambda_one_gives_option_critic_s_n_step_returns():
     end = terminal.at[4, 1].set(1.0)
     _, ret = losses.gae(reward, terminal, end, value, bootstrap, GAMMA, 1.0)
     expected = option_critic_losses.n_step_option_returns(reward, terminal, end, bootstrap, GAMMA)
-    np.testing.assert_allclose(np.asarray(ret), np.asarray(expected), rtol=1e-5, atol=1e-6)
+    # Two recursions over t = 6 steps, each adding a reward and a discounted value of size ~1.
+    scale = jnp.concatenate([reward, value, bootstrap])
+    np.testing.assert_allclose(
+        np.asarray(ret), np.asarray(expected), **tolerances.float32(2 * t, scale)
+    )
 
 
 def _minibatch(rows: int, **fields) -> losses.Minibatch:
