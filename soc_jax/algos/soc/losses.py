@@ -1,11 +1,15 @@
 """One pure function per SOC objective. Each differentiates its first argument and returns
-`(loss, metrics)`; targets and other held-constant quantities arrive as arrays."""
+`(loss, metrics)`; targets and other held-constant quantities arrive as arrays.
+
+Each checks the ranks, shapes and index dtypes of its arrays on entry (chex, at trace time): a
+[B] array where [B, 1] belongs would otherwise broadcast into a wrong loss without an error."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+import chex
 import jax
 import jax.numpy as jnp
 
@@ -41,6 +45,9 @@ def critic_loss(
         head_mask [B, K]: one-hot of the assigned option (`critic_heads=assigned`, the paper), or
             all ones (`critic_heads=all`, intra-option learning of every head).
     """
+    chex.assert_rank([obs, action, target], 2)
+    chex.assert_equal_shape([target, head_mask])
+    chex.assert_equal_shape_prefix([obs, action, target], 1)
     target = jax.lax.stop_gradient(target)
     q = critic_apply(critic_params, obs, action)  # [2, B, K]
     sq_err = head_mask[None] * (q - target[None]) ** 2
@@ -76,6 +83,9 @@ def policy_loss(
         metrics["policy/soft_value"] [B], min_i Q_i(s, a~)[w] - alpha_w log pi(a~ | s, w), the
         learned option value's target.
     """
+    chex.assert_rank([obs, option, alpha], [2, 1, 1])
+    chex.assert_type(option, int)
+    chex.assert_equal_shape_prefix([obs, option], 1)
     k = alpha.shape[0]
     mu, log_std = policy_apply(policy_params, obs)  # [B, K, A]
     mu_w = options.active_row(mu, option)  # [B, A]
@@ -104,6 +114,7 @@ def option_temperature_loss(
     Args:
         log_temperature []; entropy [B] of pi_Omega at each s'; target_entropy [].
     """
+    chex.assert_rank([log_temperature, entropy, target_entropy], [0, 1, 0])
     gap = jax.lax.stop_gradient(jnp.mean(entropy) - target_entropy)
     loss = log_temperature * gap
     return loss, {
@@ -123,6 +134,9 @@ def alpha_loss(
     Args:
         log_alpha [K]; log_prob [B] of the sampled action of each tuple's option (held constant).
     """
+    chex.assert_rank([log_alpha, log_prob], 1)
+    chex.assert_equal_shape([log_prob, option])
+    chex.assert_type(option, int)
     log_prob = jax.lax.stop_gradient(log_prob)
     loss = _per_option_mean(
         -log_alpha[option] * (log_prob + target_entropy), option, log_alpha.shape[0]
@@ -181,6 +195,14 @@ def termination_loss(
         is beta(s') of every option and metrics["termination/advantage_sq"] the mean squared
         unscaled advantage (both held constant).
     """
+    chex.assert_rank([terminal, q_next, v_next], [1, 2, 1])
+    chex.assert_equal_shape([terminal, v_next])
+    chex.assert_equal_shape_prefix([q_next, v_next], 1)
+    if option is None:
+        chex.assert_equal_shape([option_weights, q_next])
+    else:
+        chex.assert_equal_shape([option, terminal])
+        chex.assert_type(option, int)
     beta = termination_apply(termination_params, next_obs)  # [B, K]
     xi = termination_reg * jnp.mean(jnp.abs(v_next)) if relative else termination_reg
     raw = q_next - v_next[:, None]  # [B, K]
@@ -225,6 +247,9 @@ def option_value_loss(
     with the action a~ that the policy loss samples. Averaging over samples removes the noise
     that a one-sample Q_Omega carries. Args: obs [B, O]; option [B]; target y [B] (held constant).
     """
+    chex.assert_rank(option, 1)
+    chex.assert_equal_shape([option, target])
+    chex.assert_type(option, int)
     q = option_value_apply(option_value_params, obs)  # [B, K]
     q_w = options.active(q, option)
     loss = 0.5 * jnp.mean((q_w - jax.lax.stop_gradient(target)) ** 2)
@@ -257,6 +282,8 @@ def vat_loss(
     nu: float,
 ) -> jax.Array:
     """KL(q(x) || q(x + r)) averaged over the batch; q(x) held constant (paper eq 5)."""
+    chex.assert_rank([x, q], 2)
+    chex.assert_equal_shape([x, noise])
     z_noisy, centres = assigner.apply(assigner_params, x + noise, method=Assigner.encode)
     q_noisy = clustering.soft_assignment(z_noisy, centres, nu)
     return jnp.mean(kl_rows(jax.lax.stop_gradient(q), q_noisy))
@@ -283,6 +310,10 @@ def assigner_loss(
         perturbation r; pair [B] int32, the partner j of each i; d_act [B] symmetric policy KL of
         each pair (held constant).
     """
+    chex.assert_rank([x, p, pair, d_act], [2, 2, 1, 1])
+    chex.assert_equal_shape([x, noise])
+    chex.assert_equal_shape([pair, d_act])
+    chex.assert_type(pair, int)
     p, d_act = jax.lax.stop_gradient(p), jax.lax.stop_gradient(d_act)
     z, x_hat, centres = assigner.apply(assigner_params, x)
     q = clustering.soft_assignment(z, centres, nu)  # [B, K]

@@ -1,6 +1,8 @@
 """Option values (paper eqs 10-12 with the soft term explicit) and the soft option Bellman target.
 
 Computed once per update, outside any `jax.grad`, and shared by the critic and termination losses.
+Their ranks and shapes are checked on entry (chex, at trace time), as the losses' are: a
+misshapen value or bootstrap would broadcast into a wrong target without an error.
 """
 
 from __future__ import annotations
@@ -8,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import chex
 import jax
 import jax.numpy as jnp
 
@@ -19,6 +22,8 @@ def per_option_q(
     critic_apply: Callable, critic_params: Any, obs: jax.Array, actions: jax.Array
 ) -> jax.Array:
     """Q_i(s, a_w)[w] for one action per option: obs [B, O], actions [B, K, A] -> [2, B, K]."""
+    chex.assert_rank([obs, actions], [2, 3])
+    chex.assert_equal_shape_prefix([obs, actions], 1)
     k = actions.shape[1]
     obs_k = jnp.broadcast_to(obs[:, None, :], obs.shape[:1] + (k,) + obs.shape[1:])
     q_all = critic_apply(critic_params, obs_k, actions)  # [2, B, K (action of w), K (head)]
@@ -53,6 +58,8 @@ def soft_values(
     """min_i Q_i(s, a_w)[w] - alpha_w log pi(a_w | s, w) for a_w = tanh(mu_w + std_w noise):
     the soft value of one reparameterised action per option. mu, log_std [B, K, A], noise
     broadcastable to them -> [B, K]."""
+    chex.assert_rank(mu, 3)
+    chex.assert_equal_shape([mu, log_std])
     pre_tanh = mu + jnp.exp(log_std) * noise
     q = jnp.min(per_option_q(critic_apply, critic_params, obs, jnp.tanh(pre_tanh)), axis=0)
     return q - jnp.exp(log_alpha)[None, :] * tanh_gaussian_log_prob(pre_tanh, mu, log_std)
@@ -71,6 +78,8 @@ def option_distribution(
     With weight_q = value_q this is paper eqs 11-12. Passing two independent estimates removes
     the optimism of the single one, whose softmax weights correlate with their own noise.
     """
+    chex.assert_rank(weight_q, 2)
+    chex.assert_equal_shape([weight_q, value_q])
     pi_omega = jax.nn.softmax(options.option_logits(weight_q, option_temperature, bias), axis=-1)
     return pi_omega, jnp.sum(pi_omega * value_q, axis=-1)
 
@@ -220,12 +229,17 @@ def chosen_by_values(
     whatever centres the raw advantage under pi_Omega centres this one. Where b cancels a lead
     an option holds at every state, its advantage is that lead less, and it ends as often as
     the options that b favours. [B, K], [B]."""
+    chex.assert_rank([q_omega, v_omega, bias], [2, 1, 1])
+    chex.assert_equal_shape([q_omega, pi_omega])
     shift = temperature * bias  # [K]
     return q_omega + shift, v_omega + jnp.sum(pi_omega * shift, axis=-1)
 
 
 def arrival_value(beta: jax.Array, q_omega: jax.Array, v_omega: jax.Array) -> jax.Array:
     """U(s', w) = (1 - beta_w(s')) Q_Omega(s', w) + beta_w(s') V_Omega(s'). [B, K]."""
+    chex.assert_rank([q_omega, v_omega], [2, 1])
+    chex.assert_equal_shape([beta, q_omega])
+    chex.assert_equal_shape_prefix([q_omega, v_omega], 1)
     return (1.0 - beta) * q_omega + beta * v_omega[:, None]
 
 
@@ -236,4 +250,7 @@ def soft_option_target(
 
     `terminal` is a true termination only: a time-limit truncation still bootstraps.
     """
+    chex.assert_rank([reward, u_next], [1, 2])
+    chex.assert_equal_shape([reward, terminal])
+    chex.assert_equal_shape_prefix([reward, u_next], 1)
     return jax.lax.stop_gradient(reward[:, None] + gamma * (1.0 - terminal[:, None]) * u_next)
