@@ -803,7 +803,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     total = (guess["compile_s"] + guess["rounds_s"]) / 60
     print(
         f"{len(specs)} workers over {len(args.envs)} env(s), at least {args.rounds} rounds of "
-        f"{args.round_chunks} chunks: about {total:.0f} min on a 2-core CPU (compiling "
+        f"{args.round_chunks} chunks: about {total:.0f} min on an idle 2-core CPU (compiling "
         f"{guess['compile_s'] / 60:.0f} min), at most {args.max_minutes:.0f} min with added rounds",
         flush=True,
     )
@@ -824,7 +824,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     out["rounds"] = {}
     for i, env in enumerate(args.envs):
         env_specs = [spec for spec in specs if spec["setting"]["env"] == env]
-        # Each env left gets an equal share of the time left.
+        # An equal share of the time left, so the first env's added rounds cannot take it all.
         share = (deadline - time.monotonic()) / (len(args.envs) - i)
         done = bench_env(env_specs, args, time.monotonic() + share, matmul, log)
         rows += done["rows"]
