@@ -11,7 +11,12 @@ episodes) and reduces them over episodes. The figures that say whether options a
   one option), and `eval/option_run_length` [S, K]: its mean run length (NaN if it never ran).
   Usage is their product up to a constant, so they say whether a rare option is rarely chosen
   or chosen and soon ended;
-- `eval/cluster_agreement`: fraction of steps whose executed option is the DEC cluster of (s, a);
+- `eval/cluster_agreement`: fraction of steps whose executed option is the DEC cluster of (s, a),
+  the plain argmax of q(w | s, a). Training assigns by the argmax of the minibatch's balanced
+  target (`dec_balance_iterations`), which rescales q so that each cluster holds about 1/K of
+  a batch of 256; an evaluation step has one state per episode, and balancing over a handful
+  of concurrent episodes would make one episode's cluster depend on the others'. The two agree
+  wherever the balancing potentials are small next to q's margins;
 - `eval/distinctness`: mean pairwise symmetric KL between the options' action distributions at
   the visited states;
 - `eval/silhouette`: separation of the assigner's hard clusters in its latent space;
