@@ -32,10 +32,11 @@ def test_help_lists_every_env_of_the_suite():
 
 
 @pytest.mark.parametrize("name", HELP_ENVS)
-def test_every_listed_env_builds_on_its_default_backend(name):
+def test_every_listed_env_builds_on_its_default_backend(name, capfd):
     cfg, _ = config.parse_overrides([f"env={name}"])
     env = envs.make_env(name, backend=cfg.backend, num_envs=1)
     assert env.observation_size >= 1 and env.action_size >= 1
+    assert capfd.readouterr().err == ""  # no MuJoCo compiler warning reaches the console
     if name in envs.BRAX_ENVS:
         assert cfg.backend == envs.ENV_INFO[name]["backends"][0]
 
