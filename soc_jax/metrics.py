@@ -194,6 +194,7 @@ class Progress:
             elapsed = now - self._t0
             rate = (steps - self._s0) / elapsed if elapsed > 0 else 0.0
         eta = (self.total - steps) / rate if rate > 0 else float("nan")
+        eta = 0.0 if steps >= self.total else eta  # a run of warm-up only ends all the same
         frac = steps / self.total
         evals = "" if last_eval is None else " eval " + "/".join(f"{r:.1f}" for r in last_eval)
         text = (

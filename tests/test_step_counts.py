@@ -139,3 +139,11 @@ def test_the_eta_is_timed_on_learning_chunks_only(monkeypatch):
         progress.update(steps, 0.0, None)
     lines = out.getvalue().splitlines()
     assert [line.split("ETA ")[1] for line in lines] == ["--:--", "--:--", "01:10", "01:00"]
+
+
+def test_a_run_of_warm_up_only_ends_with_no_time_left():
+    out = io.StringIO()
+    progress = metrics.Progress(400, stream=out, learning_starts=10_000)
+    progress.update(200, 0.0, None)
+    progress.update(400, 0.0, None)
+    assert [line.split("ETA ")[1] for line in out.getvalue().splitlines()] == ["--:--", "00:00"]
