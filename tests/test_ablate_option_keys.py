@@ -1,21 +1,16 @@
 """experiments/ablate_option_keys.py: the rows are the lasting set less one group each, and the
 table and drop rule on run directories written by hand."""
 
-import importlib.util
 import json
 import math
 import pathlib
 
+import experiment_scripts
 import pytest
 
 from soc_jax import config
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location(
-    "ablate_option_keys", ROOT / "experiments" / "ablate_option_keys.py"
-)
-ablate = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(ablate)
+ablate = experiment_scripts.load("ablate_option_keys")
 
 
 def test_each_row_sets_its_group_back_to_the_papers_values_and_nothing_else():

@@ -1,17 +1,11 @@
 """experiments/partial_curves.py: a run's evaluations, in step order, read from its files."""
 
-import importlib.util
 import json
-import pathlib
 
+import experiment_scripts
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location(
-    "partial_curves", ROOT / "experiments" / "partial_curves.py"
-)
-partial_curves = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(partial_curves)
+partial_curves = experiment_scripts.load("partial_curves")
 
 
 def _run_dir(tmp_path, name, env, records):

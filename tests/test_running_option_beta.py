@@ -1,17 +1,11 @@
 """experiments/running_option_beta.py: visited states split by pi_Omega's preference, by hand."""
 
-import importlib.util
 import math
-import pathlib
 
+import experiment_scripts
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location(
-    "running_option_beta", ROOT / "experiments" / "running_option_beta.py"
-)
-running_option_beta = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(running_option_beta)
+running_option_beta = experiment_scripts.load("running_option_beta")
 
 Q = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])
 OPTION = np.array([0, 0, 0, 1])  # step 2 runs option 0 where option 1 leads

@@ -1,15 +1,10 @@
 """experiments/screen_table.py: the last-three-evaluations statistic and Welch's t, by hand."""
 
-import importlib.util
 import math
-import pathlib
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location(
-    "screen_table", ROOT / "experiments" / "screen_table.py"
-)
-screen_table = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(screen_table)
+import experiment_scripts
+
+screen_table = experiment_scripts.load("screen_table")
 
 
 def test_last_three_evaluations_up_to_a_step():

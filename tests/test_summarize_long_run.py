@@ -1,15 +1,10 @@
 """experiments/summarize_long_run.py: the first evaluation whose mean over seeds reaches SOC's."""
 
-import importlib.util
 import json
-import pathlib
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location(
-    "summarize_long_run", ROOT / "experiments" / "summarize_long_run.py"
-)
-summarize_long_run = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(summarize_long_run)
+import experiment_scripts
+
+summarize_long_run = experiment_scripts.load("summarize_long_run")
 
 
 def _run_dir(tmp_path, evals):

@@ -1,20 +1,14 @@
 """experiments/usage_bias_check.py: choice shares by hand, and batch-averaged potentials."""
 
-import importlib.util
 import math
-import pathlib
 
+import experiment_scripts
 import jax.numpy as jnp
 import numpy as np
 
 from soc_jax.algos.soc import policy_over_options
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location(
-    "usage_bias_check", ROOT / "experiments" / "usage_bias_check.py"
-)
-usage_bias_check = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(usage_bias_check)
+usage_bias_check = experiment_scripts.load("usage_bias_check")
 
 LOGITS = np.array([[1.0, 0.0], [0.0, 1.0], [2.0, 0.0]])
 
