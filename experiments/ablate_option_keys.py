@@ -240,12 +240,15 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--rows", nargs="+", default=list(GROUPS), choices=list(GROUPS))
     t = sub.add_parser("table", help="write the results JSON and print the table")
     t.add_argument("--out", type=pathlib.Path, default=RESULTS)
+    t.add_argument(
+        "--no-flops", action="store_true", help="skip compiling each row's update for its GFLOP"
+    )
     for s in (r, t):
         s.add_argument("--runs-dir", type=pathlib.Path, default=pathlib.Path("runs/ablation"))
     args = p.parse_args(argv)
     if args.command == "run":
         return run(args.env, args.rows, args.runs_dir)
-    result = table(args.runs_dir, args.out)
+    result = table(args.runs_dir, args.out, flops=not args.no_flops)
     print(markdown(result))
     print("verdicts: " + ", ".join(f"{k} {v}" for k, v in result["verdicts"].items()))
     print(f"wrote {args.out}")
