@@ -5,6 +5,13 @@ mid-save leaves the previous checkpoints usable and the half-written one invisib
 A save that fails (a full disk) removes its temporary directory and raises one CheckpointError.
 Typed PRNG keys are stored as their raw key data and re-wrapped on restore.
 
+Leaves are stored by name: the state's key path (dataclass and NamedTuple fields, dict keys,
+tuple positions), e.g. `params.policy.params.MLP_0.Dense_0.kernel`, and the meta records the
+`format` they were written in. A restore matches names, not positions, so a field the checkpoint
+lacks, or holds and the state has not, is one error that names it. Format 1 (everything written
+before names, its meta without `format`) stored the leaves as `leaf_00012`, numbered in the order
+`jax.tree.leaves` visits them; `positional_keys` migrates it onto the state's names.
+
 A state sharded over several devices (soc_jax/sharding.py) is saved as its global arrays, every
 process writing its own shards; a restore reads each leaf straight into the sharding of the
 template it is given, so one checkpoint restores onto any device count whose mesh fits the shapes.
@@ -18,7 +25,7 @@ import os
 import pathlib
 import shutil
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 import jax
@@ -30,28 +37,117 @@ from soc_jax import errors
 
 CHECKPOINT_DIR = "checkpoints"
 UNRESTORABLE_DIR = "checkpoints_unrestorable"  # beside CHECKPOINT_DIR, out of orbax's sight
+FORMAT = 2  # 1: positional leaves; 2: leaves by key path
+FORMAT_KEY = "format"  # in each checkpoint's meta; format 1 did not write it
+
+Name = tuple[str, ...]  # a leaf's key path, one string per level
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint that cannot be written or restored."""
 
 
+class CheckpointFormatError(CheckpointError):
+    """A checkpoint in a format this version cannot read. Not a damaged checkpoint: a resume
+    stops at it rather than falling back to an older one and setting it aside."""
+
+
 def _is_key(x: Any) -> bool:
     return hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
-def to_storable(state: Any) -> dict[str, Any]:
-    """A flat {"leaf_00012": array} dict of the non-empty leaves, keys as raw key data.
+def _part(entry: Any) -> str:
+    if isinstance(entry, jax.tree_util.GetAttrKey):
+        return entry.name
+    if isinstance(entry, jax.tree_util.DictKey):
+        return str(entry.key)
+    if isinstance(entry, jax.tree_util.SequenceKey):
+        return str(entry.idx)
+    if isinstance(entry, jax.tree_util.FlattenedIndexKey):
+        return str(entry.key)
+    raise CheckpointError(f"state path entry {entry!r} has no name to store it under")
+
+
+def leaf_names(tree: Any) -> list[Name]:
+    """Each leaf's name, in `jax.tree.leaves` order."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return [tuple(_part(entry) for entry in path) for path, _ in flat]
+
+
+def dotted(name: Name) -> str:
+    """A name as orbax writes it, e.g. `params.option_bias`."""
+    return ".".join(name)
+
+
+def _nest(flat: dict[Name, Any]) -> dict[str, Any]:
+    """{("a", "b"): x} -> {"a": {"b": x}}. Orbax keys each array by its dotted name, so two
+    names that dot alike (a key holding a dot) would overwrite each other: refused."""
+    dots: dict[str, Name] = {}
+    root: dict[str, Any] = {}
+    for name, value in flat.items():
+        if not name:
+            raise CheckpointError("a checkpointed state must be a container of arrays, not one")
+        other = dots.setdefault(dotted(name), name)
+        if other != name:
+            raise CheckpointError(
+                f"state leaves {other} and {name} would both be stored as {dotted(name)}"
+            )
+        node = root
+        for part in name[:-1]:
+            node = node.setdefault(part, {})
+        node[name[-1]] = value
+    return root
+
+
+def _flatten(nested: Any, prefix: Name = ()) -> dict[Name, Any]:
+    """`_nest`'s inverse."""
+    if not isinstance(nested, dict):
+        return {prefix: nested}
+    flat: dict[Name, Any] = {}
+    for part, value in nested.items():
+        flat.update(_flatten(value, (*prefix, part)))
+    return flat
+
+
+def _storable(state: Any) -> dict[Name, Any]:
+    """{name: array} of the non-empty leaves, keys as raw key data.
 
     Zero-size leaves (e.g. MJX's `act` of a model without actuator state) carry no data and
-    orbax cannot write them; `from_storable` takes them from the template instead.
-    """
-    leaves = jax.tree.leaves(state)
+    orbax cannot write them; a restore takes them from the template instead."""
     return {
-        f"leaf_{i:05d}": jax.random.key_data(x) if _is_key(x) else x
-        for i, x in enumerate(leaves)
+        name: jax.random.key_data(x) if _is_key(x) else x
+        for name, x in zip(leaf_names(state), jax.tree.leaves(state), strict=True)
         if np.size(x) > 0
     }
+
+
+def to_storable(state: Any) -> dict[str, Any]:
+    """The state as nested dicts keyed by its field names, e.g. {"params": {"policy": ...}}."""
+    return _nest(_storable(state))
+
+
+def positional_keys(like: Any) -> dict[Name, Name]:
+    """The migration from format 1: {name: where format 1 stored it} for each non-empty leaf
+    of `like`. Format 1 numbered every leaf, empty ones included, in `jax.tree.leaves` order."""
+    return {
+        name: (f"leaf_{i:05d}",)
+        for i, (name, x) in enumerate(zip(leaf_names(like), jax.tree.leaves(like), strict=True))
+        if np.size(x) > 0
+    }
+
+
+def _named_keys(like: Any) -> dict[Name, Name]:
+    return {name: name for name in _storable_shapes(like)}
+
+
+# format -> {name: storage key} of each non-empty leaf of a template, in that format. A change
+# that adds a state field bumps FORMAT and gives the older format an entry that leaves the field
+# out: not stored then, it restores with the template's (freshly initialised) value.
+STORAGE_KEYS: dict[int, Callable[[Any], dict[Name, Name]]] = {1: positional_keys, 2: _named_keys}
+
+
+def _storable_shapes(like: Any) -> dict[Name, jax.ShapeDtypeStruct]:
+    return jax.eval_shape(_storable, like)
 
 
 def _uncommitted(x: Any) -> jax.Array:
@@ -68,14 +164,14 @@ def _spans_devices(x: Any) -> bool:
     return sharding is not None and len(sharding.device_set) > 1
 
 
-def from_storable(stored: dict[str, Any], like: Any) -> Any:
-    """Rebuild the structure of `like`, re-wrapping key data as typed keys where `like` has keys.
+def _rebuild(stored: dict[Name, Any], like: Any, names: Sequence[Name]) -> Any:
+    """`like` with each leaf named in `stored` replaced by the stored array (typed keys
+    re-wrapped); the others (zero-size, or not read) stay the template's.
 
     A leaf whose template spans several devices stays as orbax placed it, in that sharding."""
     leaves, treedef = jax.tree.flatten(like)
     out = []
-    for i, template in enumerate(leaves):
-        name = f"leaf_{i:05d}"
+    for name, template in zip(names, leaves, strict=True):
         if name not in stored:
             out.append(template)
             continue
@@ -86,18 +182,51 @@ def from_storable(stored: dict[str, Any], like: Any) -> Any:
     return jax.tree.unflatten(treedef, out)
 
 
-def _placed_shapes(like: Any) -> dict[str, jax.ShapeDtypeStruct]:
-    """`to_storable(like)`'s shapes, each with its template's sharding where that spans several
-    devices, else on this process's first device. Orbax restores into exactly these shardings;
-    without them it would look for the devices the checkpoint was written on."""
-    leaves = jax.tree.leaves(like)
+def from_storable(stored: dict[str, Any], like: Any) -> Any:
+    """`to_storable`'s inverse: the structure of `like`, filled by name from `stored`."""
+    return _rebuild(_flatten(stored), like, leaf_names(like))
+
+
+def _placed_shapes(like: Any) -> dict[Name, jax.ShapeDtypeStruct]:
+    """{name: shape} of `like`'s stored leaves, each with its template's sharding where that
+    spans several devices, else on this process's first device. Orbax restores into exactly
+    these shardings; without them it would look for the devices the checkpoint was written on."""
+    templates = dict(zip(leaf_names(like), jax.tree.leaves(like), strict=True))
     one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     placed = {}
-    for name, shape in jax.eval_shape(to_storable, like).items():
-        template = leaves[int(name.removeprefix("leaf_"))]
+    for name, shape in _storable_shapes(like).items():
+        template = templates[name]
         sharding = template.sharding if _spans_devices(template) else one
         placed[name] = jax.ShapeDtypeStruct(shape.shape, shape.dtype, sharding=sharding)
     return placed
+
+
+def _format_of(meta: dict[str, Any], where: pathlib.Path) -> int:
+    written = meta.get(FORMAT_KEY, 1)
+    if type(written) is int and written > FORMAT:
+        raise CheckpointFormatError(
+            f"checkpoint {where} was written in checkpoint format {written} by a newer soc_jax; "
+            f"this one reads formats 1 to {FORMAT}: upgrade soc_jax to restore it"
+        )
+    if type(written) is not int or written not in STORAGE_KEYS:
+        raise CheckpointFormatError(
+            f"checkpoint {where} has {FORMAT_KEY}={written!r} in its meta: expected one of "
+            + ", ".join(str(f) for f in STORAGE_KEYS)
+        )
+    return written
+
+
+def _mismatch(where: pathlib.Path, written: int, what: str, names: list[str]) -> CheckpointError:
+    more = f" (and {len(names) - 1} more)" if len(names) > 1 else ""
+    # Format 1's names are inferred from positions, so once the layouts differ they may be wrong.
+    how = " (format 1: leaves matched by position)" if written == 1 else ""
+    return CheckpointError(
+        f"checkpoint {where} does not match this config's state{how}: {what} {names[0]}{more}"
+    )
+
+
+def _shape(x: Any) -> tuple[int, ...]:
+    return tuple(x.shape)
 
 
 def nonfinite_leaves(state: Any) -> list[str]:
@@ -207,13 +336,16 @@ class Checkpointer:
         bad = nonfinite_leaves(state)
         if bad:
             raise CheckpointError(f"refusing to checkpoint a non-finite state: {bad[:5]}")
+        if FORMAT_KEY in meta:
+            raise CheckpointError(f"meta key {FORMAT_KEY!r} is the checkpoint's own; rename it")
+        stored = to_storable(state)
         try:
             with _orbax_quiet():
                 self._manager.save(
                     step,
                     args=ocp.args.Composite(
-                        state=ocp.args.StandardSave(to_storable(state)),
-                        meta=ocp.args.JsonSave(meta),
+                        state=ocp.args.StandardSave(stored),
+                        meta=ocp.args.JsonSave({**meta, FORMAT_KEY: FORMAT}),
                     ),
                     force=True,
                 )
@@ -227,10 +359,11 @@ class Checkpointer:
 
     def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict[str, Any], int]:
         """Restore into the structure of `like` (e.g. a freshly initialised state): the given
-        step, or the newest."""
+        step, or the newest. The meta comes back with its `format`."""
         step = self._pick(step)
-        stored, meta = self._read(step, _placed_shapes(like), partial=False)
-        return from_storable(stored, like), meta, step
+        names = leaf_names(like)
+        stored, meta = self._read_by_name(step, like, names, partial=False)
+        return _rebuild(stored, like, names), meta, step
 
     def restore_subset(
         self, like: Any, select: Callable[[Any], Any], step: int | None = None
@@ -243,15 +376,12 @@ class Checkpointer:
         """
         step = self._pick(step)
         leaves, treedef = jax.tree.flatten(like)
+        every = leaf_names(like)
+        # `select` of a tree of leaf indices says which of `like`'s leaves it keeps, in its order.
         indices = jax.tree.leaves(select(jax.tree.unflatten(treedef, range(len(leaves)))))
-        wanted = select(like)
-        every = _placed_shapes(like)
-        names = [f"leaf_{i:05d}" for i in indices]
-        abstract = {name: every[name] for name in names if name in every}
-        stored, meta = self._read(step, abstract, partial=True)
-        # Renumber into the subtree's own leaf order, which is what from_storable expects.
-        local = {f"leaf_{j:05d}": stored[n] for j, n in enumerate(names) if n in stored}
-        return from_storable(local, wanted), meta, step
+        names = [every[i] for i in indices]
+        stored, meta = self._read_by_name(step, like, names, partial=True)
+        return _rebuild(stored, select(like), names), meta, step
 
     def _pick(self, step: int | None) -> int:
         steps = self.steps()
@@ -266,28 +396,91 @@ class Checkpointer:
             )
         return step
 
-    def _read(self, step: int, abstract: dict[str, Any], partial: bool):
+    def _read_by_name(
+        self, step: int, like: Any, names: Iterable[Name], partial: bool
+    ) -> tuple[dict[Name, Any], dict[str, Any]]:
+        """({name: array} of the stored leaves among `names`, meta), from whichever format the
+        checkpoint was written in. Every name must be stored; unless `partial`, every stored
+        leaf must be one of `like`'s too."""
         where = self.directory / str(step)
-        if partial:
-            # PyTreeRestore reads the same files StandardSave wrote, but only the keys asked for.
-            state_args = ocp.args.PyTreeRestore(
-                item=abstract,
-                restore_args=ocp.checkpoint_utils.construct_restore_args(abstract),
-                partial_restore=True,
-            )
-        else:
-            state_args = ocp.args.StandardRestore(abstract)
+        meta = self._read_meta(step, where)
+        written = _format_of(meta, where)
+        keys = STORAGE_KEYS[written](like)  # name -> where this format stores it
+        stored = self._stored_shapes(where)
+        placed = _placed_shapes(like)
+        # Neither zero-size leaves nor those the format's entry leaves out are stored: both keep
+        # the template's value.
+        wanted = [name for name in names if name in placed and name in keys]
+        missing = [dotted(name) for name in wanted if keys[name] not in stored]
+        if missing:
+            raise _mismatch(where, written, "it has no field", missing)
+        if not partial:
+            known = {keys[name] for name in placed if name in keys}
+            extra = [dotted(key) for key in stored if key not in known]
+            if extra:
+                raise _mismatch(
+                    where, written, "it holds a field this config's state lacks:", extra
+                )
+        # Only shapes: orbax casts a dtype to the template's, as it did before names.
+        differ = [
+            f"{dotted(name)} has shape {_shape(stored[keys[name]])} there, "
+            f"{_shape(placed[name])} here"
+            for name in wanted
+            if _shape(stored[keys[name]]) != _shape(placed[name])
+        ]
+        if differ:
+            raise _mismatch(where, written, "field", differ)
+        restored = self._read(step, {keys[name]: placed[name] for name in wanted}, partial)
+        return {name: restored[keys[name]] for name in wanted}, meta
+
+    def _read_meta(self, step: int, where: pathlib.Path) -> dict[str, Any]:
         try:
             with _orbax_quiet():
                 restored = self._manager.restore(
-                    step, args=ocp.args.Composite(state=state_args, meta=ocp.args.JsonRestore())
+                    step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())
                 )
+        except Exception as err:  # orbax raises many types for corrupt or missing files
+            raise CheckpointError(
+                f"checkpoint {where} cannot be restored ({errors.reason(err)})"
+            ) from err
+        return dict(restored.meta)
+
+    def _stored_shapes(self, where: pathlib.Path) -> dict[Name, Any]:
+        """{storage key: its array's metadata (shape, dtype)}, read without reading the data."""
+        handler = ocp.PyTreeCheckpointHandler()
+        try:
+            with _orbax_quiet():
+                tree = handler.metadata(where / "state").tree
+        except Exception as err:  # as in _read_meta
+            raise CheckpointError(
+                f"checkpoint {where} cannot be restored ({errors.reason(err)})"
+            ) from err
+        finally:
+            handler.close()
+        return _flatten(dict(tree))
+
+    def _read(self, step: int, abstract: dict[Name, Any], partial: bool) -> dict[Name, Any]:
+        """{storage key: array} of exactly the keys of `abstract`, placed as it says."""
+        where = self.directory / str(step)
+        item = _nest(abstract)
+        if partial:
+            # PyTreeRestore reads the same files StandardSave wrote, but only the keys asked for.
+            state_args = ocp.args.PyTreeRestore(
+                item=item,
+                restore_args=ocp.checkpoint_utils.construct_restore_args(item),
+                partial_restore=True,
+            )
+        else:
+            state_args = ocp.args.StandardRestore(item)
+        try:
+            with _orbax_quiet():
+                restored = self._manager.restore(step, args=ocp.args.Composite(state=state_args))
         except Exception as err:  # orbax raises many types for corrupt or mismatched files
             raise CheckpointError(
                 f"checkpoint {where} cannot be restored ({errors.reason(err)})"
             ) from err
-        _check_structure(restored.state, abstract, where)
-        return restored.state, dict(restored.meta)
+        _check_structure(restored.state, item, where)
+        return _flatten(restored.state)
 
     def restore_newest(self, like: Any) -> tuple[Any, dict[str, Any], int, list[tuple[int, str]]]:
         """Like `restore`, from the newest checkpoint that restores; also returns the newer
@@ -296,6 +489,8 @@ class Checkpointer:
         for step in reversed(self.steps()):
             try:
                 state, meta, _ = self.restore(like, step)
+            except CheckpointFormatError:
+                raise
             except CheckpointError as err:
                 skipped.append((step, str(err)))
                 continue

@@ -76,11 +76,12 @@ def test_restore_reads_only_parameters_and_statistics(bandit_run, monkeypatch):
     pi = policy.load(bandit_run)
     cfg = policy.read_config(bandit_run)
     layout = jax.eval_shape(algorithm.make_from_config(cfg).init, algorithm.seed_keys(cfg))
-    names = jax.tree.unflatten(
-        jax.tree.structure(layout), [f"leaf_{i:05d}" for i in range(len(jax.tree.leaves(layout)))]
-    )
-    assert read == [set(jax.tree.leaves((names.params, names.stats)))]
-    assert not read[0] & set(jax.tree.leaves(names.buffer))
+
+    def names(field):
+        return {(field, *name) for name in checkpoint.leaf_names(getattr(layout, field))}
+
+    assert read == [names("params") | names("stats")]
+    assert not read[0] & names("buffer")
     assert not hasattr(pi, "buffer")
 
 

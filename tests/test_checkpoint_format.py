@@ -1,0 +1,155 @@
+"""Checkpoints by name: leaves stored under their key paths, format 1 (positional) migrated,
+mismatched fields and newer formats refused in one line."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import shutil
+
+import flax.struct
+import helpers
+import jax
+import numpy as np
+import pytest
+
+from soc_jax import algorithm, checkpoint, config, train
+
+# A two-seed SOC bandit run (the shipped option keys) stopped at its checkpoint of step 16, saved
+# by the positional layout before names existed (its versions.json names the commit).
+FORMAT_1_RUN = pathlib.Path(__file__).resolve().parent / "data" / "format1_soc_bandit"
+
+
+def _meta_file(run: pathlib.Path, step: int) -> pathlib.Path:
+    return run / checkpoint.CHECKPOINT_DIR / str(step) / "meta" / "metadata"
+
+
+def test_a_format_1_run_resumes_bitwise_like_an_uninterrupted_run(tmp_path):
+    old, fresh = tmp_path / "old", tmp_path / "fresh"
+    shutil.copytree(FORMAT_1_RUN, old)
+    shutil.copytree(FORMAT_1_RUN, fresh)
+    assert checkpoint.FORMAT_KEY not in json.loads(_meta_file(old, 16).read_text())
+    # Without checkpoints, a resume trains the same config from step 0 in place.
+    shutil.rmtree(fresh / checkpoint.CHECKPOINT_DIR)
+    (fresh / "metrics.jsonl").unlink()
+    assert train.main([f"resume={old}", "total_steps=32"]) == 0
+    assert train.main([f"resume={fresh}", "total_steps=32"]) == 0
+    state_old, meta_old, step_old = helpers.restore_run(old, 32)
+    state_fresh, _, step_fresh = helpers.restore_run(fresh, 32)
+    assert step_old == step_fresh == 32 and meta_old[checkpoint.FORMAT_KEY] == checkpoint.FORMAT
+    assert jax.tree.structure(state_old) == jax.tree.structure(state_fresh)
+    for a, b in zip(
+        helpers.state_arrays(state_old), helpers.state_arrays(state_fresh), strict=True
+    ):
+        np.testing.assert_array_equal(a, b)  # params, optimiser, buffer, keys, env state
+    assert helpers.run_lines(old) == helpers.run_lines(fresh)
+
+
+def test_format_1_leaves_land_on_their_fields(tmp_path):
+    shutil.copytree(FORMAT_1_RUN, tmp_path / "old")
+    state, meta, step = helpers.restore_run(tmp_path / "old", 16)
+    assert step == meta["env_steps"] == 16
+    np.testing.assert_array_equal(state.counters.env_steps, [16, 16])
+    assert checkpoint._is_key(state.key) and state.key.shape == (2,)
+    assert state.buffer.data.obs.shape[:2] == (2, 64)  # two seeds of buffer_size transitions
+    np.testing.assert_array_equal(state.buffer.size, [16, 16])
+    np.testing.assert_array_equal(state.buffer.position, [16, 16])
+
+
+def test_a_format_1_checkpoint_of_another_layout_is_refused_as_positional(tmp_path):
+    run = tmp_path / "old"
+    shutil.copytree(FORMAT_1_RUN, run)
+    saved = config.from_dict(json.loads((run / "config.json").read_text()))
+    cfg = dataclasses.replace(saved, hidden_size=16)
+    like = jax.eval_shape(algorithm.make_from_config(cfg).init, algorithm.seed_keys(cfg))
+    ckpt = checkpoint.Checkpointer(run, None, create=False)
+    with pytest.raises(checkpoint.CheckpointError) as refused:
+        ckpt.restore(like, 16)
+    ckpt.close()
+    assert "(format 1: leaves matched by position)" in str(refused.value)
+    assert "params.policy.params.MLP_0.Dense_0.bias has shape (2, 8) there, (2, 16)" in str(
+        refused.value
+    )
+
+
+@flax.struct.dataclass
+class _XY:
+    x: np.ndarray
+    y: np.ndarray
+
+
+@flax.struct.dataclass
+class _YX:  # the same fields in the other order: positions swap, names do not
+    y: np.ndarray
+    x: np.ndarray
+
+
+@flax.struct.dataclass
+class _XYZ:
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+
+
+def _saved(tmp_path: pathlib.Path, state, step: int = 1) -> checkpoint.Checkpointer:
+    saver = checkpoint.Checkpointer(tmp_path, None)
+    saver.save(step, state, {})
+    saver.close()
+    return checkpoint.Checkpointer(tmp_path, None, create=False)
+
+
+def test_leaves_are_stored_and_restored_by_field_name(tmp_path):
+    state = _XY(x=np.arange(3, dtype=np.float32), y=np.full((2,), 7, np.int32))
+    ckpt = _saved(tmp_path, {"s": state, "opt": (np.zeros(1, np.float32),)})
+    like = {"s": _YX(y=np.zeros(2, np.int32), x=np.zeros(3, np.float32)), "opt": (np.ones(1),)}
+    restored, meta, _ = ckpt.restore(like)
+    np.testing.assert_array_equal(restored["s"].x, [0, 1, 2])
+    np.testing.assert_array_equal(restored["s"].y, [7, 7])
+    assert meta == {checkpoint.FORMAT_KEY: checkpoint.FORMAT}
+    names = checkpoint.Checkpointer._stored_shapes(ckpt, tmp_path / "checkpoints" / "1")
+    assert sorted(map(checkpoint.dotted, names)) == ["opt.0", "s.x", "s.y"]
+    ckpt.close()
+
+
+def test_a_field_the_checkpoint_lacks_or_holds_extra_is_named(tmp_path):
+    xy = _XY(x=np.zeros(3, np.float32), y=np.zeros(2, np.int32))
+    ckpt = _saved(tmp_path, {"s": xy})
+    with pytest.raises(checkpoint.CheckpointError, match=r"it has no field s\.z$"):
+        ckpt.restore({"s": _XYZ(x=xy.x, y=xy.y, z=np.zeros(1, np.float32))})
+    with pytest.raises(checkpoint.CheckpointError, match=r"state lacks: s\.y$"):
+        ckpt.restore({"s": {"x": xy.x}})
+    with pytest.raises(checkpoint.CheckpointError, match=r"s\.x has shape \(3,\) there, \(4,\)"):
+        ckpt.restore({"s": _XY(x=np.zeros(4, np.float32), y=xy.y)})
+    ckpt.close()
+
+
+def test_names_that_orbax_would_store_alike_are_refused(tmp_path):
+    ckpt = checkpoint.Checkpointer(tmp_path, None)
+    with pytest.raises(checkpoint.CheckpointError, match=r"would both be stored as a\.b"):
+        ckpt.save(1, {"a.b": np.zeros(1), "a": {"b": np.ones(1)}}, {})
+    assert ckpt.steps() == []
+    ckpt.close()
+
+
+def test_a_checkpoint_of_a_newer_format_is_refused_in_one_line(tmp_path):
+    state = {"w": np.arange(2, dtype=np.float32)}
+    saver = checkpoint.Checkpointer(tmp_path, None)
+    saver.save(1, state, {})
+    saver.save(2, state, {})
+    saver.close()
+    meta = _meta_file(tmp_path, 2)
+    meta.write_text(json.dumps({checkpoint.FORMAT_KEY: checkpoint.FORMAT + 1}))
+    ckpt = checkpoint.Checkpointer(tmp_path, None, create=False)
+    with pytest.raises(checkpoint.CheckpointFormatError) as refused:
+        ckpt.restore(state, 2)
+    message = str(refused.value)
+    assert "\n" not in message
+    assert f"written in checkpoint format {checkpoint.FORMAT + 1} by a newer soc_jax" in message
+    # Not damage: a resume stops there instead of falling back to step 1 and moving step 2 away.
+    with pytest.raises(checkpoint.CheckpointFormatError):
+        ckpt.restore_newest(state)
+    meta.write_text(json.dumps({checkpoint.FORMAT_KEY: "two"}))
+    with pytest.raises(checkpoint.CheckpointFormatError, match=r"format='two' .* one of 1, 2$"):
+        ckpt.restore(state, 2)
+    ckpt.close()
