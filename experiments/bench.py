@@ -52,17 +52,15 @@ import xla_cost
 from soc_jax import config as config_lib
 from soc_jax import files
 
-# soc-k4: SOC with its shipped option keys (option_defaults=lasting). soc-k4-learned: the same
-# with the learned inter-option value network (option_value_estimator=learned), which replaces
-# the critic passes of the sampled Q_Omega. soc-k4-paper: the paper's option keys
-# (option_defaults=paper: one action draw per option, no usage balance, no learned costs).
+# soc-k4: SOC with its shipped option keys (option_defaults=lasting). soc-k4-paper: the paper's
+# option keys (option_defaults=paper: one action draw per option, no usage balance, no learned
+# costs).
 # option-critic, ppoc: K = 4 on advantage actor-critic, and with PPO's update (on-policy: no
 # replay buffer and no `updates_per_step`; a chunk is the largest multiple of rollout_length x
 # num_envs that fits, at least one rollout).
 # adinfohrl: K = 4 on TD3 (`adinfohrl_worker` says how its option-network work is timed).
 ALGOS = (
     "soc-k4",
-    "soc-k4-learned",
     "soc-k4-paper",
     "soc-k1",
     "brax-sac",
@@ -77,7 +75,6 @@ ROLLOUT_ALGOS = {"option-critic": "option_critic", "ppoc": "ppoc"}
 # A SOC row's name is soc-k<K><suffix>; the suffix names the keys it changes.
 SOC_VARIANT_KEYS: dict[str, dict[str, Any]] = {
     "": {},
-    "-learned": {"option_value_estimator": "learned"},
     "-paper": {"option_defaults": "paper", **config_lib.OPTION_DEFAULTS["paper"]},
 }
 # The speed targets of docs/performance.md, judged on a ratio's interval.
@@ -530,10 +527,9 @@ def ratio_pairs(items: Sequence[str]) -> dict[str, tuple[str, str]]:
     """Each ratio the rounds give: name -> (numerator item, denominator item)."""
     have = set(items)
     pairs: dict[str, tuple[str, str]] = {}
-    for algo in ("soc-k4", "soc-k4-learned", "soc-k4-paper", "soc-k1"):
+    for algo in ("soc-k4", "soc-k4-paper", "soc-k1"):
         pairs[f"{algo}/brax-sac"] = (algo, "brax-sac")
-    for algo in ("soc-k4-learned", "soc-k4-paper"):
-        pairs[f"{algo}/soc-k4"] = (algo, "soc-k4")
+    pairs["soc-k4-paper/soc-k4"] = ("soc-k4-paper", "soc-k4")
     for item in items:
         if item.startswith("soc-k4-x") and item.endswith("-vmap"):
             n = item.removeprefix("soc-k4-x").removesuffix("-vmap")

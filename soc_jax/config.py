@@ -65,19 +65,16 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "option_assignment": ("dec", "executed"),
     "critic_heads": ("assigned", "all"),
     "termination_reg_mode": ("absolute", "relative"),
-    "termination_option": ("assigned", "executed", "all", "uniform"),
-    "option_value_estimator": ("single", "double", "learned"),
+    "termination_option": ("assigned", "uniform"),
+    "option_value_estimator": ("single", "double"),
     "vat_mode": ("gaussian", "adversarial"),
     "warmup_actions": ("uniform", "policy"),
     "eval_termination": ("sample", "threshold"),
     "greedy_option_values": ("mean_action", "soft"),
     "assigner_input": ("state_action", "state"),
-    "option_usage_rule": ("dual", "adjust", "greedy", "sinkhorn"),
+    "option_usage_rule": ("dual", "sinkhorn"),
     "option_usage_states": ("envs", "recent"),
     "option_duration_scope": ("all", "each"),
-    "option_duration_steps": ("all", "preferred"),
-    "option_duration_rate": ("share", "ramp"),
-    "termination_gradient": ("vanilla", "natural"),
     "termination_advantage": ("raw", "adjusted"),
     "shard": ("seed", "env"),
     "option_defaults": tuple(OPTION_DEFAULTS),
@@ -159,15 +156,12 @@ class Config:
         _option_default("option_usage_balance"),
         "rate > 0 learns a bias b_w on pi_Omega's logits Q/T + b by dual ascent until every "
         "option runs 1/K of the steps (acting and the greedy evaluation read it); 0 = off. "
-        "With option_usage_rule=adjust: the rate of the running marginal that b divides out; "
-        "with sinkhorn: the rate of b's running mean of the balancing potentials",
+        "With option_usage_rule=sinkhorn: the rate of b's running mean of the balancing "
+        "potentials",
     )
     option_usage_rule: str = _field(
         _option_default("option_usage_rule"),
         "how option_usage_balance sets b: dual ascent on the executed options' usage, or "
-        "adjust: b = -log of the running marginal of softmax(Q_Omega / T) over visited states "
-        "(logit adjustment), which cancels a lead an option has at every state, or greedy: dual "
-        "ascent on the shares of the visited states where each option is pi_Omega's argmax, or "
         "sinkhorn: b = a running mean of the potentials that give every option 1/K of "
         "softmax(Q_Omega / T + b) over the envs' current states, leads that vary by state "
         "included (kept as a shift T b of Q_Omega while a learned T moves)",
@@ -193,7 +187,7 @@ class Config:
         "the Q_Omega by which greedy evaluation and the deterministic policy choose options: "
         "the mean action's, min_i Q_i(s, tanh(mu_w)), or soft: pi_Omega's own, acting's "
         "one-draw soft values averaged over 16 fixed draws, the values the usage bias "
-        "balances (with option_value_estimator=learned both read the learned network)",
+        "balances",
     )
     option_epsilon: float = _field(0.0, "probability of a uniform option choice when acting")
     termination_reg: float = _field(0.01, "xi, the termination regulariser of the termination loss")
@@ -202,13 +196,13 @@ class Config:
     )
     termination_option: str = _field(
         _option_default("termination_option"),
-        "whose beta(s') the termination loss trains: the tuple's assigned option, the executed "
-        "one, all options weighted by pi_Omega(w | s'), or all options weighted equally",
+        "whose beta(s') the termination loss trains: the tuple's assigned option, or all "
+        "options weighted equally",
     )
     option_value_estimator: str = _field(
         _option_default("option_value_estimator"),
         "Q_Omega(s, w): one sampled action per option, two independent draws (softmax weights "
-        "from one, values from the other), or a learned state-only network",
+        "from one, values from the other)",
     )
     target_option_duration: float = _field(
         _option_default("target_option_duration"),
@@ -221,25 +215,7 @@ class Config:
         "each option (one xi per option, of either sign), so that no option runs longer or "
         "shorter than the others by its termination alone",
     )
-    option_duration_steps: str = _field(
-        "all",
-        "which env steps the duration target's running mean of beta(s') reads: every live step, "
-        "or only those where the running option is pi_Omega's argmax at s, the options that "
-        "greedy evaluation runs",
-    )
-    option_duration_rate: str = _field(
-        "share",
-        "with option_duration_scope=each, how fast each option's cost moves: at K times its "
-        "share of the running envs, or ramp: at the full rate from a quarter of an equal share "
-        "up, and in proportion below it, so that a rare option that ends too often is not also "
-        "the slowest to learn its cost",
-    )
     deliberation_lr: float = _field(1e-3, "dual-ascent rate of the learned deliberation cost xi")
-    termination_gradient: str = _field(
-        "vanilla",
-        "the termination loss's gradient on beta's logit: beta (1 - beta) times the advantage "
-        "(the paper), or the advantage itself (natural: a saturated beta still moves)",
-    )
     termination_entropy: float = _field(
         _option_default("termination_entropy"),
         "tau >= 0: a bonus tau H(beta) in the termination loss, so that beta settles at "
@@ -989,15 +965,65 @@ def _validate_section(cfg: Config) -> None:
         raise ConfigError(problem)
 
 
+# The saved form's version, so that an old run's config.json is read with the meaning it was
+# started with. A config without the key is format 1: it may hold the option variants that
+# format 2 removed, which `_migrated` drops where they named what every run now does and
+# refuses where they trained something else.
+FORMAT_KEY = "config_format"
+CONFIG_FORMAT = 2
+# The last commit that trains the option variants format 2 removed.
+REMOVED_VARIANTS_COMMIT = "8ee887b"
+# Format 1 keys that are gone, each with the one value that is now what every run does.
+_FORMAT1_GONE_KEYS = {
+    "option_duration_rate": "share",
+    "option_duration_steps": "all",
+    "termination_gradient": "vanilla",
+}
+# Format 1 values of keys that remain, which no run can train any more.
+_FORMAT1_GONE_VALUES = {
+    "termination_option": ("executed", "all"),
+    "option_usage_rule": ("adjust", "greedy"),
+    "option_value_estimator": ("learned",),
+}
+
+
 def to_dict(cfg: Config) -> dict[str, Any]:
-    """The saved form: SOC's as it always was; another algorithm's, the shared keys and its own
-    section (SOC's keys, which it does not read, are left out)."""
+    """The saved form, with its format: SOC's keys; another algorithm's, the shared keys and its
+    own section (SOC's keys, which it does not read, are left out)."""
     if cfg.algo_section is None:
-        return {k: getattr(cfg, k) for k in FIELDS}
+        return {FORMAT_KEY: CONFIG_FORMAT, **{k: getattr(cfg, k) for k in FIELDS}}
     return {
+        FORMAT_KEY: CONFIG_FORMAT,
         **{k: getattr(cfg, k) for k in SHARED_KEYS},
         SECTION_FIELD: dataclasses.asdict(cfg.algo_section),
     }
+
+
+def _removed(key: str, value: Any, now: str) -> ConfigError:
+    return ConfigError(
+        f"saved config has {key}={value!r}, which was removed from soc_jax (commit "
+        f"{REMOVED_VARIANTS_COMMIT} is the last that trains it); {now}"
+    )
+
+
+def _migrated(data: dict[str, Any]) -> dict[str, Any]:
+    """A saved config of any format as the current one reads it (a copy, without FORMAT_KEY)."""
+    data = dict(data)
+    version = data.pop(FORMAT_KEY, 1)
+    if version not in (1, CONFIG_FORMAT):
+        raise ConfigError(
+            f"saved config has {FORMAT_KEY}={version!r}: expected 1 or {CONFIG_FORMAT} "
+            "(written by a newer soc_jax?)"
+        )
+    if version == 1:
+        for key, kept in _FORMAT1_GONE_KEYS.items():
+            value = data.pop(key, kept)
+            if value != kept:
+                raise _removed(key, value, f"the key is gone and every run now does {kept!r}")
+        for key, gone in _FORMAT1_GONE_VALUES.items():
+            if data.get(key) in gone:
+                raise _removed(key, data[key], f"expected one of {', '.join(CHOICES[key])}")
+    return data
 
 
 def with_saved_option_defaults(data: dict[str, Any]) -> dict[str, Any]:
@@ -1020,6 +1046,7 @@ def from_dict(data: dict[str, Any]) -> Config:
             f"saved config has algo={algo!r}: expected one of {', '.join(CHOICES['algo'])}"
         )
     section = algos.section_class(algo)
+    data = _migrated(data)
     known = set(FIELDS) if section is None else {*SHARED_KEYS, SECTION_FIELD}
     unknown = sorted(set(data) - known)
     if unknown:

@@ -22,7 +22,14 @@ PANELS = (
     ("eval/option_usage_min", "smallest option usage"),
 )
 # Keys that differ between any two runs without changing what they learn.
-BOOKKEEPING = ("run_dir", "resume", "keep_checkpoints", "checkpoint_every", "max_nonfinite")
+BOOKKEEPING = (
+    "run_dir",
+    "resume",
+    "keep_checkpoints",
+    "checkpoint_every",
+    "max_nonfinite",
+    "config_format",  # how the file is written, not what the run trains
+)
 
 
 class PlotError(ValueError):

@@ -159,7 +159,7 @@ def _act(params, stats, obs, key, state: PolicyState, agent, cfg, greedy: bool):
         )
     else:
         ended = options.sample_termination(k_term, beta, state.option)
-        option, action, _, _ = rollout.policy_act(
+        option, action, _ = rollout.policy_act(
             params, stats, obs, state.option, state.need_option | ended, k_act, agent, cfg
         )
     return action, PolicyState(option=option, need_option=jnp.zeros_like(state.need_option))

@@ -227,7 +227,7 @@ def test_bench_smoke_writes_rows_ratios_and_rounds(tmp_path):
 def test_ratios_divide_matched_rows():
     rates = {
         "soc-k4": [300.0, 150.0], "soc-k4-x4": [420.0, 210.0], "soc-k1": [450.0, 225.0],
-        "soc-k4-learned": [360.0, 180.0], "soc-k4-paper": [330.0, 165.0],
+        "soc-k4-paper": [330.0, 165.0],
         "brax-sac": [400.0, 200.0], "soc-k4-update": [50.0, 25.0], bench.MATMUL: [200.0, 100.0],
     }  # fmt: skip
     medians = {name: s["median"] for name, s in bench.ratios(rates).items()}
@@ -235,9 +235,7 @@ def test_ratios_divide_matched_rows():
         {
             "soc-k4/brax-sac": 0.75,
             "soc-k1/brax-sac": 1.125,
-            "soc-k4-learned/brax-sac": 0.9,
             "soc-k4-paper/brax-sac": 0.825,
-            "soc-k4-learned/soc-k4": 1.2,
             "soc-k4-paper/soc-k4": 1.1,
             "seeds4-vmap/sequential": 1.4,
             "soc-k4-update/matmul-peak": 0.25,
@@ -254,8 +252,6 @@ def test_each_soc_row_trains_its_own_option_keys():
     assert {k: getattr(rows[""], k) for k in shipped} == shipped
     assert {k: getattr(rows["-paper"], k) for k in shipped} == config.OPTION_DEFAULTS["paper"]
     assert rows["-paper"].option_defaults == "paper"
-    learned = {k: getattr(rows["-learned"], k) for k in shipped}
-    assert learned == {**shipped, "option_value_estimator": "learned"}
     assert {f"soc-k4{v}" for v in bench.SOC_VARIANT_KEYS} <= set(bench.ALGOS)
 
 

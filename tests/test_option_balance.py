@@ -86,50 +86,6 @@ def test_no_balance_adds_nothing_to_the_params():
     assert state.params.option_bias is None
 
 
-def test_adjustment_step_hand_computed():
-    # From b = 0 (p uniform [0.5, 0.5]) a marginal of [0.9, 0.1] at rate 0.5 gives p = [0.7, 0.3]
-    # and b = -(log p - mean log p) = [-0.5, 0.5] * log(0.7 / 0.3).
-    new = policy_over_options.adjustment_step(jnp.zeros(2), jnp.array([0.9, 0.1]), 0.5, 1.0)
-    half_gap = 0.5 * np.log(0.7 / 0.3)
-    np.testing.assert_allclose(new, [-half_gap, half_gap], rtol=1e-5)
-    # b holds p: softmax(-b / strength) gives it back, at any strength.
-    np.testing.assert_allclose(jax.nn.softmax(-new), [0.7, 0.3], rtol=1e-5)
-    strong = policy_over_options.adjustment_step(jnp.zeros(2), jnp.array([0.9, 0.1]), 0.5, 2.0)
-    np.testing.assert_allclose(strong, 2.0 * new, rtol=1e-5)
-    np.testing.assert_allclose(jax.nn.softmax(-strong / 2.0), [0.7, 0.3], rtol=1e-5)
-
-
-def test_adjustment_cancels_a_lead_held_at_every_state():
-    """Option 0 leads by 3 temperatures at every state and option 2 trails by 1: the adjusted
-    policy runs all three options equally, and the bias settles at minus the leads (centred),
-    without growing past them."""
-    n, t = 64, 0.5
-    lead = jnp.array([1.5, 0.0, -0.5])  # values; in temperatures [3, 0, -1]
-    q = jnp.broadcast_to(lead, (n, 3)) + 0.01 * jax.random.normal(jax.random.key(1), (n, 3))
-
-    def step(bias, key):
-        marginal = jnp.mean(jax.nn.softmax(q / t, axis=-1), axis=0)
-        option = options.choose_options(key, q, t, 0.0, bias)
-        usage = jnp.mean(jax.nn.one_hot(option, 3), axis=0)
-        return policy_over_options.adjustment_step(bias, marginal, 0.05, 1.0), usage
-
-    bias, usage = jax.lax.scan(step, jnp.zeros(3), jax.random.split(jax.random.key(0), 2000))
-    assert float(usage[0, 0]) > 0.8  # unadjusted at the start
-    np.testing.assert_allclose(np.mean(usage[-500:], axis=0), [1 / 3] * 3, atol=0.03)
-    expected = -(lead / t - jnp.mean(lead / t))
-    np.testing.assert_allclose(bias, expected, atol=0.05)
-
-
-def test_adjustment_keeps_what_each_state_prefers():
-    """Half the states prefer option 0 and half option 1, equally strongly: the marginal is
-    already uniform, so the bias stays at 0 and every state keeps its own option."""
-    q = jnp.array([[1.0, 0.0]] * 8 + [[0.0, 1.0]] * 8)
-    marginal = jnp.mean(jax.nn.softmax(q / 0.1, axis=-1), axis=0)
-    bias = policy_over_options.adjustment_step(jnp.zeros(2), marginal, 1.0, 1.0)
-    np.testing.assert_allclose(bias, [0.0, 0.0], atol=1e-6)
-    np.testing.assert_array_equal(options.greedy_options(q, 0.1, bias), [0] * 8 + [1] * 8)
-
-
 def _acting_of_env_step(setup, state, key):
     """`policy_act` as `rollout.env_step(state, key, learning=True)` calls it: its own key split."""
     k_act = jax.random.split(key, 3)[0]
@@ -170,71 +126,16 @@ def balanced_by():
     return setup
 
 
-def test_acting_adjusts_the_bias_by_the_unbiased_marginal(balanced_by):
-    adjusted = balanced_by("adjust")
-    state, step = _biased_state_and_env_step(adjusted, [-0.2, 0.2])
-    acted, _, _ = step(state, jax.random.key(2), np.bool_(True))
-    # The marginal acting saw: the same key split as env_step's, the same one-draw Q_Omega.
-    _, _, logits, _ = _acting_of_env_step(adjusted, state, jax.random.key(2))
-    marginal = jnp.mean(jax.nn.softmax(logits, axis=-1), axis=0)
-    expected = policy_over_options.adjustment_step(state.params.option_bias, marginal, 0.1, 1.0)
-    np.testing.assert_allclose(
-        acted.params.option_bias, expected, **tolerances.float32(ACTING_TERMS, logits)
-    )
-    assert not np.allclose(acted.params.option_bias, state.params.option_bias)
-    # The warm-up acts uniformly: its marginal is uniform and pulls p towards it.
-    warm, _, _ = step(state, jax.random.key(2), np.bool_(False))
-    expected = policy_over_options.adjustment_step(
-        state.params.option_bias, jnp.full(2, 0.5), 0.1, 1.0
-    )
-    np.testing.assert_allclose(warm.params.option_bias, expected, rtol=1e-5)
-
-
-def test_greedy_rule_gives_each_option_half_the_argmax_states_where_one_leads_at_all():
-    """Option 0 leads at every state, by a gap spread evenly over (0, 2): the argmax is option 0
-    everywhere, and so is every greedy evaluation. Dual ascent on the argmax shares sets
-    b_1 - b_0 to the median gap over T, where option 1 wins the half of the states with the
-    smaller gaps."""
-    n, t = 400, 1.0
-    gap = jnp.linspace(0.0, 2.0, n + 2)[1:-1]
-    q = jnp.stack([gap, jnp.zeros(n)], axis=-1)
-
-    def step(bias, _):
-        greedy = options.greedy_options(q, t, bias)
-        return policy_over_options.balance_step(bias, greedy, 0.01), jnp.mean(greedy == 0)
-
-    bias, share = jax.lax.scan(step, jnp.zeros(2), None, length=3000)
-    assert float(share[0]) == 1.0
-    np.testing.assert_allclose(float(jnp.mean(share[-500:])), 0.5, atol=0.02)
-    np.testing.assert_allclose(float(bias[1] - bias[0]), 1.0, atol=0.05)
-    # Where the gap is small option 1 now wins, where it is large option 0 still does.
-    final = options.greedy_options(q, t, bias)
-    assert int(final[0]) == 1 and int(final[-1]) == 0
-
-
-def test_acting_moves_the_bias_by_the_greedy_options_not_the_executed_ones(balanced_by):
-    setup = balanced_by("greedy")
-    state, step = _biased_state_and_env_step(setup, [-0.2, 0.2])
-    key = jax.random.key(3)
-    acted, transition, _ = step(state, key, np.bool_(True))
-    option, _, _, greedy = _acting_of_env_step(setup, state, key)
-    np.testing.assert_array_equal(option, transition.option)
-    old = state.params.option_bias
-    expected = policy_over_options.balance_step(old, greedy, 0.1)
-    np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
-    # The executed options' shares (the dual rule) would move it elsewhere.
-    assert not np.allclose(policy_over_options.balance_step(old, option, 0.1), expected)
-
-
 # --- option_usage_rule=sinkhorn: the potentials that balance the current states' logits. ---
 
 
 def test_the_first_sinkhorn_step_is_the_logit_adjustment():
+    """One column step is b = -log p centred, p the marginal mean softmax(logits)."""
     logits = 2.0 * jax.random.normal(jax.random.key(0), (16, 3))
-    marginal = jnp.mean(jax.nn.softmax(logits, axis=-1), axis=0)
+    log_marginal = jnp.log(jnp.mean(jax.nn.softmax(logits, axis=-1), axis=0))
     np.testing.assert_allclose(
         policy_over_options.balancing_potentials(logits, iterations=1),
-        policy_over_options.adjustment_step(jnp.zeros(3), marginal, 1.0, 1.0),
+        -(log_marginal - jnp.mean(log_marginal)),
         **tolerances.float32(16 + 3, logits),  # a softmax over 3, a mean over 16 rows
     )
 
@@ -283,19 +184,26 @@ def test_sinkhorn_potentials_answer_only_differences_between_options():
 
 
 def test_sinkhorn_step_is_a_running_mean_of_the_potentials():
-    logits = jax.random.normal(jax.random.key(3), (8, 2))
+    """Option 0 leads by 2 at every state: its potentials are (-1, 1), so at rate 0.25 b =
+    (0.4, -0.4) moves to 0.75 b + 0.25 (-1, 1) = (0.05, -0.05). States that prefer each option
+    equally need none: b decays by 1 - rate. Rate 0 keeps b."""
     bias = jnp.array([0.4, -0.4])
-    g = policy_over_options.balancing_potentials(logits)
+    lead = jnp.array([[2.0, 0.0]] * 8)
     np.testing.assert_allclose(
-        policy_over_options.sinkhorn_step(bias, logits, 0.25), 0.75 * bias + 0.25 * g, rtol=1e-6
+        policy_over_options.sinkhorn_step(bias, lead, 0.25), [0.05, -0.05], atol=1e-6
     )
+    even = jnp.array([[1.5, 0.0], [0.0, 1.5]] * 4)
+    np.testing.assert_allclose(
+        policy_over_options.sinkhorn_step(bias, even, 0.25), [0.3, -0.3], atol=1e-6
+    )
+    np.testing.assert_array_equal(policy_over_options.sinkhorn_step(bias, lead, 0.0), bias)
 
 
 def test_acting_sets_the_bias_from_the_unbiased_logits_sinkhorn_potentials(balanced_by):
     setup = balanced_by("sinkhorn")
     state, step = _biased_state_and_env_step(setup, [-0.3, 0.3])
     acted, _, _ = step(state, jax.random.key(4), np.bool_(True))
-    _, _, logits, _ = _acting_of_env_step(setup, state, jax.random.key(4))
+    _, _, logits = _acting_of_env_step(setup, state, jax.random.key(4))
     old = state.params.option_bias
     expected = policy_over_options.sinkhorn_step(old, logits, 0.1)
     np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
@@ -426,7 +334,7 @@ def test_with_recent_states_acting_leaves_the_bias_to_the_buffer_step(recent):
 @pytest.mark.parametrize(
     "overrides, bad",
     [
-        ({"option_usage_rule": "adjust"}, "option_usage_states=recent"),
+        ({"option_usage_rule": "dual"}, "option_usage_states=recent"),
         ({"option_usage_balance": 0.0}, "option_usage_states=recent"),
         ({"option_usage_sample": 0}, "option_usage_sample=0"),
         ({"option_usage_window": 0}, "option_usage_window=0: expected an integer >= 1"),

@@ -149,7 +149,7 @@ def test_training_chunk_and_evaluation_pass_the_key_reuse_checker():
     # One seed, which runs unbatched (algorithm.over_seeds): under vmap, jax 0.9.2's checker
     # reports any lax.scan over split keys as a reuse, even
     # jax.vmap(lambda k: lax.scan(lambda c, x: (c, jax.random.normal(x)), 0, split(k, 3))).
-    cfg = dataclasses.replace(helpers.tiny_config(), num_seeds=1, termination_option="all")
+    cfg = dataclasses.replace(helpers.tiny_config(), num_seeds=1, termination_option="uniform")
     env = helpers.bandit_setup(helpers.tiny_config()).env
     with jax.debug_key_reuse(True):
         algo = soc_algorithm.make_soc(cfg, env, env)

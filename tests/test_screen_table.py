@@ -22,9 +22,9 @@ def test_welch_t_hand_computed():
 
 def test_a_variant_is_what_differs_from_the_env_preset():
     preset = screen_table.env_defaults("hopper")
-    config = {**preset, "termination_option": "all", "total_steps": 5, "run_dir": "x"}
+    config = {**preset, "termination_option": "assigned", "total_steps": 5, "run_dir": "x"}
     # Where a run ran and for how long is not what it trained.
-    assert screen_table.variant_of(config, preset) == {"termination_option": "all"}
+    assert screen_table.variant_of(config, preset) == {"termination_option": "assigned"}
     assert screen_table.variant_of(preset, preset) == {}
 
 

@@ -3,7 +3,6 @@ deliberation cost learned for a target option duration."""
 
 import dataclasses
 
-import chex
 import helpers
 import jax
 import jax.numpy as jnp
@@ -19,82 +18,16 @@ B, K = 4, 3
 TABLE = lambda p, s: p  # noqa: E731  beta itself is the parameter: termination_apply(p, s') = p
 
 
-# --- termination_option=all: every option's beta, weighted by pi_Omega(w | s'). ---
-
-
-def _all_options_loss(beta, q_next, pi_next, v_next, terminal, xi):
-    return losses.termination_loss(
-        beta, TABLE, jnp.zeros((B, 2)), None, terminal, q_next, v_next, xi, option_weights=pi_next
-    )
-
-
 def _random_option_values(key):
     q_next = 3.0 * jax.random.normal(key, (B, K))
     pi_next, v_next = targets.option_distribution(q_next, q_next, 0.7)
     return q_next, pi_next, v_next
 
 
-def test_all_options_weighted_advantages_sum_to_zero_at_xi_zero():
-    q_next, pi_next, v_next = _random_option_values(jax.random.key(0))
-    terminal = jnp.zeros(B)
-    beta = jnp.full((B, K), 0.5)
-    g = jax.grad(lambda b: _all_options_loss(b, q_next, pi_next, v_next, terminal, 0.0)[0])(beta)
-    # dL/dbeta[b, w] = pi_bw A_bw / B, and sum_w pi_bw A_bw = 0 for every tuple.
-    np.testing.assert_allclose(jnp.sum(g, axis=-1), jnp.zeros(B), atol=1e-6)
-    assert float(jnp.max(jnp.abs(g))) > 1e-3  # the single advantages are not all zero
-
-
-def test_all_options_gradient_lowers_the_expected_beta_for_every_tuple_at_xi_positive():
-    q_next, pi_next, v_next = _random_option_values(jax.random.key(1))
-    terminal = jnp.array([0.0, 0.0, 0.0, 1.0])
-    xi = 0.05
-    beta = jnp.full((B, K), 0.5)
-    g = jax.grad(lambda b: _all_options_loss(b, q_next, pi_next, v_next, terminal, xi)[0])(beta)
-    # Descent along -g lowers sum_w beta_w by sum_w g_w = (1 - d) xi / B > 0: whatever the noise,
-    # each non-terminal tuple pushes its pi-weighted termination down; a terminal one does not.
-    np.testing.assert_allclose(jnp.sum(g, axis=-1), (1.0 - terminal) * xi / B, rtol=1e-4)
-    chex.assert_trees_all_equal(g[3], jnp.zeros(K))
-
-
-def test_natural_termination_gradient_moves_a_saturated_beta_as_much_as_any_other():
-    q_next, pi_next, v_next = _random_option_values(jax.random.key(2))
-    terminal = jnp.array([0.0, 0.0, 1.0, 0.0])
-    xi = 0.3
-    logits = jnp.array([[-12.0, 0.0, 2.0], [-3.0, 4.0, 0.5], [0.0, 1.0, -1.0], [12.0, -0.5, 3.0]])
-    sigmoid = lambda p, obs: jax.nn.sigmoid(p)  # noqa: E731
-
-    def grad_on_logits(natural):
-        def loss(p):
-            return losses.termination_loss(
-                p,
-                sigmoid,
-                jnp.zeros((B, 2)),
-                None,
-                terminal,
-                q_next,
-                v_next,
-                xi,
-                option_weights=pi_next,
-                natural=natural,
-            )[0]
-
-        return jax.grad(loss)(logits)
-
-    weighted = (1.0 - terminal)[:, None] * pi_next * (q_next - v_next[:, None] + xi) / B
-    beta = jax.nn.sigmoid(logits)
-    # The paper's gradient on a logit: beta (1 - beta) times the weighted advantage, about 6e-6
-    # of it at a logit of -12; the natural one: the weighted advantage itself.
-    np.testing.assert_allclose(
-        grad_on_logits(False), beta * (1 - beta) * weighted, rtol=1e-4, atol=1e-10
-    )
-    np.testing.assert_allclose(grad_on_logits(True), weighted, rtol=1e-4, atol=1e-8)
-    assert abs(float(weighted[0, 0])) > 1e-4  # the saturated entry has a gradient to lose
-
-
 # --- termination_entropy: a Bernoulli entropy bonus on beta. ---
 
 
-def _entropy_loss(logits, q_next, v_next, xi, tau, natural=False):
+def _entropy_loss(logits, q_next, v_next, xi, tau):
     return losses.termination_loss(
         logits,
         lambda p, obs: jax.nn.sigmoid(p),
@@ -105,14 +38,13 @@ def _entropy_loss(logits, q_next, v_next, xi, tau, natural=False):
         v_next,
         xi,
         option_weights=jnp.full_like(q_next, 1.0 / q_next.shape[-1]),
-        natural=natural,
         entropy=tau,
     )[0]
 
 
 def test_termination_entropy_adds_tau_logit_beta_to_the_gradient():
     """d/dbeta of beta (A + xi) - tau H(beta) is A + xi + tau logit(beta): on the logit, beta
-    (1 - beta) times that, or (natural) that itself; metrics keep the advantage A + xi."""
+    (1 - beta) times that."""
     q_next, _, v_next = _random_option_values(jax.random.key(5))
     logits = jnp.array([[-3.0, 0.0, 2.0], [1.0, -1.0, 0.5], [0.0, 4.0, -2.0], [2.5, 0.2, -0.7]])
     xi, tau = 0.3, 0.8
@@ -123,9 +55,6 @@ def test_termination_entropy_adds_tau_logit_beta_to_the_gradient():
         beta * (1 - beta) * signal,
         rtol=1e-4,
         atol=1e-7,
-    )
-    np.testing.assert_allclose(
-        jax.grad(_entropy_loss)(logits, q_next, v_next, xi, tau, True), signal, rtol=1e-4
     )
 
 
@@ -152,31 +81,25 @@ def test_termination_entropy_settles_beta_at_the_sigmoid_of_minus_the_advantage(
 
 
 def test_termination_option_picks_whose_beta_is_trained():
-    batch = helpers.bandit_batch(jnp.zeros((B, 1)), jnp.array([0, 1, 0, 1]))
     assigned = jnp.array([1, 1, 0, 0])
     pi_next = jax.nn.softmax(jnp.arange(B * K, dtype=jnp.float32).reshape(B, K) / 5.0)
 
     def targets_of(mode):
         cfg = dataclasses.replace(helpers.tiny_config(), termination_option=mode)
-        return update._termination_targets(batch, assigned, pi_next, cfg)
+        return update._termination_targets(assigned, pi_next, cfg)
 
-    for mode, option in (("assigned", assigned), ("executed", batch.option)):
-        trained, weights = targets_of(mode)
-        np.testing.assert_array_equal(trained, option)
-        assert weights is None
-    trained, weights = targets_of("all")
-    assert trained is None
-    np.testing.assert_array_equal(weights, pi_next)
+    trained, weights = targets_of("assigned")
+    np.testing.assert_array_equal(trained, assigned)
+    assert weights is None
     trained, weights = targets_of("uniform")
     assert trained is None
     np.testing.assert_array_equal(weights, jnp.full((B, K), 1.0 / K))
 
 
-def test_uniform_weights_raise_an_unlikely_worse_options_beta_that_pi_weights_leave():
+def test_uniform_weights_raise_an_unlikely_worse_options_beta():
     # Option 2 is 4 behind the others at every s', so pi_Omega (T = 0.5) almost never picks it
-    # there: pi_2 = e^-8 / (2 + e^-8), about 1.7e-4. With pi weights its beta hardly moves,
-    # however far behind it is; with uniform ones its gradient is its advantage / (K B), as for
-    # every other option.
+    # there: pi_2 = e^-8 / (2 + e^-8), about 1.7e-4. With uniform weights its gradient is still
+    # its advantage / (K B), as for every other option.
     q_next = jnp.tile(jnp.array([[1.0, 1.0, -3.0]]), (B, 1))
     pi_next, v_next = targets.option_distribution(q_next, q_next, 0.5)
     terminal = jnp.zeros(B)
@@ -201,10 +124,6 @@ def test_uniform_weights_raise_an_unlikely_worse_options_beta_that_pi_weights_le
     uniform = grad_with(jnp.full((B, K), 1.0 / K))
     np.testing.assert_allclose(uniform, advantage / (K * B), rtol=1e-5, atol=1e-9)
     assert float(jnp.min(-uniform[:, 2])) > 0.3  # descent raises beta_2, by about 4 / (K B)
-    pi_weighted = grad_with(pi_next)
-    assert float(jnp.max(jnp.abs(pi_weighted[:, 2]))) < 1e-3 * float(
-        jnp.min(jnp.abs(uniform[:, 2]))
-    )
 
 
 def test_termination_metrics_skip_terminal_tuples():
@@ -265,75 +184,48 @@ def test_single_estimator_bias_matches_theory_and_double_is_unbiased(sigma, temp
     assert abs(float(jnp.mean(v_double))) < 4 * stderr < 0.2 * theory
 
 
-def test_double_estimator_weights_from_one_draw_values_from_another():
+def _table_option_values(mu, log_std, estimator, key):
+    """option_values on a table: the policy's (mu, log_std) [K] at every state, and a critic
+    whose value of option w's action a is a (one action dimension), alpha = e^-80."""
+
     def policy_apply(_, obs):
-        return jnp.zeros(obs.shape[:-1] + (K, 1)), jnp.zeros(obs.shape[:-1] + (K, 1))
+        shape = obs.shape[:-1] + (K, 1)
+        return jnp.broadcast_to(mu[:, None], shape), jnp.broadcast_to(log_std[:, None], shape)
 
     def critic_apply(_, obs, actions):
         q = jnp.broadcast_to(actions, actions.shape[:-1] + (K,))
         return jnp.stack([q, q])
 
     args = (policy_apply, critic_apply, None, None, jnp.full((K,), -80.0), jnp.zeros((B, 1)))
+    return targets.option_values(*args, key, 0.5, estimator)
+
+
+def test_both_estimators_give_the_values_of_a_deterministic_policy():
+    """With std e^-30 every draw is the mean action: Q_Omega = tanh(mu) = (0, 0.4621, -0.7616)
+    at T = 0.5, pi_Omega = softmax(Q_Omega / T) = (0.2675, 0.6741, 0.0583) and V_Omega = 0.2671,
+    whichever estimator."""
+    mu, log_std = jnp.array([0.0, 0.5, -1.0]), jnp.full(K, -30.0)
+    for estimator in ("single", "double"):
+        q, pi, v = _table_option_values(mu, log_std, estimator, jax.random.key(4))
+        np.testing.assert_allclose(q, np.tile([0.0, 0.46211716, -0.76159416], (B, 1)), atol=1e-6)
+        np.testing.assert_allclose(pi, np.tile([0.26753, 0.67415, 0.05832], (B, 1)), atol=1e-4)
+        np.testing.assert_allclose(v, np.full(B, 0.26712), atol=1e-4)
+
+
+def test_double_estimator_weights_from_one_draw_values_from_another():
+    """With noisy actions, `double` keeps `single`'s softmax weights (the same first draw) but
+    values from a second draw: its pi_Omega is not the softmax of the values it returns, and
+    V_Omega is the pi-weighted mean of those values."""
+    mu, log_std = jnp.zeros(K), jnp.zeros(K)
     key = jax.random.key(4)
-    first = targets.sampled_option_values(*args, key)
-    second = targets.sampled_option_values(*args, jax.random.fold_in(key, 1))
-    q, pi, v = targets.option_values(*args, key, 0.5, "double")
-    np.testing.assert_allclose(q, second, rtol=1e-6)
-    np.testing.assert_allclose(pi, jax.nn.softmax(first / 0.5, axis=-1), rtol=1e-6)
-    np.testing.assert_allclose(v, jnp.sum(pi * second, axis=-1), rtol=1e-5)
-    q_single, pi_single, _ = targets.option_values(*args, key, 0.5, "single")
-    np.testing.assert_allclose(q_single, first, rtol=1e-6)  # single is double's first draw
-
-
-# --- option_value_estimator=learned. ---
-
-
-def test_option_value_loss_hand_computed():
-    q = jnp.array([[1.0, 2.0, 3.0], [0.0, -1.0, 4.0]])
-    option = jnp.array([2, 1])
-    target = jnp.array([2.0, 1.0])
-    loss, _ = losses.option_value_loss(q, TABLE, jnp.zeros((2, 1)), option, target)
-    # 0.5 * mean((3 - 2)^2, (-1 - 1)^2) = 0.5 * 2.5
-    np.testing.assert_allclose(loss, 1.25, rtol=1e-6)
-    g = jax.grad(lambda p: losses.option_value_loss(p, TABLE, None, option, target)[0])(q)
-    np.testing.assert_allclose(g, jnp.array([[0, 0, 0.5], [0, -1.0, 0]]), rtol=1e-6)
-
-
-@pytest.fixture(scope="module")
-def learned():
-    return helpers.bandit_setup(
-        helpers.tiny_config(option_value_estimator="learned", termination_option="all")
-    )
-
-
-def test_learned_option_values_are_trained_and_tracked_by_their_target(learned):
-    state = learned.init(jax.random.key(0))
-    batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
-    new, metrics = learned.update(state, batch._replace(terminal=jnp.zeros(4)))
-    assert "option_value/loss" in metrics and float(metrics["nonfinite/option_value"]) == 0.0
-    moved = jax.tree.map(
-        lambda a, b: float(jnp.max(jnp.abs(a - b))),
-        new.params.option_value,
-        state.params.option_value,
-    )
-    assert max(jax.tree.leaves(moved)) > 0.0
-    # Polyak: target' = (1 - tau) target + tau online', leaf by leaf.
-    tau = learned.cfg.tau
-    expected = jax.tree.map(
-        lambda t, o: (1 - tau) * t + tau * o, state.target_option_value, new.params.option_value
-    )
-    chex.assert_trees_all_close(new.target_option_value, expected, rtol=1e-5, atol=1e-7)
-
-
-def test_learned_option_values_are_deterministic_and_feed_acting(learned):
-    state = learned.init(jax.random.key(0))
-    obs = jnp.ones((3, 1))
-    args = (learned.agent, state.params, state.params.critic, state.params.option_value, obs)
-    q1, pi1, v1 = targets.agent_option_values(*args, jax.random.key(1), 1.0, "learned")
-    q2, _, _ = targets.agent_option_values(*args, jax.random.key(2), 1.0, "learned")
-    chex.assert_trees_all_equal(q1, q2)
-    np.testing.assert_allclose(q1, learned.agent.option_value.apply(state.params.option_value, obs))
-    np.testing.assert_allclose(v1, jnp.sum(pi1 * q1, -1), rtol=1e-6)
+    q_single, pi_single, v_single = _table_option_values(mu, log_std, "single", key)
+    q_double, pi_double, v_double = _table_option_values(mu, log_std, "double", key)
+    np.testing.assert_allclose(pi_single, jax.nn.softmax(q_single / 0.5, axis=-1), rtol=1e-5)
+    np.testing.assert_allclose(v_single, jnp.sum(pi_single * q_single, -1), rtol=1e-5)
+    np.testing.assert_array_equal(pi_double, pi_single)
+    assert float(jnp.min(jnp.abs(q_double - q_single))) > 1e-4  # another draw, every entry
+    assert not np.allclose(pi_double, jax.nn.softmax(q_double / 0.5, axis=-1), atol=1e-3)
+    np.testing.assert_allclose(v_double, jnp.sum(pi_double * q_double, -1), rtol=1e-5)
 
 
 # --- termination_advantage=adjusted: the advantage on the values pi_Omega chooses by. ---
@@ -354,8 +246,8 @@ def test_adjusted_advantage_removes_a_lead_that_the_bias_cancels():
 
 def test_adjusted_advantage_keeps_the_pi_weighted_sum_of_the_raw_one():
     """With the double estimator V_Omega is not sum_w pi_w Q_w of the same draw; the adjusted
-    advantages' pi-weighted sum still equals the raw ones', so `termination_option=all` keeps
-    whatever centring it had, and the adjusted values differ from the raw ones."""
+    advantages' pi-weighted sum still equals the raw ones', so the bias keeps whatever centring
+    the raw advantage had, and the adjusted values differ from the raw ones."""
     k1, k2, k3 = jax.random.split(jax.random.key(4), 3)
     q_weights, q_values = jax.random.normal(k1, (B, K)), jax.random.normal(k2, (B, K))
     bias = jax.random.normal(k3, (K,))
@@ -371,7 +263,7 @@ def test_adjusted_advantage_keeps_the_pi_weighted_sum_of_the_raw_one():
 
 @pytest.fixture(scope="module")
 def biased_setups():
-    base = dict(option_usage_balance=0.1, option_usage_rule="adjust", termination_option="uniform")
+    base = dict(option_usage_balance=0.1, option_usage_rule="dual", termination_option="uniform")
     return {
         mode: helpers.bandit_setup(helpers.tiny_config(termination_advantage=mode, **base))
         for mode in ("raw", "adjusted")
@@ -395,8 +287,8 @@ def test_update_trains_beta_on_the_adjusted_advantage_only_where_asked(biased_se
 
 def test_runs_without_the_new_features_keep_their_checkpoint_layout():
     plain = helpers.bandit_setup(helpers.tiny_config()).init(jax.random.key(0))
-    assert plain.params.option_value is None and plain.target_option_value is None
     assert plain.deliberation is None
+    assert plain.params.log_option_temperature is None and plain.params.option_bias is None
 
 
 # --- target_option_duration: xi learned by dual ascent. ---
@@ -542,24 +434,6 @@ def test_per_option_xi_may_turn_into_a_bonus_and_stops_where_the_option_stops_ru
     np.testing.assert_allclose(out.xi, [-2 * 0.5 * lr, 2 * 1e-4 * 0.5 * lr], rtol=1e-5)
 
 
-def test_ramp_moves_a_rare_options_cost_at_the_full_rate_and_a_faded_one_hardly():
-    """Three options at shares 0.1, 0.8 and 0.004 (K x share 0.3, 2.4, 0.012), each 0.2 from
-    its target beta. `share` moves them by lr x 0.2 x K share; `ramp` by lr x 0.2 x min(1, K
-    share / 0.25): the full rate for the rare option and the dominant one, 0.048 of it for the
-    faded one."""
-    base = dataclasses.replace(
-        helpers.tiny_config(), target_option_duration=5.0, option_duration_scope="each"
-    )
-    weight = jnp.array([0.1, 0.8, 0.004])
-    d = _deliberation(xi=jnp.zeros(3), acting_beta=0.4 * weight, acting_weight=weight)
-    lr = base.deliberation_lr
-    share = update.deliberation_step(d, 1.0, base)
-    np.testing.assert_allclose(share.xi, lr * 0.2 * np.array([0.3, 2.4, 0.012]), rtol=1e-5)
-    ramp_cfg = dataclasses.replace(base, option_duration_rate="ramp")
-    ramp = update.deliberation_step(d, 1.0, ramp_cfg)
-    np.testing.assert_allclose(ramp.xi, lr * 0.2 * np.array([1.0, 1.0, 0.048]), rtol=1e-5)
-
-
 def test_per_option_xi_gives_every_option_the_target_duration():
     """Option 0 leads V_Omega at every state of the table and option 1 trails it: with one
     shared xi option 0 would run long and option 1 end early. One xi per option brings both
@@ -632,18 +506,19 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
 @pytest.mark.parametrize(
     "arg,message",
     [
-        ("termination_option=some", "termination_option='some'.*assigned, executed, all, uniform"),
+        ("termination_option=some", "termination_option='some'.*assigned, uniform"),
+        ("termination_option=all", "termination_option='all'.*assigned, uniform"),
+        ("option_value_estimator=learned", "option_value_estimator='learned'.*single, double$"),
         ("option_value_estimator=triple", "option_value_estimator='triple'.*single, double"),
         ("target_option_duration=0.5", "target_option_duration=0.5"),
         ("target_option_duration=-3", "target_option_duration=-3"),
         ("option_duration_scope=some", "option_duration_scope='some'.*all, each"),
-        ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, adjust, greedy, sinkhorn"),
+        ("option_usage_rule=ema", "option_usage_rule='ema'.*dual, sinkhorn$"),
         ("termination_advantage=biased", "termination_advantage='biased'.*raw, adjusted"),
         ("termination_entropy=-1", "termination_entropy=-1"),
         ("termination_advantage=adjusted", "termination_advantage=adjusted.*option_usage_balance"),
-        ("option_duration_steps=some", "option_duration_steps='some'.*all, preferred"),
-        ("option_duration_rate=fast", "option_duration_rate='fast'.*share, ramp"),
-        ("termination_gradient=fisher", "termination_gradient='fisher'.*vanilla, natural"),
+        ("option_duration_rate=share", "unknown key 'option_duration_rate'"),
+        ("termination_gradient=vanilla", "unknown key 'termination_gradient'"),
         ("option_usage_states=old", "option_usage_states='old'.*envs, recent"),
         ("greedy_option_values=mean", "greedy_option_values='mean'.*mean_action, soft"),
     ],
@@ -701,56 +576,3 @@ def test_env_steps_fold_the_acting_options_beta_into_the_deliberation_state(scop
             np.testing.assert_allclose(
                 float(d.acting_beta[w] / d.acting_weight[w]), beta_w[runs].mean(), rtol=1e-5
             )
-
-
-def test_preferred_steps_fold_only_where_the_running_option_is_the_argmax():
-    import functools
-
-    import envs
-    from soc_jax import algorithm, config, options
-    from soc_jax.algos.soc import algorithm as soc_algorithm
-    from soc_jax.algos.soc import rollout
-
-    cfg, _ = config.parse_overrides(
-        [
-            "env=chain",
-            "option_defaults=paper",
-            "num_options=3",
-            "num_seeds=1",
-            "target_option_duration=5",
-            "option_duration_steps=preferred",
-        ]
-    )
-    env = envs.make_env("chain", num_envs=cfg.num_envs, episode_length=cfg.episode_length)
-    algo = soc_algorithm.make_soc(cfg, env, env)
-    state = jax.tree.map(lambda x: x[0], algo.init(algorithm.seed_keys(cfg)))
-    key = jax.random.key(1)
-    new, transition, _ = jax.jit(
-        functools.partial(rollout.env_step, agent=algo.agent, env=env, cfg=cfg)
-    )(state, key, np.bool_(True))
-    # What acting saw: env_step's own key split, the same one-draw Q_Omega.
-    k_act = jax.random.split(key, 3)[0]
-    need = state.option_steps == 0
-    args = (state.params, state.stats, state.env.obs, state.option, need, k_act)
-    option, _, _, greedy = rollout.policy_act(*args, algo.agent, cfg)
-    np.testing.assert_array_equal(option, transition.option)
-    # greedy: the argmax of the one-draw Q_Omega acting sampled from; preferred where it runs.
-    k_values = jax.random.split(k_act, 3)[0]
-    x = rollout._inputs(state.stats, state.env.obs, cfg)
-    q = rollout._online_option_values(algo.agent, state.params, x, k_values, cfg)
-    np.testing.assert_array_equal(greedy, np.argmax(q, axis=1))
-    preferred = np.asarray(option) == np.asarray(greedy)
-    beta = rollout.termination_probs(
-        state.params, state.stats, transition.next_obs, algo.agent, cfg
-    )
-    beta_w = np.asarray(options.active(beta, option))
-    live = ~np.asarray((transition.terminal + transition.truncated) > 0)
-    counted = live & np.asarray(preferred)
-    assert 0 < counted.sum() < live.sum()  # a near-uniform pi_Omega samples both kinds
-    d = new.deliberation
-    # The shared mean (one xi): a step with counted envs has weight 1 in the EMA.
-    np.testing.assert_allclose(float(d.acting_weight), update.ACTING_EMA, rtol=1e-6)
-    np.testing.assert_allclose(
-        float(d.acting_beta / d.acting_weight), beta_w[counted].mean(), rtol=1e-5
-    )
-    assert not np.isclose(beta_w[counted].mean(), beta_w[live].mean(), rtol=1e-5)

@@ -149,8 +149,8 @@ def test_presets_apply_before_later_keys():
 def test_option_defaults_pick_a_set_that_given_keys_win_over(capsys):
     paper, lasting = config.OPTION_DEFAULTS["paper"], config.OPTION_DEFAULTS["lasting"]
     assert set(paper) == set(lasting) and all(paper[k] != lasting[k] for k in paper)
-    cfg, _ = config.parse_overrides(["termination_option=all", "option_defaults=lasting"])
-    assert {k: getattr(cfg, k) for k in lasting} == {**lasting, "termination_option": "all"}
+    cfg, _ = config.parse_overrides(["termination_option=assigned", "option_defaults=lasting"])
+    assert {k: getattr(cfg, k) for k in lasting} == {**lasting, "termination_option": "assigned"}
     # Each set makes a valid run on every env with a preset (the probes' small buffers too).
     for env in config.ENV_PRESETS:
         for name in config.OPTION_DEFAULTS:

@@ -63,9 +63,6 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
         episode_return=jnp.zeros(n),
         key=k_state,
         counters=Counters.zeros(),
-        target_option_value=None
-        if params.option_value is None
-        else jax.tree.map(jnp.copy, params.option_value),
         deliberation=deliberation,
     )
 

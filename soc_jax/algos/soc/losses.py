@@ -79,9 +79,7 @@ def policy_loss(
         obs [B, O]; option [B] int32 the option each tuple trains; alpha [K] (held constant).
 
     Returns:
-        loss and metrics; metrics["policy/log_prob"] [B] feeds the temperature loss and
-        metrics["policy/soft_value"] [B], min_i Q_i(s, a~)[w] - alpha_w log pi(a~ | s, w), the
-        learned option value's target.
+        loss and metrics; metrics["policy/log_prob"] [B] feeds the temperature loss.
     """
     chex.assert_rank([obs, option, alpha], [2, 1, 1])
     chex.assert_type(option, int)
@@ -99,7 +97,6 @@ def policy_loss(
         "policy/loss": loss,
         "policy/entropy": -jnp.mean(log_prob),
         "policy/log_prob": jax.lax.stop_gradient(log_prob),
-        "policy/soft_value": jax.lax.stop_gradient(q_w - alpha_w * log_prob),
     }
 
 
@@ -160,7 +157,6 @@ def termination_loss(
     relative: bool = False,
     option_weights: jax.Array | None = None,
     advantage_scale: float | jax.Array = 1.0,
-    natural: bool = False,
     entropy: float = 0.0,
 ) -> tuple[jax.Array, Metrics]:
     """Option-critic termination loss (paper 4.7, eq 20, with the regulariser xi):
@@ -171,24 +167,17 @@ def termination_loss(
     Gradient descent lowers beta where the option is still better than V_Omega(s') - xi and raises
     it where it is worse. Args: next_obs [B, O]; q_next [B, K]; v_next [B].
     `option` [B]: the option whose beta each tuple trains. `option=None` with `option_weights`
-    [B, K]: every option's beta, each weighted. With pi_Omega(w | s') as the weights
-    (`termination_option=all`), sum_w pi_w A_w = 0 for every tuple, so the weighted gradient is
-    then exactly xi, and neither estimation noise nor a mismatch between the trained and the
-    running option can raise beta on average. With 1/K (`uniform`) an option's beta is trained
-    as much where pi_Omega would not pick it as where it would.
+    [B, K]: every option's beta, each weighted. With 1/K (`termination_option=uniform`) an
+    option's beta is trained as much where pi_Omega would not pick it as where it would.
     `relative`: xi = termination_reg * mean_B |V_Omega(s')|, a deliberation cost in units of the
     return scale. Adam makes beta follow the sign of the mean advantage, not its size, so an
     absolute xi that is tiny next to the gaps between option values has no effect.
     `advantage_scale`: a running std of the advantage, so that a learned xi is scale-free.
     `termination_reg` may be [K], one cost per option (`option_duration_scope=each`).
-    `natural`: each beta's term is divided by the constant beta (1 - beta), the Fisher
-    information of a Bernoulli in its logit, so the gradient on the logit is the weighted
-    advantage itself instead of beta (1 - beta) times it: a beta near 0 or 1 still moves (down
-    to beta (1 - beta) = 1e-6, a logit of about -13.8, where it fades as before).
     `entropy` tau: the loss gains -tau H(beta_w(s')) per term, whose gradient on beta is tau
-    logit(beta); it is folded into the constant, A + xi + tau logit(beta), so that `natural`
-    divides the whole gradient. The loss is linear in beta without it, so beta goes to 0 or 1
-    by the sign of A + xi; with it, each beta settles at sigmoid(-(A + xi) / tau).
+    logit(beta); it is folded into the constant, A + xi + tau logit(beta). The loss is linear
+    in beta without it, so beta goes to 0 or 1 by the sign of A + xi; with it, each beta
+    settles at sigmoid(-(A + xi) / tau).
 
     Returns:
         loss and metrics (means over non-terminal tuples); metrics["termination/beta_all"] [B, K]
@@ -216,10 +205,7 @@ def termination_loss(
     else:
         weights = jax.nn.one_hot(option, q_next.shape[-1])
     alive = 1.0 - terminal
-    trained = beta
-    if natural:
-        trained = beta / jax.lax.stop_gradient(jnp.maximum(beta * (1.0 - beta), 1e-6))
-    loss = jnp.mean(alive * jnp.sum(weights * trained * signal, axis=-1))
+    loss = jnp.mean(alive * jnp.sum(weights * beta * signal, axis=-1))
     return loss, {
         "termination/loss": loss,
         "termination/xi": jax.lax.stop_gradient(jnp.asarray(xi, jnp.float32)),
@@ -232,28 +218,6 @@ def termination_loss(
         ),
         "termination/beta_all": jax.lax.stop_gradient(beta),
     }
-
-
-def option_value_loss(
-    option_value_params: Any,
-    option_value_apply: Callable,
-    obs: jax.Array,
-    option: jax.Array,
-    target: jax.Array,
-) -> tuple[jax.Array, Metrics]:
-    """Regression of the learned Q_Omega(s, w_t) on a one-sample soft value of option w_t:
-
-    L = 0.5 mean (Q_Omega(s)[w_t] - y)^2, y = min_i Q_i(s, a~)[w_t] - alpha_w log pi(a~ | s, w_t),
-    with the action a~ that the policy loss samples. Averaging over samples removes the noise
-    that a one-sample Q_Omega carries. Args: obs [B, O]; option [B]; target y [B] (held constant).
-    """
-    chex.assert_rank(option, 1)
-    chex.assert_equal_shape([option, target])
-    chex.assert_type(option, int)
-    q = option_value_apply(option_value_params, obs)  # [B, K]
-    q_w = options.active(q, option)
-    loss = 0.5 * jnp.mean((q_w - jax.lax.stop_gradient(target)) ** 2)
-    return loss, {"option_value/loss": loss, "option_value/q": jnp.mean(q_w)}
 
 
 class AssignerWeights(NamedTuple):

@@ -1,4 +1,4 @@
-"""SOC's flax modules (K-headed policy, termination, learned option value, DEC assigner) and
+"""SOC's flax modules (K-headed policy, termination, DEC assigner) and
 `make_agent` (a run's static half)."""
 
 from __future__ import annotations
@@ -44,17 +44,6 @@ class Termination(nn.Module):
         return jax.nn.sigmoid(MLP(self.hidden_size, self.num_options)(obs))
 
 
-class OptionValue(nn.Module):
-    """Q_Omega(s) -> R^K, the soft value of each option at s (the paper's inter-option value)."""
-
-    num_options: int
-    hidden_size: int
-
-    @nn.compact
-    def __call__(self, obs: jax.Array) -> jax.Array:
-        return MLP(self.hidden_size, self.num_options)(obs)
-
-
 class Assigner(nn.Module):
     """Deep Embedded Clustering: encoder x -> z, decoder z -> xhat, trainable centres u [K, d]."""
 
@@ -88,7 +77,6 @@ class Agent:
     critic: CriticEnsemble
     termination: Termination
     assigner: Assigner
-    option_value: OptionValue | None  # only with option_value_estimator=learned
     # The start of the learned option temperature; None where T is fixed (target_option_entropy=0).
     init_option_temperature: float | None
     balances_usage: bool  # option_usage_balance > 0: Params.option_bias exists
@@ -116,7 +104,6 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
     # With one option nothing reads beta: no gradient, no optimizer state, no update; the params
     # stay so that the checkpoint layout does not depend on K.
     beta_tx = optax.adam(cfg.termination_lr) if has_options(k) else optax.set_to_zero()
-    learned = cfg.option_value_estimator == "learned" and has_options(k)
     learned_temperature = cfg.target_option_entropy > 0 and has_options(k)
     balanced = cfg.option_usage_balance > 0 and has_options(k)
     groups = {
@@ -125,7 +112,6 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
         "termination": beta_tx,
         "log_alpha": optax.adam(cfg.alpha_lr),
         # Only where it exists: an empty group would still add optimizer leaves to every checkpoint.
-        **({"option_value": optax.adam(cfg.critic_lr)} if learned else {}),
         **(
             {"log_option_temperature": optax.adam(cfg.option_temperature_lr)}
             if learned_temperature
@@ -145,7 +131,6 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
             cfg.assigner_hidden,
             k,
         ),
-        option_value=OptionValue(k, h) if learned else None,
         init_option_temperature=cfg.option_temperature if learned_temperature else None,
         balances_usage=balanced,
         tx=tx,
@@ -166,7 +151,6 @@ def _group_labels(params: Params) -> Params:
                 "critic",
                 "termination",
                 "log_alpha",
-                "option_value",
                 "log_option_temperature",
                 "option_bias",
             )
@@ -177,7 +161,6 @@ def _group_labels(params: Params) -> Params:
 def init_params(agent: Agent, key: jax.Array, init_alpha: float) -> tuple[Params, dict]:
     """Fresh main params and assigner params."""
     k_pi, k_q, k_beta, k_dec = jax.random.split(key, 4)
-    k_omega = jax.random.fold_in(key, 5)  # a fifth key without changing the other four
     obs = jnp.zeros((1, agent.observation_size))
     act = jnp.zeros((1, agent.action_size))
     params = Params(
@@ -185,7 +168,6 @@ def init_params(agent: Agent, key: jax.Array, init_alpha: float) -> tuple[Params
         critic=agent.critic.init(k_q, obs, act),
         termination=agent.termination.init(k_beta, obs),
         log_alpha=jnp.full((agent.num_options,), math.log(init_alpha), jnp.float32),
-        option_value=None if agent.option_value is None else agent.option_value.init(k_omega, obs),
         log_option_temperature=(
             None
             if agent.init_option_temperature is None

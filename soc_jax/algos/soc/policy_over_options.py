@@ -1,6 +1,5 @@
 """What SOC adds to the shared option choice: the temperature of pi_Omega, fixed or learned, and
-the updates of the usage bias on its logits (dual ascent, logit adjustment, or Sinkhorn
-potentials)."""
+the updates of the usage bias on its logits (dual ascent, or Sinkhorn potentials)."""
 
 from __future__ import annotations
 
@@ -27,23 +26,6 @@ def balance_step(bias: jax.Array, option: jax.Array, rate: float) -> jax.Array:
     return new - jnp.mean(new)
 
 
-def adjustment_step(
-    bias: jax.Array, marginal: jax.Array, rate: float, strength: float
-) -> jax.Array:
-    """Logit adjustment by the unadjusted option policy's running marginal:
-    p <- (1 - rate) p + rate marginal, b = -strength (log p - mean log p).
-
-    p is not stored: b holds it, p = softmax(-b / strength) (b is a centred log of a
-    distribution). The marginal is softmax(Q_Omega / T) averaged over the envs' states, without
-    b, so b answers the values' preferences only and cannot feed back on itself: where one option
-    leads by the same margin at every state, strength 1 cancels the lead exactly, whatever its
-    size. bias [K], marginal [K] -> [K].
-    """
-    p = (1.0 - rate) * jax.nn.softmax(-bias / strength) + rate * marginal
-    log_p = jnp.log(jnp.maximum(p, 1e-30))
-    return -strength * (log_p - jnp.mean(log_p))
-
-
 # Sinkhorn iterations of `balancing_potentials`: at a halfcheetah checkpoint (80k steps, 3 seeds,
 # 2000 evaluation states each, leads of up to 55 temperatures) 10 put every argmax share within
 # 0.02 of 1/K, where one step (the logit adjustment) left shares of 0.01-0.55.
@@ -54,7 +36,7 @@ def balancing_potentials(logits: jax.Array, iterations: int = SINKHORN_ITERATION
     """g [K], centred, such that softmax(logits + g) over the rows [N, K] gives every option an
     equal share, N/K, of the soft assignments: Sinkhorn-Knopp in logs.
 
-    The first column step is logit adjustment's b = -log mean softmax(logits); the rest remove
+    The first column step is logit adjustment, b = -log mean softmax(logits); the rest remove
     what that leaves where a lead differs from state to state (an option that leads everywhere
     but by less at some states is then the argmax at exactly those). g is a function of the
     values alone, not of the usage it causes, so it cannot wind up as dual ascent does.

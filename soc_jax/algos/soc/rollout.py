@@ -31,21 +31,17 @@ def policy_act(
     key: jax.Array,
     agent: Agent,
     cfg: Config,
-) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Steps 1-2 of acting: w ~ pi_Omega(. | s) where needed (online critics), a ~ pi(. | s, w).
 
     Returns (option [N] int32, action [N, A], logits [N, K]: Q_Omega / T without the usage
-    bias, from which `option_usage_rule=adjust|sinkhorn` set it, greedy [N] int32: the argmax
-    of pi_Omega's logits at s, the choice greedy evaluation would make there, whose shares
-    `option_usage_rule=greedy` balances; where the running option is that argmax,
-    `option_duration_steps=preferred` reads its beta).
+    bias, from which `option_usage_rule=sinkhorn` sets it).
     """
     k_values, k_option, k_action = jax.random.split(key, 3)
     x = _inputs(stats, obs, cfg)
     if not agent.has_options:  # nothing to choose: skip the K critic evaluations
         option = jnp.zeros_like(prev_option)
         logits = jnp.zeros(prev_option.shape + (agent.num_options,))
-        greedy = option
     else:
         q_omega = _online_option_values(agent, params, x, k_values, cfg)
         temperature = policy_over_options.temperature(params, cfg.option_temperature)
@@ -54,12 +50,11 @@ def policy_act(
         )
         option = jnp.where(need_option, fresh, prev_option)
         logits = q_omega / temperature
-        greedy = options.greedy_options(q_omega, temperature, params.option_bias)
     mu, log_std = agent.policy.apply(params.policy, x)  # [N, K, A]
     mu_w = options.active_row(mu, option)
     log_std_w = options.active_row(log_std, option)
     action = jnp.tanh(mu_w + jnp.exp(log_std_w) * jax.random.normal(k_action, mu_w.shape))
-    return option, action, logits, greedy
+    return option, action, logits
 
 
 def greedy_act(
@@ -115,16 +110,15 @@ def termination_probs(
 
 def random_act(
     prev_option: jax.Array, need_option: jax.Array, key: jax.Array, agent: Agent
-) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Warm-up: uniform options (re-drawn where needed) and uniform actions in [-1, 1]; the
-    option logits are all 0 (a uniform choice), and each env's greedy option is its running
-    one (no values rank them: every running option counts as preferred)."""
+    option logits are all 0 (a uniform choice)."""
     k_option, k_action = jax.random.split(key)
     n, k = prev_option.shape[0], agent.num_options
     fresh = jax.random.randint(k_option, (n,), 0, k, jnp.int32)
     action = jax.random.uniform(k_action, (n, agent.action_size), minval=-1.0, maxval=1.0)
     option = jnp.where(need_option, fresh, prev_option)
-    return option, action, jnp.zeros((n, k)), option
+    return option, action, jnp.zeros((n, k))
 
 
 def env_step(
@@ -145,9 +139,9 @@ def env_step(
         )
 
     if cfg.warmup_actions == "policy":  # Brax's prefill: the (untrained) policy acts throughout
-        option, action, logits, greedy = act_with_policy()
+        option, action, logits = act_with_policy()
     else:
-        option, action, logits, greedy = jax.lax.cond(
+        option, action, logits = jax.lax.cond(
             learning, act_with_policy, lambda: random_act(state.option, need_option, k_act, agent)
         )
     next_env = env.step(env_state, action, k_env)
@@ -169,11 +163,8 @@ def env_step(
     episode_return = state.episode_return + next_env.reward
     deliberation = state.deliberation
     if deliberation is not None:
-        counted = ~episode_end
-        if cfg.option_duration_steps == "preferred":
-            counted = counted & (option == greedy)
         deliberation = observe_acting_beta(
-            deliberation, options.active(beta, option), counted, option
+            deliberation, options.active(beta, option), ~episode_end, option
         )
 
     ends = episode_end.astype(jnp.float32)
@@ -193,21 +184,15 @@ def env_step(
     )
     params = state.params
     if params.option_bias is not None:
-        if cfg.option_usage_rule == "adjust":
-            marginal = jnp.mean(jax.nn.softmax(logits, axis=-1), axis=0)
-            bias = policy_over_options.adjustment_step(
-                params.option_bias, marginal, cfg.option_usage_balance, 1.0
-            )
-        elif cfg.option_usage_rule == "sinkhorn" and cfg.option_usage_states == "recent":
+        if cfg.option_usage_rule == "sinkhorn" and cfg.option_usage_states == "recent":
             bias = params.option_bias  # `recent_usage_bias`, after the updates
         elif cfg.option_usage_rule == "sinkhorn":
             bias = policy_over_options.sinkhorn_step(
                 params.option_bias, logits, cfg.option_usage_balance
             )
-        else:  # dual ascent on the shares of the executed options, or of the greedy ones
-            balanced = greedy if cfg.option_usage_rule == "greedy" else option
+        else:  # dual ascent on the shares of the executed options
             bias = policy_over_options.balance_step(
-                params.option_bias, balanced, cfg.option_usage_balance
+                params.option_bias, option, cfg.option_usage_balance
             )
         params = params.replace(option_bias=bias)
     new_state = state.replace(
@@ -313,5 +298,5 @@ def _online_option_values(
     """Q_Omega(s, .) [N, K] from the online networks: what the agent acts on. Sampling an option
     from a softmax needs no unbiased V_Omega, so acting uses one draw even with `double`."""
     return targets.agent_option_values(
-        agent, params, params.critic, params.option_value, x, key, cfg.option_temperature, "single"
+        agent, params, params.critic, x, key, cfg.option_temperature, "single"
     )[0]

@@ -116,40 +116,17 @@ def option_values(
     return value_q, pi_omega, v_omega
 
 
-def learned_option_values(
-    option_value_apply: Callable,
-    option_value_params: Any,
-    obs: jax.Array,
-    option_temperature: float,
-    bias: jax.Array | None = None,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Q_Omega, pi_Omega and V_Omega from the learned inter-option value network. Deterministic."""
-    q_omega = option_value_apply(option_value_params, obs)  # [B, K]
-    pi_omega, v_omega = option_distribution(q_omega, q_omega, option_temperature, bias)
-    return q_omega, pi_omega, v_omega
-
-
 def agent_option_values(
     agent: Any,
     params: Any,
     critic_params: Any,
-    option_value_params: Any,
     obs: jax.Array,
     key: jax.Array,
     option_temperature: float,
     estimator: str,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(Q_Omega, pi_Omega, V_Omega) of an `Agent` by `option_value_estimator`.
-
-    `learned` reads the option-value network (`option_value_params`, online or target); the
-    sampled estimators read `critic_params`. At K = 1 there is no learned network (nothing to
-    choose), and one draw is exact for V_Omega = Q_Omega.
-    """
-    bias = params.option_bias
-    if agent.option_value is not None:
-        return learned_option_values(
-            agent.option_value.apply, option_value_params, obs, option_temperature, bias
-        )
+    """(Q_Omega, pi_Omega, V_Omega) of an `Agent` by `option_value_estimator`, on
+    `critic_params` (online or target). At K = 1 one draw is exact for V_Omega = Q_Omega."""
     return option_values(
         agent.policy.apply,
         agent.critic.apply,
@@ -159,17 +136,15 @@ def agent_option_values(
         obs,
         key,
         option_temperature,
-        "double" if estimator == "double" else "single",
-        bias,
+        estimator,
+        params.option_bias,
     )
 
 
 def mean_action_values(agent: Any, params: Any, obs: jax.Array, mu: jax.Array) -> jax.Array:
-    """A deterministic Q_Omega for greedy evaluation: the learned one where it exists, else
-    min_i Q_i(s, tanh(mu_w))[w], the value of the mean action that evaluation executes. `mu`
-    [B, K, A] is the policy's pre-tanh mean at obs, which the caller already has. [B, K]."""
-    if agent.option_value is not None:
-        return agent.option_value.apply(params.option_value, obs)
+    """A deterministic Q_Omega for greedy evaluation: min_i Q_i(s, tanh(mu_w))[w], the value of
+    the mean action that evaluation executes. `mu` [B, K, A] is the policy's pre-tanh mean at
+    obs, which the caller already has. [B, K]."""
     return jnp.min(per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(mu)), axis=0)
 
 
@@ -209,8 +184,8 @@ def greedy_option_values(
     agent: Any, params: Any, obs: jax.Array, mu: jax.Array, log_std: jax.Array, how: str
 ) -> jax.Array:
     """The deterministic Q_Omega [B, K] greedy evaluation chooses by (`greedy_option_values`):
-    the learned network where it exists, else the mean action's or the fixed-draw soft one."""
-    if agent.option_value is not None or how == "mean_action":
+    the mean action's or the fixed-draw soft one."""
+    if how == "mean_action":
         return mean_action_values(agent, params, obs, mu)
     return fixed_draw_option_values(agent, params, obs, mu, log_std)
 

@@ -21,9 +21,6 @@ class Params:
     critic: Any  # Q_i(s, a) -> R^K, two-member ensemble (leading axis 2)
     termination: Any  # beta(s) in (0, 1)^K
     log_alpha: jax.Array  # [K], one temperature per option
-    # Q_Omega(s) -> R^K, the learned inter-option value (`option_value_estimator=learned`); None
-    # otherwise, so that runs without it keep the checkpoint layout they had before it existed.
-    option_value: Any = None
     # [] log T of pi_Omega, only where it is learned (target_option_entropy > 0): None otherwise,
     # so that checkpoints without it still restore.
     log_option_temperature: Any = None
@@ -72,6 +69,5 @@ class SOCState:
     episode_return: jax.Array  # [num_envs], return of the running episode
     key: jax.Array  # typed key; the only stored key
     counters: Counters
-    # Present only with the features that need them (None keeps older checkpoints restorable).
-    target_option_value: Any = None  # Polyak copy of params.option_value
+    # Present only with the features that need it (None keeps older checkpoints restorable).
     deliberation: DeliberationState | None = None

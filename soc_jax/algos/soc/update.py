@@ -22,20 +22,14 @@ from soc_jax.types import Metrics, Transition
 
 ADVANTAGE_EMA = 0.01  # rate of the running advantage scale: about the last 100 updates
 ACTING_EMA = 0.01  # rate of the acting options' mean beta: about the last 100 env steps
-# option_duration_rate=ramp: K x share from which an option's cost moves at the full rate.
-RAMP_SHARE = 0.25
 
 
 def _apply_gradients(finite: jax.Array, grads: Params, state: SOCState, agent: Agent, cfg: Config):
-    """(params, opt, target critic, target option value) after an optimizer step and the Polyak
-    updates; the state's own if not finite."""
+    """(params, opt, target critic) after an optimizer step and the Polyak update; the state's
+    own if not finite."""
     params, opt = nonfinite.apply_where(finite, agent.tx, grads, state.opt, state.params)
-    old_targets = (state.target_critic, state.target_option_value)
     target = optax.incremental_update(params.critic, state.target_critic, cfg.tau)  # (new, old)
-    target_omega = state.target_option_value
-    if target_omega is not None:
-        target_omega = optax.incremental_update(params.option_value, target_omega, cfg.tau)
-    return params, opt, *nonfinite.select(finite, (target, target_omega), old_targets)
+    return params, opt, nonfinite.select(finite, target, state.target_critic)
 
 
 def net_inputs(state: SOCState, obs: jax.Array, cfg: Config) -> jax.Array:
@@ -60,15 +54,13 @@ def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Conf
 
 
 def _termination_targets(
-    batch: Transition, option: jax.Array, pi_next: jax.Array, cfg: Config
+    option: jax.Array, pi_next: jax.Array, cfg: Config
 ) -> tuple[jax.Array | None, jax.Array | None]:
-    """The termination loss's (option, option_weights): whose beta(s') each tuple trains, one
-    option per tuple or every option with a weight (pi_Omega(. | s'), or 1/K each)."""
-    if cfg.termination_option == "all":
-        return None, pi_next
+    """The termination loss's (option, option_weights): whose beta(s') each tuple trains, its
+    assigned option, or every option with weight 1/K."""
     if cfg.termination_option == "uniform":
         return None, jnp.full_like(pi_next, 1.0 / pi_next.shape[-1])
-    return (batch.option if cfg.termination_option == "executed" else option), None
+    return option, None
 
 
 def _advantage_scale(d: DeliberationState) -> jax.Array:
@@ -135,15 +127,7 @@ def deliberation_step(
         # as the shared xi would, and an option that has stopped running stops moving. Without
         # the share, an unused option's stale mean drove its xi without bound (to 77 advantage
         # stds on hopper), and it ran for hundreds of steps once chosen again.
-        relative_share = d.acting_weight * d.acting_weight.shape[0]
-        if cfg.option_duration_rate == "ramp":
-            # K x share slows exactly the options that end too often, since ending often is
-            # what makes them rare: on hopper (100k) the rarest option of each seed, at 9-12 %
-            # of the envs, ended with mean beta 0.14-0.24 for a target of 0.1 while its cost
-            # rose at 0.36-0.46 of the rate. The ramp keeps the stop for an option that no
-            # longer runs.
-            relative_share = jnp.minimum(1.0, relative_share / RAMP_SHARE)
-        step = step * relative_share
+        step = step * (d.acting_weight * d.acting_weight.shape[0])
     xi = d.xi + cfg.deliberation_lr * step
     # One cost for all options is a cost of ending (>= 0, the paper's xi). Per option it may
     # turn into a bonus: an option that leads V_Omega wherever it runs never ends at xi = 0,
@@ -173,7 +157,6 @@ def update_step(
         agent,
         p,
         state.target_critic,
-        state.target_option_value,
         next_obs,
         k_next,
         temperature,
@@ -192,7 +175,7 @@ def update_step(
             xi, relative, scale = cfg.termination_reg, cfg.termination_reg_mode == "relative", 1.0
         else:
             xi, relative, scale = deliberation.xi, False, _advantage_scale(deliberation)
-        trained_option, trained_weights = _termination_targets(batch, option, pi_next, cfg)
+        trained_option, trained_weights = _termination_targets(option, pi_next, cfg)
         q_term, v_term = q_next, v_next
         if cfg.termination_advantage == "adjusted":
             q_term, v_term = targets.chosen_by_values(
@@ -210,7 +193,6 @@ def update_step(
             relative,
             trained_weights,
             scale,
-            cfg.termination_gradient == "natural",
             cfg.termination_entropy,
         )
         beta_next = m_b.pop("termination/beta_all")  # [B, K], the same forward pass
@@ -238,17 +220,10 @@ def update_step(
         p.policy, agent.policy.apply, agent.critic.apply, p.critic, obs, option, alpha, k_pi
     )
     log_prob = m_pi.pop("policy/log_prob")
-    soft_value = m_pi.pop("policy/soft_value")
     (l_a, m_a), g_a = grad(losses.alpha_loss, has_aux=True)(
         p.log_alpha, log_prob, option, -cfg.target_entropy_scale * agent.action_size
     )
     trained = {"critic": (l_q, g_q), "policy": (l_pi, g_pi), "alpha": (l_a, g_a)}
-    g_omega, m_omega = None, {}
-    if agent.option_value is not None:
-        (l_omega, m_omega), g_omega = grad(losses.option_value_loss, has_aux=True)(
-            p.option_value, agent.option_value.apply, obs, option, soft_value
-        )
-        trained["option_value"] = (l_omega, g_omega)
 
     g_temperature, m_temperature = None, {}
     if p.log_option_temperature is not None:
@@ -263,7 +238,6 @@ def update_step(
         critic=g_q,
         termination=g_b,
         log_alpha=g_a,
-        option_value=g_omega,
         log_option_temperature=g_temperature,
         option_bias=None if p.option_bias is None else jnp.zeros_like(p.option_bias),
     )
@@ -273,7 +247,7 @@ def update_step(
         name: jnp.isfinite(loss) & nonfinite.all_finite(g) for name, (loss, g) in trained.items()
     }
     finite = jnp.all(jnp.stack(list(finite_by_loss.values())))
-    params, opt, target, target_omega = _apply_gradients(finite, grads, state, agent, cfg)
+    params, opt, target = _apply_gradients(finite, grads, state, agent, cfg)
     if deliberation is not None:
         deliberation = nonfinite.select(finite, deliberation, state.deliberation)
     if cfg.option_usage_rule == "sinkhorn" and p.option_bias is not None:
@@ -289,7 +263,6 @@ def update_step(
     new_state = state.replace(
         params=params,
         target_critic=target,
-        target_option_value=target_omega,
         deliberation=deliberation,
         opt=opt,
         key=key,
@@ -301,7 +274,6 @@ def update_step(
         **m_pi,
         **m_a,
         **m_b,
-        **m_omega,
         **m_temperature,
         "options/value_next": jnp.mean(v_next),
         "options/pi_entropy": jnp.mean(options.entropy(pi_next)),
