@@ -34,10 +34,20 @@ def test_frames_carry_the_option_bar_and_the_mp4_reads_back(tmp_path):
     colours = render.option_colours(3)
     images = render.frames(env.core.env.sys.mj_model, physics, chosen, colours, 64, 48)
     assert len(images) == 4 and images[0].shape == (48, 64, 3)
+    # The bar: the option's colour, and its one-digit number from column 4 on, in DIGIT_SCALE
+    # x DIGIT_SCALE blocks of black or white, whichever is farther from the colour.
+    number_end = 4 + 3 * render.DIGIT_SCALE
     for image, option in zip(images, chosen, strict=True):
+        bar, colour = image[: render.BAR_ROWS], np.asarray(colours[option])
         np.testing.assert_array_equal(
-            image[: render.BAR_ROWS], np.broadcast_to(colours[option], (render.BAR_ROWS, 64, 3))
+            bar[:, number_end:], np.broadcast_to(colour, (render.BAR_ROWS, 64 - number_end, 3))
         )
+        number = bar[:, :number_end].reshape(-1, 3)
+        ink = number[np.any(number != colour, axis=-1)]
+        luminance = colour @ np.array([0.299, 0.587, 0.114])
+        assert np.all(ink == (0 if luminance > 128 else 255))
+        lit = sum(row.count("#") for row in render.DIGITS[option])
+        assert len(ink) == lit * render.DIGIT_SCALE**2
     assert images[0][render.BAR_ROWS :].std() > 0  # the scene itself, not a blank frame
     path = tmp_path / "episode.mp4"
     render.write_mp4(path, images)
@@ -45,7 +55,9 @@ def test_frames_carry_the_option_bar_and_the_mp4_reads_back(tmp_path):
         decoded = [f.to_ndarray(format="rgb24") for f in video.decode(video=0)]
     assert len(decoded) == 4 and decoded[0].shape == (48, 64, 3)
     # Lossy, but the bar's colour survives: option 2's green in the last frame's top rows.
-    np.testing.assert_allclose(decoded[-1][2:8, 10:50].mean(axis=(0, 1)), colours[2], atol=25)
+    np.testing.assert_allclose(
+        decoded[-1][2:8, number_end + 4 : 50].mean(axis=(0, 1)), colours[2], atol=25
+    )
     assert not list(tmp_path.glob("*.tmp.mp4"))
 
 
