@@ -245,11 +245,25 @@ def _closed_loop(error: BaseException | None) -> bool:
     return isinstance(error, RuntimeError) and str(error) == "Event loop is closed"
 
 
+def _abandoned_read(unraisable: Any) -> bool:
+    """One of orbax's per-array read coroutines, closed unfinished because another read of the
+    same restore failed: closing it makes orbax wrap the GeneratorExit in an exception of its
+    own, which Python can only report as unraisable, once per array still in flight."""
+    code = getattr(unraisable.object, "cr_code", None)
+    return (
+        code is not None
+        and code.co_name == "_read_array_index_and_device_put"
+        and "orbax" in code.co_filename
+        and isinstance(getattr(unraisable.exc_value, "__cause__", None), GeneratorExit)
+    )
+
+
 def _drop_closed_loop_noise() -> None:
     """After a failed save or restore, tensorstore's abandoned callbacks fire into an event loop
-    that orbax has closed, and each prints a traceback (dozens for one full disk: through
-    sys.excepthook from tensorstore's threads, or sys.unraisablehook). The CheckpointError
-    raised already says what failed; every other exception still reaches the previous hook."""
+    that orbax has closed, and the reads still in flight are abandoned; each prints a traceback
+    (dozens for one full disk: through sys.excepthook from tensorstore's threads, or
+    sys.unraisablehook). The CheckpointError raised already says what failed; every other
+    exception still reaches the previous hook."""
     if getattr(sys.excepthook, "drops_closed_loop", False):
         return
     previous_except, previous_unraisable = sys.excepthook, sys.unraisablehook
@@ -259,7 +273,7 @@ def _drop_closed_loop_noise() -> None:
             previous_except(kind, error, traceback)
 
     def unraisablehook(unraisable) -> None:
-        if not _closed_loop(unraisable.exc_value):
+        if not (_closed_loop(unraisable.exc_value) or _abandoned_read(unraisable)):
             previous_unraisable(unraisable)
 
     excepthook.drops_closed_loop = True
