@@ -120,6 +120,15 @@ def gflop_per_update(env: str, row: str) -> float:
     return xla_cost.compiled_flops(step.lower(state, batch).compile()) / 1e9
 
 
+FIGURE_KEYS = (
+    "steps",
+    "return_last3_per_seed",
+    "duration_per_seed",
+    "usage_min_per_seed",
+    "env_steps_per_s",
+)
+
+
 def row_figures(run_dir: pathlib.Path) -> dict[str, Any]:
     """Per-seed return over the last three evaluations and the final evaluation's option
     figures of a finished run."""
@@ -195,17 +204,25 @@ def table(runs_dir: pathlib.Path, out: pathlib.Path, flops: bool = True) -> dict
         "usage_min_mean_at_least": MIN_USAGE,
         "welch_t_vs_full_above": MIN_T,
     }, "envs": {}}  # fmt: skip
-    for env in sorted({p.name.split("-", 1)[0] for p in runs_dir.glob("*-*")}):
-        figures = {
-            row: row_figures(runs_dir / f"{env}-{row}")
-            for row in GROUPS
-            if finished(runs_dir / f"{env}-{row}")
-        }
+    # Rows already in `out` whose run directories are gone (runs/ is scratch) are kept.
+    previous = json.loads(out.read_text())["envs"] if out.exists() else {}
+    dirs = {p.name.split("-", 1)[0] for p in runs_dir.glob("*-*") if p.is_dir()}
+    for env in sorted(dirs | set(previous)):
+        kept = previous.get(env, {})
+        figures = {row: {k: r[k] for k in FIGURE_KEYS} for row, r in kept.items()}
+        figures.update(
+            {
+                row: row_figures(runs_dir / f"{env}-{row}")
+                for row in GROUPS
+                if finished(runs_dir / f"{env}-{row}")
+            }
+        )
         if "full" not in figures:
             continue
         rows = summarize(figures)
         for row, r in rows.items():
-            r["gflop_per_update"] = gflop_per_update(env, row) if flops else None
+            known = kept.get(row, {}).get("gflop_per_update")
+            r["gflop_per_update"] = gflop_per_update(env, row) if flops else known
         result["envs"][env] = rows
     result["verdicts"] = verdicts(result["envs"])
     files.write_json_atomic(out, result)

@@ -82,6 +82,13 @@ def test_table_verdicts_by_hand(tmp_path):
         "no-d": "keep",  # the return fell
         "no-e": "open",
     }
+    # The run directories are scratch: a row whose directory is gone keeps its figures.
+    import shutil
+
+    shutil.rmtree(tmp_path / "hopper-no-d")
+    again = ablate.table(tmp_path, out, flops=False)
+    assert again["envs"]["hopper"]["no-d"] == hopper["no-d"]
+    assert again["verdicts"] == result["verdicts"]
     table = ablate.markdown(result)
     assert "| hopper | no-d: (d) learned pi_Omega temperature | 50 ± 82 (-50/50/150) | -1.84" in (
         table
