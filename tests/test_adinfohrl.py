@@ -8,6 +8,7 @@ import functools
 import json
 import math
 
+import experiment_scripts
 import helpers
 import jax
 import jax.numpy as jnp
@@ -417,13 +418,7 @@ def test_train_runs_checkpoints_and_resumes_exactly(resume_runs):
 def test_action_saturation_counts_the_living_steps_of_each_seed(resume_runs):
     """experiments/action_saturation.py on the 600-step run: every component of a nonzero action
     exceeds a threshold of 1e-9, none exceeds 1; one share per action dimension, per seed."""
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "action_saturation.py"
-    spec = importlib.util.spec_from_file_location("action_saturation", path)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = experiment_scripts.load("action_saturation")
     straight, _ = resume_runs
     low = script.saturation(straight, episodes=3, step=-1, threshold=1e-9)
     high = script.saturation(straight, episodes=3, step=-1, threshold=1.0)

@@ -1,25 +1,17 @@
 """experiments/adinfohrl_cost.py: each part's calls per transition by hand, a timed scan that does
 its part's work, and the table's arithmetic on the chain probe env at tiny sizes."""
 
-import importlib.util
 import json
 import math
-import pathlib
-import sys
 
+import experiment_scripts
 import jax
 import numpy as np
 import pytest
 
 from soc_jax import config
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "experiments"))  # the script imports its folder's xla_cost
-_spec = importlib.util.spec_from_file_location(
-    "adinfohrl_cost", ROOT / "experiments" / "adinfohrl_cost.py"
-)
-adinfohrl_cost = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(adinfohrl_cost)
+adinfohrl_cost = experiment_scripts.load("adinfohrl_cost")
 
 TINY = [
     "hidden_size=8",

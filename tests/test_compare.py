@@ -4,23 +4,18 @@ option-critic units through the training CLI on the bandit probe env."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
 import pathlib
-import sys
 
+import experiment_scripts
 import numpy as np
 import pytest
 
 from soc_jax import plotting
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location("compare", ROOT / "experiments" / "compare.py")
-compare = importlib.util.module_from_spec(_spec)
-sys.modules["compare"] = compare  # dataclasses look their module up there
-_spec.loader.exec_module(compare)
+compare = experiment_scripts.load("compare")
 
 STEPS = [0, 10_000, 20_000]
 

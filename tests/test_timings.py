@@ -3,17 +3,13 @@ learning chunks, pytest's closing line, and its Markdown table."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
-import pathlib
 import sys
 
-_spec = importlib.util.spec_from_file_location(
-    "timings", pathlib.Path(__file__).resolve().parent.parent / "experiments" / "timings.py"
-)
-timings = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(timings)
+import experiment_scripts
+
+timings = experiment_scripts.load("timings")
 
 
 def test_the_first_progress_line_is_timed(tmp_path):
