@@ -36,7 +36,7 @@ import xla_cost  # noqa: E402
 
 from soc_jax import files  # noqa: E402
 
-# Each group back to the paper's values (config.OPTION_DEFAULTS["paper"]). Without the usage
+# Each group back to the paper's values (soc_config.OPTION_DEFAULTS["paper"]). Without the usage
 # balance its bias is 0, and `termination_advantage=adjusted` (which adds that bias to the
 # option values) is then `raw`; the config refuses the pair, so `no-e` names `raw`.
 GROUPS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -114,7 +114,7 @@ def gflop_per_update(env: str, row: str) -> float:
     seeds = algorithm.seed_keys(cfg)
     state = jax.eval_shape(lambda: jax.tree.map(lambda x: x[0], algo.init(seeds)))
     batch = jax.eval_shape(
-        lambda s: buffer_lib.sample(s.buffer, jax.random.key(0), cfg.batch_size), state
+        lambda s: buffer_lib.sample(s.buffer, jax.random.key(0), cfg.algo_section.batch_size), state
     )
     step = jax.jit(functools.partial(update_step, agent=algo.agent, cfg=cfg))
     return xla_cost.compiled_flops(step.lower(state, batch).compile()) / 1e9

@@ -49,8 +49,8 @@ from typing import Any
 import rounds  # this script's folder is first on sys.path
 import xla_cost
 
-from soc_jax import config as config_lib
 from soc_jax import files
+from soc_jax.algos.soc import config as soc_config
 
 # soc-k4: SOC with its shipped option keys (option_defaults=lasting). soc-k4-paper: the paper's
 # option keys (option_defaults=paper: one action draw per option, no usage balance, no learned
@@ -75,7 +75,7 @@ ROLLOUT_ALGOS = {"option-critic": "option_critic", "ppoc": "ppoc"}
 # A SOC row's name is soc-k<K><suffix>; the suffix names the keys it changes.
 SOC_VARIANT_KEYS: dict[str, dict[str, Any]] = {
     "": {},
-    "-paper": {"option_defaults": "paper", **config_lib.OPTION_DEFAULTS["paper"]},
+    "-paper": {"option_defaults": "paper", **soc_config.OPTION_DEFAULTS["paper"]},
 }
 # The speed targets of docs/performance.md, judged on a ratio's interval.
 GOALS = {"soc-k4/brax-sac": 1.0, "soc-k1/brax-sac": 1.3}
@@ -124,11 +124,13 @@ def _peak_rss_mb() -> float:
 
 
 def _soc_config(s: Setting, num_options: int, num_seeds: int, variant: str = ""):
-    from soc_jax.config import Config, validate
+    from soc_jax.algos.soc.config import SOCConfig
+    from soc_jax.config import Config, replace, validate
 
     # The assigner is pre-trained at max(learning_starts, window) = the end of chunk 2, so the
     # timed chunks hold its regular window updates and none of its one-off pre-training.
-    cfg = Config(
+    cfg = replace(
+        Config(),
         env=s.env,
         backend=s.backend,
         num_envs=s.num_envs,
@@ -141,7 +143,7 @@ def _soc_config(s: Setting, num_options: int, num_seeds: int, variant: str = "")
         chunk_steps=s.chunk_steps,
         learning_starts=s.chunk_steps,
         assigner_window=min(2 * s.chunk_steps, s.buffer_size),
-        assigner_batch=min(Config.assigner_batch, 2 * s.chunk_steps),
+        assigner_batch=min(SOCConfig.assigner_batch, 2 * s.chunk_steps),
         buffer_size=s.buffer_size,
         # The bench runs as many chunks as its rounds need; no chunk reads the step budget.
         total_steps=s.chunk_steps * 2,
@@ -204,7 +206,7 @@ def soc_worker(
     ready = {
         "compile_s": compile_s,
         "chunk_s": chunk_s,
-        "updates_per_env_step": cfg.updates_per_step / cfg.num_envs,
+        "updates_per_env_step": cfg.algo_section.updates_per_step / cfg.num_envs,
     }
     measures = {"chunks": measure}
     if update:
@@ -221,7 +223,9 @@ def sharded_worker(s: Setting, num_seeds: int, devices: int) -> Program:
 
     cfg = _soc_config(s, 4, num_seeds)
     base = algorithm.make_from_config(cfg, eval_episodes=1)
-    ready: dict[str, Any] = {"updates_per_env_step": cfg.updates_per_step / cfg.num_envs}
+    ready: dict[str, Any] = {
+        "updates_per_env_step": cfg.algo_section.updates_per_step / cfg.num_envs
+    }
     measures = {}
     for name, n in (("vmap", 1), ("sharded", devices)):
         placement = sharding.make(dataclasses.replace(cfg, devices=n))
@@ -244,14 +248,17 @@ def update_scan(algo, state, cfg) -> tuple[float, Callable[[int], tuple[float, f
     from soc_jax.algos.soc.update import update_step
 
     one_seed = jax.tree.map(lambda x: x[0], state)  # a copy: the chunks donate their state
-    batch = buffer_lib.sample(one_seed.buffer, jax.random.key(0), cfg.batch_size)
+    batch = buffer_lib.sample(one_seed.buffer, jax.random.key(0), cfg.algo_section.batch_size)
     step = jax.jit(functools.partial(update_step, agent=algo.agent, cfg=cfg))
     flops = xla_cost.compiled_flops(step.lower(one_seed, batch).compile())
 
     def many(state, key):
         def body(state, k):
             return update_step(
-                state, buffer_lib.sample(state.buffer, k, cfg.batch_size), algo.agent, cfg
+                state,
+                buffer_lib.sample(state.buffer, k, cfg.algo_section.batch_size),
+                algo.agent,
+                cfg,
             )
 
         state, metrics = jax.lax.scan(body, state, jax.random.split(key, UPDATES_PER_SCAN))
@@ -321,9 +328,9 @@ def brax_sac_worker(s: Setting, channel: rounds.Channel) -> None:
             episode_length=1000,
             num_envs=s.num_envs,
             num_eval_envs=1,
-            learning_rate=defaults.critic_lr,
+            learning_rate=defaults.algo_section.critic_lr,
             discounting=defaults.gamma,
-            tau=defaults.tau,
+            tau=defaults.algo_section.tau,
             batch_size=s.batch_size,
             num_evals=epochs + 1,
             normalize_observations=defaults.normalize_observations,

@@ -103,7 +103,13 @@ from typing import Any
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 from soc_jax import config as config_lib  # noqa: E402
-from soc_jax import files, metrics, plotting  # noqa: E402
+from soc_jax import (  # noqa: E402
+    config_format,  # noqa: E402
+    files,
+    metrics,
+    plotting,
+)
+from soc_jax.algos.soc import config as soc_options  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BRAX_ENVS = ("ant", "hopper", "walker2d", "halfcheetah", "reacher")
@@ -116,8 +122,8 @@ OPTION_BASELINES = ("option_critic", "ppoc", "adinfohrl")
 # shipped one, as `soc-<set>`: a column beside SOC's where some env has results.
 SOC_VARIANTS = {
     f"soc-{name}": name
-    for name in config_lib.OPTION_DEFAULTS
-    if name != config_lib.DEFAULT_OPTION_DEFAULTS
+    for name in soc_options.OPTION_DEFAULTS
+    if name != soc_options.DEFAULT_OPTION_DEFAULTS
 }
 ALL_ALGOS = (*ALGOS, *SOC_VARIANTS, *OPTION_BASELINES)
 # Trained through soc_jax's training CLI (`algo=`), all seeds vmapped in one run directory.
@@ -272,24 +278,24 @@ def soc_config(env: str, *overrides: str) -> config_lib.Config:
 def sac_settings(env: str) -> dict[str, Any]:
     """Brax SAC's train() arguments, every shared one read from SOC's config."""
     cfg = soc_config(env)
-    if not cfg.policy_lr == cfg.critic_lr:
+    if not cfg.algo_section.policy_lr == cfg.algo_section.critic_lr:
         raise CompareError("Brax SAC has one learning rate: SOC's policy_lr must equal critic_lr")
-    if cfg.alpha_lr != 3e-4:
+    if cfg.algo_section.alpha_lr != 3e-4:
         raise CompareError("Brax SAC's temperature learning rate is 3e-4: SOC's alpha_lr differs")
     return {
         "num_envs": cfg.num_envs,
-        "batch_size": cfg.batch_size,
-        "grad_updates_per_step": cfg.updates_per_step,
-        "learning_rate": cfg.policy_lr,
+        "batch_size": cfg.algo_section.batch_size,
+        "grad_updates_per_step": cfg.algo_section.updates_per_step,
+        "learning_rate": cfg.algo_section.policy_lr,
         "discounting": cfg.gamma,
-        "tau": cfg.tau,
+        "tau": cfg.algo_section.tau,
         "normalize_observations": cfg.normalize_observations,
-        "min_replay_size": cfg.learning_starts,
-        "max_replay_size": cfg.buffer_size,
+        "min_replay_size": cfg.algo_section.learning_starts,
+        "max_replay_size": cfg.algo_section.buffer_size,
         "reward_scaling": 1.0,
         "action_repeat": 1,
         "episode_length": cfg.episode_length,
-        "hidden_layer_sizes": [cfg.hidden_size, cfg.hidden_size],
+        "hidden_layer_sizes": [cfg.algo_section.hidden_size, cfg.algo_section.hidden_size],
     }
 
 
@@ -390,22 +396,21 @@ def soc_run_state(run_dir: pathlib.Path, cfg: config_lib.Config) -> str:
     saved_path = run_dir / "config.json"
     if not saved_path.is_file():
         return "fresh"
-    saved = json.loads(saved_path.read_text(encoding="utf-8"))
-    saved.setdefault("algo", "soc")  # written before there were other algorithms
+    saved = config_format.flat(json.loads(saved_path.read_text(encoding="utf-8")))
     match_keys = list(SOC_MATCH_KEYS)
     if cfg.algo == "soc":
         # The option keys by value, not by the set's name: a run that gave them one by one is
         # the same run.
-        saved = config_lib.with_saved_option_defaults(saved)
-        match_keys += config_lib.OPTION_DEFAULTS[cfg.option_defaults]
-    wrong = [k for k in match_keys if saved.get(k) != getattr(cfg, k)]
+        match_keys += soc_options.OPTION_DEFAULTS[cfg.algo_section.option_defaults]
+    value = functools.partial(config_lib.value_of, cfg)
+    wrong = [k for k in match_keys if saved.get(k) != value(k)]
     if saved.get("total_steps", 0) > cfg.total_steps:
         wrong.append("total_steps")  # a longer run's curve is not this budget's
     if wrong:
         raise CompareError(
             f"{run_dir} holds a run with "
             f"{', '.join(f'{k}={saved.get(k)!r}' for k in wrong)}, not "
-            f"{', '.join(f'{k}={getattr(cfg, k)!r}' for k in wrong)}: rerun with its settings, "
+            f"{', '.join(f'{k}={value(k)!r}' for k in wrong)}: rerun with its settings, "
             "pass --force to retrain it, or choose another --runs-dir"
         )
     if saved["total_steps"] == cfg.total_steps and _finished(run_dir, cfg.total_steps):
@@ -650,7 +655,7 @@ def final_stats(returns: list[list[float | None]]) -> dict[str, Any]:
 def option_set(algo: str) -> str | None:
     """The set of option defaults a SOC column trains with; None for the other algorithms."""
     if algo == "soc":
-        return config_lib.DEFAULT_OPTION_DEFAULTS
+        return soc_options.DEFAULT_OPTION_DEFAULTS
     return SOC_VARIANTS.get(algo)
 
 
@@ -660,8 +665,8 @@ def other_option_keys(entry: dict[str, Any], algo: str) -> dict[str, Any]:
     name = option_set(algo)
     if name is None or "settings" not in entry:
         return {}
-    saved = config_lib.with_saved_option_defaults(entry["settings"])
-    wanted = config_lib.OPTION_DEFAULTS[name]
+    saved = config_format.flat(entry["settings"])
+    wanted = soc_options.OPTION_DEFAULTS[name]
     return {k: saved.get(k) for k, v in wanted.items() if saved.get(k) != v}
 
 
@@ -936,10 +941,10 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
         parser.error(f"--eval-every {args.eval_every} is larger than --budget {args.budget}")
     for env in args.envs:
         cfg = soc_config(env)
-        if "brax-sac" in args.algos and args.budget <= cfg.learning_starts:
+        if "brax-sac" in args.algos and args.budget <= cfg.algo_section.learning_starts:
             parser.error(
                 f"--budget {args.budget}: Brax SAC needs more than its min_replay_size = SOC's "
-                f"learning_starts = {cfg.learning_starts}"
+                f"learning_starts = {cfg.algo_section.learning_starts}"
             )
         for algo in (a for a in CLI_ALGOS if a in args.algos):
             try:

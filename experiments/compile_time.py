@@ -9,7 +9,6 @@ differences say what each piece costs to compile. The persistent compilation cac
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import time
 
@@ -59,18 +58,18 @@ def env_compile_s(cfg) -> float:
 
 
 def main() -> None:
-    from soc_jax.config import Config, preset
+    from soc_jax.config import parse_overrides, replace
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="hopper")
     p.add_argument("--backend", default="mjx")
     args = p.parse_args()
-    cfg = dataclasses.replace(Config(**preset(args.env)), env=args.env, backend=args.backend)
+    cfg, _ = parse_overrides([f"env={args.env}", f"backend={args.backend}"], check=False)
     print(f"{args.env}/{args.backend}, jax {jax.__version__}, {os.cpu_count()} CPUs")
     print(f"{'variant':<44}{'lower_s':>9}{'compile_s':>11}")
     print(f"{'env only (reset + 8-step scan)':<44}{'':>9}{env_compile_s(cfg):>11.1f}", flush=True)
     for name, overrides in VARIANTS.items():
-        lower_s, compile_s = chunk_compile_s(dataclasses.replace(cfg, **overrides))
+        lower_s, compile_s = chunk_compile_s(replace(cfg, **overrides))
         print(f"{name:<44}{lower_s:>9.1f}{compile_s:>11.1f}", flush=True)
 
 

@@ -36,9 +36,11 @@ def soc_variant(
     import envs
     from soc_jax import buffer as buffer_lib
     from soc_jax.algos.soc import algorithm, networks, update
-    from soc_jax.config import Config
+    from soc_jax.config import Config, replace
 
-    cfg = Config(env=env_name, num_options=num_options, batch_size=batch, buffer_size=BUFFER)
+    cfg = replace(
+        Config(), env=env_name, num_options=num_options, batch_size=batch, buffer_size=BUFFER
+    )
     env = envs.make_env(env_name, backend="mjx", episode_length=1000, num_envs=cfg.num_envs)
     agent = networks.make_agent(cfg, env.observation_size, env.action_size)
     state = jax.jit(functools.partial(algorithm.init_state, agent=agent, env=env, cfg=cfg))(
@@ -96,7 +98,7 @@ def brax_variant(env_name: str, batch: int, updates: int) -> tuple[Callable, Any
     alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(
         net, reward_scaling=1.0, discounting=cfg.gamma, action_size=a
     )
-    adam = optax.adam(cfg.critic_lr)
+    adam = optax.adam(cfg.algo_section.critic_lr)
     alpha_update = gradients.gradient_update_fn(alpha_loss, optax.adam(3e-4), pmap_axis_name=None)
     critic_update = gradients.gradient_update_fn(critic_loss, adam, pmap_axis_name=None)
     actor_update = gradients.gradient_update_fn(actor_loss, adam, pmap_axis_name=None)
@@ -136,7 +138,11 @@ def brax_variant(env_name: str, batch: int, updates: int) -> tuple[Callable, Any
         lp, p_new, p_opt = actor_update(
             s["policy"], normalizer, s["q"], alpha, t, k_actor, optimizer_state=s["policy_opt"]
         )
-        target = jax.tree.map(lambda x, y: x * (1 - cfg.tau) + y * cfg.tau, s["target_q"], q_new)
+        target = jax.tree.map(
+            lambda x, y: x * (1 - cfg.algo_section.tau) + y * cfg.algo_section.tau,
+            s["target_q"],
+            q_new,
+        )
         new = {
             "policy": p_new,
             "q": q_new,

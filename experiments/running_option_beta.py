@@ -36,7 +36,7 @@ def _state_values(agent, cfg):
         x = normalization.normalize(stats, obs) if cfg.normalize_observations else obs
         mu, _ = agent.policy.apply(params.policy, x)
         q = targets.mean_action_values(agent, params, x, mu)
-        temperature = policy_over_options.temperature(params, cfg.option_temperature)
+        temperature = policy_over_options.temperature(params, cfg.algo_section.option_temperature)
         return q, temperature, agent.termination.apply(params.termination, x)
 
     return values

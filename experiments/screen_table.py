@@ -25,7 +25,7 @@ import pathlib
 import statistics
 from typing import Any
 
-from soc_jax import files
+from soc_jax import config_format, files
 from soc_jax.algos import DEFAULT_ALGO
 
 LAST = 3
@@ -79,7 +79,7 @@ def env_defaults(env: str, algo: str = DEFAULT_ALGO) -> dict[str, Any]:
     from soc_jax import config as config_lib
 
     cfg, _ = config_lib.parse_overrides([f"env={env}", f"algo={algo}"])
-    return config_lib.to_dict(cfg)
+    return config_format.to_dict(cfg)
 
 
 def last_mean_per_seed(steps: list[int], returns: list[list[float]], upto: int) -> list[float]:

@@ -80,7 +80,7 @@ def summarize(run_dir: pathlib.Path) -> dict[str, Any]:
     return {
         "run_dir": str(run_dir),
         "command": (run_dir / "command.txt").read_text().strip(),
-        # A key newer than the run took its default then, as config.from_dict reads it.
+        # A key newer than the run took its default then, as config_format.from_dict reads it.
         "config": {k: config.get(k, FIELDS[k].default) for k in CONFIG_KEYS},
         "evaluations": rows,
     }

@@ -67,7 +67,7 @@ def _values(agent: Any, cfg: Any):
         """(evaluation's logits [N, K], acting's logits [D, N, K]): Q_Omega / T of each."""
         x = rollout._inputs(stats, obs, cfg)
         mu, _ = agent.policy.apply(params.policy, x)
-        temperature = policy_over_options.temperature(params, cfg.option_temperature)
+        temperature = policy_over_options.temperature(params, cfg.algo_section.option_temperature)
         greedy = targets.mean_action_values(agent, params, x, mu) / temperature
         draws = jax.random.split(key, ACTING_DRAWS)
         acting = jax.vmap(

@@ -17,6 +17,42 @@ from soc_jax.config import Config
 from soc_jax.types import ActingParts, Counters, Metrics
 
 
+def _no_memory(num_envs: int) -> None:
+    del num_envs
+
+
+class Acting(NamedTuple):
+    """One seed's acting with an option that persists between steps, as `soc_jax.policy` runs it.
+
+    A step at observation s first asks `end` whether the option that acted before s ends at s (an
+    `evaluation_trace.End`, called with s as its s' and "an episode starts at s" as its done),
+    then `act` picks the option where one is needed and that option's action. Both are the
+    functions of the algorithm's own evaluation trace (or of its training, deterministic=False),
+    so that a loaded policy acts as the evaluation does.
+    """
+
+    # (memory, obs s [N, O], the option before s [N] int32, episode start at s [N] bool, key)
+    # -> (beta of that option at s [N], whether it ends at s [N] bool, the next memory)
+    end: Callable[[Any, jax.Array, jax.Array, jax.Array, jax.Array], tuple[Any, Any, Any]]
+    # (obs s [N, O], the option before s [N], a new option needed [N] bool, key)
+    # -> (the option active at s [N] int32, its action [N, A] in [-1, 1])
+    act: Callable[[jax.Array, jax.Array, jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
+    # num_envs -> what `end` carries between steps at the start (None: nothing)
+    initial_memory: Callable[[int], Any] = _no_memory
+
+
+def acting_from_trace(act: Callable, end: Callable, initial_memory=_no_memory) -> Acting:
+    """The `Acting` of an evaluation trace's `act` and `end` (`evaluation_trace.run_trace`):
+    deterministic actions, so `act` draws nothing from its key."""
+
+    def step(obs, option, need_option, key):
+        del key
+        acted = act(obs, option, need_option)
+        return acted.option, acted.action
+
+    return Acting(end=end, act=step, initial_memory=initial_memory)
+
+
 class Algorithm(NamedTuple):
     """What the host loop needs. Every function but `evaluation_metrics` is jitted; leading axis
     of states = seeds."""
@@ -35,6 +71,10 @@ class Algorithm(NamedTuple):
     evaluation_metrics: Callable[[Metrics], dict[str, Any]]
     # (state, with_assigner) -> what `trace` reads of a state, so a checkpoint restores only it
     acting_parts: Callable[[Any, bool], ActingParts]
+    # (one seed's ActingParts, deterministic) -> how that seed acts step by step, for
+    # `soc_jax.policy`; None where the algorithm has no such acting (deterministic=False of an
+    # algorithm that acts only as its evaluation does). Called inside jit: parts may be traced.
+    acting: Callable[[ActingParts, bool], Acting | None] | None = None
 
 
 def seed_keys(cfg: Config) -> jax.Array:

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import shlex
 import sys
 from collections.abc import Sequence
@@ -86,3 +87,28 @@ def arguments_unless_help(argv: Sequence[str] | None, doc: str | None) -> list[s
         print(doc)
         return None
     return args
+
+
+# Counts as people write them: 100k, 1.5M (and 1e6, which float() reads).
+_SUFFIXES = {"k": 1_000, "m": 1_000_000}
+
+
+def parse_count(text: str) -> int:
+    """`"200000"`, `"200k"`, `"1.5M"`, `"1e6"` -> an exact int; ValueError for a fraction or
+    anything else."""
+    try:
+        return int(text)  # exact, however large (the range is validate's job)
+    except ValueError:
+        pass
+    scale = _SUFFIXES.get(text[-1:].lower(), 1)
+    number = text[:-1] if scale > 1 else text
+    if not number or number[-1:].isalpha():  # "k" alone, "1kk"
+        raise ValueError(text)
+    try:
+        exact = int(number) * scale
+    except ValueError:
+        value = float(number) * scale
+        if not math.isfinite(value) or not value.is_integer():
+            raise ValueError(text) from None
+        exact = int(value)
+    return exact

@@ -1,9 +1,9 @@
 """`python -m soc_jax.evaluate run_dir=... [episodes=N] [step=S] [out=DIR] [termination=T]
-[option_values=V]`: what each option does.
+[option_values=V]`: what each option does, for a run of any algorithm.
 
 Loads the newest (or the given) checkpoint of a run, runs evaluation episodes for every seed
 (`termination=sample|threshold` overrides the run's `eval_termination`,
-`option_values=mean_action|soft` its `greedy_option_values`),
+`option_values=mean_action|soft` its `greedy_option_values`, a key of algo=soc only),
 prints their returns, and writes an option trace (option, termination probability and reward at
 every step) as JSON and an option timeline PNG (one band per episode, one colour per option, like
 the paper's Figure 3).
@@ -46,7 +46,7 @@ def parse_args(argv: list[str]) -> dict[str, Any]:
     defaults = {"episodes": 10, "step": -1, "out": "", "termination": "", "option_values": ""}
     args = cli.parse_key_values(argv, EVAL_KEYS, defaults, EvaluateError, positive=("episodes",))
     for key, field in (("termination", "eval_termination"), ("option_values", OPTION_VALUES)):
-        choices = config_lib.CHOICES[field]
+        choices = config_lib.choices("soc", field)
         if args[key] and args[key] not in choices:
             raise EvaluateError(
                 f"{key}={args[key]!r}: expected one of {', '.join(choices)} "
@@ -79,7 +79,12 @@ def load_run(
         if termination:
             cfg = dataclasses.replace(cfg, eval_termination=termination)
         if option_values:
-            cfg = dataclasses.replace(cfg, greedy_option_values=option_values)
+            if OPTION_VALUES not in config_lib.algo_fields(cfg.algo):
+                raise EvaluateError(
+                    f"option_values={option_values}: algo={cfg.algo} has no {OPTION_VALUES} "
+                    "(a key of algo=soc)"
+                )
+            cfg = config_lib.replace(cfg, **{OPTION_VALUES: option_values})
         algo = make_from_config(cfg, eval_episodes=episodes)
         parts, restored_step = policy.restore_acting_parts(
             run_dir, cfg, algo, None if step < 0 else step, with_assigner=True
@@ -266,7 +271,8 @@ def evaluate_run(
         "env": cfg.env,
         "num_options": cfg.num_options,
         "eval_termination": cfg.eval_termination,
-        "greedy_option_values": cfg.greedy_option_values,
+        # None where the algorithm has no such key: its evaluation picks options its own way.
+        OPTION_VALUES: getattr(cfg.algo_section, OPTION_VALUES, None),
         "seeds": [
             {"seed": cfg.seed + s, "option_quality": quality[s], "episodes": eps}
             for s, eps in enumerate(records)

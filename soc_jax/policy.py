@@ -1,4 +1,5 @@
-"""A trained policy, loaded from a run directory, that acts on batches of observations.
+"""A trained policy of any algorithm, loaded from a run directory, that acts on batches of
+observations.
 
     >>> pi = policy.load("runs/hopper/20261213-020000")   # newest checkpoint, seed 0
     >>> state = pi.initial_state(num_envs=1)
@@ -8,7 +9,9 @@
 Only what acting reads is restored (parameters and observation statistics): never the replay
 buffer, the optimiser or the env states, so loading takes seconds whatever the buffer's size.
 The active option persists across `act` calls, as in training and evaluation: it is re-chosen
-only where it terminates at the new observation or an episode starts.
+only where it ends at the new observation or an episode starts. How an option is chosen, acts
+and ends is the run's algorithm's own (`Algorithm.acting`, the functions of its evaluation):
+this module knows no algorithm.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ class PolicyState:
 
     option: jax.Array  # [N] int32, the active option
     need_option: jax.Array  # [N] bool, choose a new option at the next call (episode start)
+    memory: Any = None  # what the algorithm's option ends carry (AdInfoHRL: the option's age)
 
 
 def read_config(run_dir: str | pathlib.Path) -> config_lib.Config:
@@ -93,31 +97,37 @@ def restore_acting_parts(
 
 
 class Policy:
-    """SOC's acting rule on one seed's parameters; `act` is jitted.
+    """The acting rule of a run's algorithm (`Algorithm.acting`) on one seed's parameters; `act`
+    is jitted.
 
-    deterministic=True acts as the evaluation does: greedy options on a deterministic Q_Omega,
-    mean actions, and terminations by the run's `eval_termination` (sampled from beta with
-    `act`'s key by default, so the key still matters). deterministic=False acts as training does:
-    options sampled from pi_Omega, actions from the option's Gaussian, terminations sampled.
+    deterministic=True acts as the algorithm's evaluation does (for SOC: greedy options on a
+    deterministic Q_Omega, mean actions, terminations by the run's `eval_termination`, sampled
+    from beta with `act`'s key by default, so the key still matters). deterministic=False acts
+    as training does, where the algorithm has such acting (SOC: options sampled from pi_Omega,
+    actions from the option's Gaussian, terminations sampled).
     """
 
     def __init__(
         self,
         cfg: config_lib.Config,
-        agent: Any,
+        algo: Any,
         parts: ActingParts,
         step: int,
         seed: int,
         deterministic: bool,
     ):
         self.cfg = cfg
-        self.agent = agent
+        self.agent = algo.agent
         self.params = parts.params
         self.stats: RunningStats = parts.stats
         self.step = step  # env steps of the checkpoint
         self.seed = seed
         self.deterministic = deterministic
-        self._act = jax.jit(functools.partial(_act, agent=agent, cfg=cfg, greedy=deterministic))
+        self._parts = ActingParts(params=parts.params, stats=parts.stats)
+        self._initial_memory = algo.acting(self._parts, deterministic).initial_memory
+        self._act = jax.jit(
+            functools.partial(_act, acting=algo.acting, deterministic=deterministic)
+        )
 
     @property
     def observation_size(self) -> int:
@@ -130,7 +140,9 @@ class Policy:
     def initial_state(self, num_envs: int) -> PolicyState:
         """Every env starts an episode: each picks an option at its first `act`."""
         return PolicyState(
-            option=jnp.zeros(num_envs, jnp.int32), need_option=jnp.ones(num_envs, bool)
+            option=jnp.zeros(num_envs, jnp.int32),
+            need_option=jnp.ones(num_envs, bool),
+            memory=self._initial_memory(num_envs),
         )
 
     @staticmethod
@@ -142,27 +154,19 @@ class Policy:
         self, obs: jax.Array, key: jax.Array, state: PolicyState
     ) -> tuple[jax.Array, PolicyState]:
         """obs [N, O], a key, the state of the last call -> (action [N, A] in [-1, 1], state)."""
-        return self._act(self.params, self.stats, jnp.asarray(obs), key, state)
+        return self._act(self._parts, jnp.asarray(obs), key, state)
 
 
-def _act(params, stats, obs, key, state: PolicyState, agent, cfg, greedy: bool):
-    # The active option may end at this observation: it is the s' of the previous step.
-    from soc_jax import options
-    from soc_jax.algos.soc import rollout
-
-    k_term, k_act = jax.random.split(key)
-    beta = rollout.termination_probs(params, stats, obs, agent, cfg)
-    if greedy:
-        ended = options.evaluation_termination(k_term, beta, state.option, cfg.eval_termination)
-        option, action = rollout.greedy_act(
-            params, stats, obs, state.option, state.need_option | ended, agent, cfg
-        )
-    else:
-        ended = options.sample_termination(k_term, beta, state.option)
-        option, action, _ = rollout.policy_act(
-            params, stats, obs, state.option, state.need_option | ended, k_act, agent, cfg
-        )
-    return action, PolicyState(option=option, need_option=jnp.zeros_like(state.need_option))
+def _act(parts: ActingParts, obs, key, state: PolicyState, acting, deterministic: bool):
+    rule = acting(parts, deterministic)
+    # The active option may end at this observation: it is the s' of the previous step. Where
+    # an episode starts, `end` sees done as the evaluation does at an episode's end.
+    k_end, k_act = jax.random.split(key)
+    _, ended, memory = rule.end(state.memory, obs, state.option, state.need_option, k_end)
+    option, action = rule.act(obs, state.option, state.need_option | ended, k_act)
+    return action, PolicyState(
+        option=option, need_option=jnp.zeros_like(state.need_option), memory=memory
+    )
 
 
 def load(
@@ -172,16 +176,11 @@ def load(
     deterministic: bool = True,
 ) -> Policy:
     """The policy of seed index `seed` (0 .. num_seeds-1, i.e. the run's seed + `seed`) at
-    checkpoint `step` (None: the newest) of the run in `run_dir`."""
+    checkpoint `step` (None: the newest) of the run in `run_dir`, whatever its algorithm."""
     import envs
-    from soc_jax.algos.soc.algorithm import make_soc
+    from soc_jax import algos
 
     cfg = read_config(run_dir)
-    if cfg.algo != "soc":
-        raise PolicyError(
-            f"run_dir={run_dir} trained algo={cfg.algo}; policy.load acts with algo=soc only "
-            "(soc_jax.evaluate evaluates every algorithm)"
-        )
     if not 0 <= seed < cfg.num_seeds:
         raise PolicyError(
             f"seed={seed}: the run has {cfg.num_seeds} seed(s); expected 0 .. {cfg.num_seeds - 1}"
@@ -189,7 +188,14 @@ def load(
     env = envs.make_env(
         cfg.env, backend=cfg.backend, episode_length=cfg.episode_length, num_envs=cfg.num_envs
     )
-    algo = make_soc(cfg, env, env)  # jits lazily: nothing here compiles
+    algo = algos.builder(cfg.algo)(cfg, env, env)  # jits lazily: nothing here compiles
+    if algo.acting is None:
+        raise PolicyError(f"run_dir={run_dir} trained algo={cfg.algo}, which has no acting policy")
     parts, restored = restore_acting_parts(run_dir, cfg, algo, step)
     one_seed = jax.tree.map(lambda x: jnp.asarray(x[seed]), parts)
-    return Policy(cfg, algo.agent, one_seed, restored, seed, deterministic)
+    if algo.acting(one_seed, deterministic) is None:
+        raise PolicyError(
+            f"deterministic={deterministic}: algo={cfg.algo} acts only as its evaluation does; "
+            "load it with deterministic=True"
+        )
+    return Policy(cfg, algo, one_seed, restored, seed, deterministic)

@@ -14,8 +14,7 @@ import json
 import os
 import pathlib
 
-from soc_jax import config as config_lib
-from soc_jax import errors
+from soc_jax import config_format, errors
 from soc_jax.config import Config
 
 LOCK_FILE = ".lock"
@@ -105,7 +104,7 @@ def read_config(run_dir: pathlib.Path, label: str) -> Config:
     except OSError as err:
         raise RunDirError(f"{label}: cannot be read ({errors.reason(err)})") from None
     try:
-        return config_lib.from_dict(json.loads(text))
+        return config_format.from_dict(json.loads(text))
     except (ValueError, TypeError) as err:  # bad JSON, bad UTF-8 and ConfigError are ValueErrors
         raise RunDirError(
             f"{label}: unreadable {CONFIG_FILE} ({errors.reason(err)}); restore it from a copy "

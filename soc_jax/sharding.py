@@ -20,7 +20,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from soc_jax import config as config_lib
+from soc_jax import config_checks
 from soc_jax.algorithm import Algorithm
 from soc_jax.config import Config, ConfigError
 
@@ -45,7 +45,7 @@ def device_count(cfg: Config) -> int:
             f"{given}: a run of {processes} processes needs a multiple of {processes} devices, "
             "the same number on each"
         )
-    problem = config_lib.device_problem(cfg, n, given)
+    problem = config_checks.device_problem(cfg, n, given)
     if problem:
         raise ConfigError(problem)
     return n

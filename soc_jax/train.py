@@ -21,7 +21,7 @@ import sys
 import time
 from typing import Any, NamedTuple
 
-from soc_jax import cli, console, errors, files, rundir
+from soc_jax import cli, config_format, config_help, console, errors, files, rundir, schedule
 from soc_jax import config as config_lib
 from soc_jax.config import Config, ConfigError
 from soc_jax.rundir import COMMAND_FILE, CONFIG_FILE
@@ -90,7 +90,7 @@ def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Con
     cfg, overrides = config_lib.parse_overrides(argv, check=False)
     notes = [] if notes is None else notes
     if not cfg.resume:
-        cfg, note = config_lib.fit_schedule(cfg, chunk_fixed="chunk_steps" in overrides)
+        cfg, note = schedule.fit_schedule(cfg, chunk_fixed="chunk_steps" in overrides)
         notes.extend([note] if note else [])
         config_lib.validate(cfg)
         return cfg, False
@@ -111,7 +111,7 @@ def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Con
     changed = {k: overrides[k] for k in RESUME_MAY_CHANGE[1:] if k in overrides}
     cfg = dataclasses.replace(saved, **changed, resume=str(run_dir), run_dir=str(run_dir))
     # The saved chunk stays: the run resumes with the meaning it was started with.
-    cfg, note = config_lib.fit_schedule(cfg, chunk_fixed=True)
+    cfg, note = schedule.fit_schedule(cfg, chunk_fixed=True)
     notes.extend([note] if note else [])
     try:
         config_lib.validate(cfg)
@@ -184,7 +184,9 @@ def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
 
 
 def write_run_files(run_dir: pathlib.Path, cfg: Config, argv: list[str]) -> None:
-    files.write_atomic(run_dir / CONFIG_FILE, json.dumps(config_lib.to_dict(cfg), indent=2) + "\n")
+    files.write_atomic(
+        run_dir / CONFIG_FILE, json.dumps(config_format.to_dict(cfg), indent=2) + "\n"
+    )
     command = shlex.join(["python", "-m", "soc_jax.train", *argv])
     with (run_dir / COMMAND_FILE).open("a", encoding="utf-8") as f:
         f.write(command + "\n")
@@ -501,7 +503,7 @@ def _logger(cfg: Config, run_dir: pathlib.Path, start_steps: int):
     if cfg.wandb:
         from soc_jax import wandb_mirror
 
-        mirror = wandb_mirror.WandbMirror(run_dir, config_lib.to_dict(cfg))
+        mirror = wandb_mirror.WandbMirror(run_dir, config_format.flat(config_format.to_dict(cfg)))
     purge_step = start_steps if start_steps > 0 else None
     return metrics_lib.RunLogger(run_dir, purge_step=purge_step, mirror=mirror)
 
@@ -521,10 +523,9 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
     from soc_jax import metrics as metrics_lib
 
     logger = _logger(cfg, run_dir, start_steps)
-    logger.write_config(config_lib.to_dict(cfg), start_steps)
+    logger.write_config(config_format.flat(config_format.to_dict(cfg)), start_steps)
     # Started after compiling: its rate and ETA count only learning chunks and evaluations.
-    section = cfg.algo_section
-    warm_up = cfg.learning_starts if section is None else getattr(section, "learning_starts", 0)
+    warm_up = getattr(cfg.algo_section, "learning_starts", 0)
     progress = metrics_lib.Progress(cfg.total_steps, start_steps, learning_starts=warm_up)
     steps = start_steps
     try:
@@ -582,7 +583,7 @@ def main(argv: list[str] | None = None) -> int:
     helps = ("-h", "--help", "help")
     if any(a in helps for a in argv):
         try:  # the values this very command line would run with (`env=hopper --help`)
-            print(config_lib.help_text([a for a in argv if a not in helps]))
+            print(config_help.help_text([a for a in argv if a not in helps]))
         except ConfigError as err:
             print(f"error: {err}", file=sys.stderr)
             return EXIT_BAD_INPUT

@@ -7,7 +7,6 @@ and the jitted `init_state` / `update_step` (each compiles once per test session
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 import pathlib
@@ -20,8 +19,9 @@ import numpy as np
 import pytest
 
 import envs
-from soc_jax import algorithm, checkpoint, config, rundir
+from soc_jax import algorithm, checkpoint, config, config_format, rundir
 from soc_jax.algos.soc import algorithm as soc_algorithm
+from soc_jax.algos.soc import config as soc_config
 from soc_jax.algos.soc import networks, update
 from soc_jax.config import Config
 from soc_jax.types import Transition
@@ -29,7 +29,7 @@ from soc_jax.types import Transition
 # hidden 8, K = 2, batch 4; the assigner is tiny too, with a 32-transition window. The option keys
 # start from the paper's set, so that each unit test turns on only the keys it is about; the
 # shipped set runs through the CLI's end-to-end tests.
-PAPER_OPTION_KEYS = {"option_defaults": "paper", **config.OPTION_DEFAULTS["paper"]}
+PAPER_OPTION_KEYS = {"option_defaults": "paper", **soc_config.OPTION_DEFAULTS["paper"]}
 TINY = {
     **PAPER_OPTION_KEYS,
     "env": "bandit",
@@ -54,7 +54,7 @@ TINY = {
 
 def tiny_config(**overrides: Any) -> Config:
     """The tiny test config, with `overrides` applied last."""
-    return dataclasses.replace(Config(), **{**TINY, **overrides})
+    return config.replace(Config(), **{**TINY, **overrides})
 
 
 class Setup(NamedTuple):
@@ -134,7 +134,7 @@ def untrained_run(run_dir: pathlib.Path, argv: list[str]) -> Config:
     loads from, without compiling a training step."""
     cfg, _ = config.parse_overrides([*argv, f"run_dir={run_dir}"])
     run_dir.mkdir(parents=True)
-    (run_dir / "config.json").write_text(json.dumps(config.to_dict(cfg)))
+    (run_dir / "config.json").write_text(json.dumps(config_format.to_dict(cfg)))
     saver = checkpoint.Checkpointer(run_dir, cfg.keep_checkpoints)
     saver.save(0, algorithm.make_from_config(cfg).init(algorithm.seed_keys(cfg)), {})
     saver.close()
@@ -165,7 +165,7 @@ def run_lines(run_dir: pathlib.Path) -> list[dict]:
 
 def restore_run(run_dir: pathlib.Path, step: int | None = None):
     """(state, meta, step) of a run's checkpoint, restored as `soc_jax.evaluate` would."""
-    cfg = config.from_dict(json.loads((run_dir / "config.json").read_text()))
+    cfg = config_format.from_dict(json.loads((run_dir / "config.json").read_text()))
     algo = algorithm.make_from_config(cfg)
     ckpt = checkpoint.Checkpointer(run_dir, cfg.keep_checkpoints, create=False)
     try:

@@ -9,12 +9,13 @@ import experiment_scripts
 import pytest
 
 from soc_jax import config
+from soc_jax.algos.soc import config as soc_config
 
 ablate = experiment_scripts.load("ablate_option_keys")
 
 
 def test_each_row_sets_its_group_back_to_the_papers_values_and_nothing_else():
-    lasting, paper = config.OPTION_DEFAULTS["lasting"], config.OPTION_DEFAULTS["paper"]
+    lasting, paper = soc_config.OPTION_DEFAULTS["lasting"], soc_config.OPTION_DEFAULTS["paper"]
     seen: set[str] = set()
     for row, (_, overrides) in ablate.GROUPS.items():
         cfg, _ = config.parse_overrides(ablate.train_argv("hopper", row, pathlib.Path("r"))[:-1])

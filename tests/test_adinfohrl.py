@@ -18,7 +18,7 @@ import pytest
 import tolerances
 
 import envs
-from soc_jax import algorithm, config
+from soc_jax import algorithm, config, config_format
 from soc_jax.algos.adinfohrl import acting, losses, update
 from soc_jax.algos.adinfohrl import algorithm as adinfohrl_algorithm
 from soc_jax.algos.adinfohrl.networks import OptionNetwork
@@ -329,19 +329,21 @@ def test_config_keys_refuse_and_round_trip():
     with pytest.raises(config.ConfigError, match=r"^mi_weight is a key of algo=adinfohrl, not of"):
         config.parse_overrides(["mi_weight=0.5"])
     cfg, _ = config.parse_overrides(["algo=adinfohrl", "env=chain", "mi_weight=0.5"])
-    saved = json.loads(json.dumps(config.to_dict(cfg)))
-    assert config.from_dict(saved) == cfg and cfg.algo_section.mi_weight == 0.5
+    saved = json.loads(json.dumps(config_format.to_dict(cfg)))
+    assert config_format.from_dict(saved) == cfg and cfg.algo_section.mi_weight == 0.5
     assert cfg.algo_section.hidden_size == 400 and cfg.algo_section.option_period == 3
 
 
 def test_a_config_saved_before_output_init_scale_keeps_its_initialisation():
     cfg, _ = config.parse_overrides(["algo=adinfohrl", "env=chain"])
     assert cfg.algo_section.output_init_scale == 0.003  # the reference code's
-    saved = json.loads(json.dumps(config.to_dict(cfg)))
+    saved = json.loads(json.dumps(config_format.to_dict(cfg)))
     del saved["algo_section"]["output_init_scale"]
-    assert config.from_dict(saved).algo_section.output_init_scale == 0.0  # what it trained with
+    assert (
+        config_format.from_dict(saved).algo_section.output_init_scale == 0.0
+    )  # what it trained with
     saved["algo_section"]["output_init_scale"] = 0.01
-    assert config.from_dict(saved).algo_section.output_init_scale == 0.01
+    assert config_format.from_dict(saved).algo_section.output_init_scale == 0.01
 
 
 # --- Learning and the host loop. ---

@@ -19,6 +19,9 @@ sys.path.insert(0, str(SCRIPT.parent))
 import bench  # noqa: E402
 import rounds  # noqa: E402
 
+from soc_jax import config as config_lib  # noqa: E402
+from soc_jax.algos.soc import config as soc_config  # noqa: E402
+
 
 class DriftingMachine:
     """A stub timing source: item i runs at `rates[i]` times the machine's speed, which jumps
@@ -244,14 +247,15 @@ def test_ratios_divide_matched_rows():
 
 
 def test_each_soc_row_trains_its_own_option_keys():
-    from soc_jax import config
 
     setting = bench.Setting(env="bandit", batch_size=8, chunk_steps=32, buffer_size=200)
-    shipped = config.OPTION_DEFAULTS[config.DEFAULT_OPTION_DEFAULTS]
+    shipped = soc_config.OPTION_DEFAULTS[soc_config.DEFAULT_OPTION_DEFAULTS]
     rows = {v: bench._soc_config(setting, 4, 1, v) for v in bench.SOC_VARIANT_KEYS}
-    assert {k: getattr(rows[""], k) for k in shipped} == shipped
-    assert {k: getattr(rows["-paper"], k) for k in shipped} == config.OPTION_DEFAULTS["paper"]
-    assert rows["-paper"].option_defaults == "paper"
+    assert {k: config_lib.value_of(rows[""], k) for k in shipped} == shipped
+    assert {
+        k: config_lib.value_of(rows["-paper"], k) for k in shipped
+    } == soc_config.OPTION_DEFAULTS["paper"]
+    assert rows["-paper"].algo_section.option_defaults == "paper"
     assert {f"soc-k4{v}" for v in bench.SOC_VARIANT_KEYS} <= set(bench.ALGOS)
 
 

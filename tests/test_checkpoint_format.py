@@ -3,7 +3,6 @@ mismatched fields and newer formats refused in one line."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import pathlib
 import shutil
@@ -14,7 +13,8 @@ import jax
 import numpy as np
 import pytest
 
-from soc_jax import algorithm, checkpoint, config, train
+from soc_jax import algorithm, checkpoint, config_format, train
+from soc_jax import config as config_lib
 
 # A two-seed SOC bandit run (the shipped option keys) stopped at its checkpoint of step 16, saved
 # by the positional layout before names existed (its versions.json names the commit).
@@ -60,8 +60,8 @@ def test_format_1_leaves_land_on_their_fields(tmp_path):
 def test_a_format_1_checkpoint_of_another_layout_is_refused_as_positional(tmp_path):
     run = tmp_path / "old"
     shutil.copytree(FORMAT_1_RUN, run)
-    saved = config.from_dict(json.loads((run / "config.json").read_text()))
-    cfg = dataclasses.replace(saved, hidden_size=16)
+    saved = config_format.from_dict(json.loads((run / "config.json").read_text()))
+    cfg = config_lib.replace(saved, hidden_size=16)
     like = jax.eval_shape(algorithm.make_from_config(cfg).init, algorithm.seed_keys(cfg))
     ckpt = checkpoint.Checkpointer(run, None, create=False)
     with pytest.raises(checkpoint.CheckpointError) as refused:

@@ -293,8 +293,8 @@ def test_settings_come_from_soc_config_and_ppo_changes_are_the_documented_scalin
     cfg = compare.soc_config("hopper")
     sac = compare.sac_settings("hopper")
     assert (sac["num_envs"], sac["batch_size"], sac["grad_updates_per_step"]) == (16, 256, 8)
-    assert sac["grad_updates_per_step"] == cfg.updates_per_step
-    assert sac["min_replay_size"] == cfg.learning_starts == 10_000
+    assert sac["grad_updates_per_step"] == cfg.algo_section.updates_per_step
+    assert sac["min_replay_size"] == cfg.algo_section.learning_starts == 10_000
     assert (sac["learning_rate"], sac["discounting"], sac["tau"]) == (3e-4, 0.99, 0.005)
     assert sac["hidden_layer_sizes"] == [256, 256] and sac["max_replay_size"] == 1_000_000
     for env in compare.BRAX_ENVS:

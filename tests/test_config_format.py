@@ -1,5 +1,6 @@
 """A saved config.json is read by its format: format 1 (commit 3b16601's, no `config_format`)
-migrates to the current keys or is refused in one line naming what was removed."""
+migrates to the current keys or is refused in one line naming what was removed; formats 1 and 2
+saved SOC's keys flat, format 3 in SOC's section."""
 
 import json
 import pathlib
@@ -7,7 +8,8 @@ import pathlib
 import helpers
 import pytest
 
-from soc_jax import config
+from soc_jax import config, config_format
+from soc_jax.algos.soc import config as soc_config
 
 # Written by commit 3b16601 for the hopper run of the option-key ablation (option_defaults=lasting).
 FORMAT1 = pathlib.Path(__file__).parent / "data" / "config_3b16601_hopper.json"
@@ -24,13 +26,16 @@ def _format1() -> dict:
 
 def test_a_format1_config_loads_with_every_remaining_key_as_saved():
     saved = _format1()
-    assert config.FORMAT_KEY not in saved
+    assert config_format.FORMAT_KEY not in saved
     assert {k: saved[k] for k in GONE_KEYS} == GONE_KEYS  # what the migration drops is there
-    cfg = config.from_dict(saved)
+    cfg = config_format.from_dict(saved)
     remaining = {k: v for k, v in saved.items() if k not in GONE_KEYS}
-    assert set(remaining) == set(config.FIELDS)  # no key left to its default
-    assert {k: getattr(cfg, k) for k in remaining} == remaining
-    assert cfg.option_defaults == "lasting" and cfg.termination_option == "uniform"
+    assert set(remaining) == set(config.algo_fields("soc"))  # no key left to its default
+    assert {k: config.value_of(cfg, k) for k in remaining} == remaining
+    assert (
+        cfg.algo_section.option_defaults == "lasting"
+        and cfg.algo_section.termination_option == "uniform"
+    )
 
 
 @pytest.mark.parametrize(
@@ -49,33 +54,46 @@ def test_a_format1_config_loads_with_every_remaining_key_as_saved():
 def test_a_format1_config_of_a_removed_variant_is_refused_in_one_line(key, value):
     saved = {**_format1(), key: value}
     with pytest.raises(config.ConfigError) as refused:
-        config.from_dict(saved)
+        config_format.from_dict(saved)
     message = str(refused.value)
     assert "\n" not in message
     assert f"{key}={value!r}" in message and "removed" in message
-    assert f"commit {config.REMOVED_VARIANTS_COMMIT} is the last that trains it" in message
+    assert f"commit {soc_config.REMOVED_VARIANTS_COMMIT} is the last that trains it" in message
 
 
 def test_the_refusal_of_termination_option_all_names_the_choices_left():
     with pytest.raises(config.ConfigError) as refused:
-        config.from_dict({**_format1(), "termination_option": "all"})
+        config_format.from_dict({**_format1(), "termination_option": "all"})
     assert str(refused.value) == (
         "saved config has termination_option='all', which was removed from soc_jax (commit "
         "8ee887b is the last that trains it); expected one of assigned, uniform"
     )
 
 
+def test_a_format2_config_is_the_flat_form_of_format3():
+    flat = {k: v for k, v in _format1().items() if k not in GONE_KEYS}
+    cfg = config_format.from_dict({config_format.FORMAT_KEY: 2, **flat})
+    assert cfg == config_format.from_dict(_format1())
+    saved = config_format.to_dict(cfg)
+    assert set(saved[config.SECTION_FIELD]) == set(config.section_fields("soc"))
+    assert {k: v for k, v in saved.items() if k in config.FIELDS} == {
+        k: v for k, v in flat.items() if k in config.FIELDS
+    }
+
+
 def test_the_saved_form_carries_its_format_and_restores_equal():
     cfg = helpers.tiny_config()
-    saved = json.loads(json.dumps(config.to_dict(cfg)))
-    assert saved[config.FORMAT_KEY] == config.CONFIG_FORMAT == 2
-    assert config.from_dict(saved) == cfg
-    # The format 1 keys are no keys of format 2: a format 2 config holding one is refused.
-    with pytest.raises(config.ConfigError, match=r"unknown keys \['termination_gradient'\]"):
-        config.from_dict({**saved, "termination_gradient": "vanilla"})
+    saved = json.loads(json.dumps(config_format.to_dict(cfg)))
+    assert saved[config_format.FORMAT_KEY] == config_format.CONFIG_FORMAT == 3
+    assert config_format.from_dict(saved) == cfg
+    # SOC's keys live in its section in format 3: one among the shared keys is refused, as is
+    # a format 1 key.
+    for key, value in [("batch_size", 32), ("termination_gradient", "vanilla")]:
+        with pytest.raises(config.ConfigError, match=rf"unknown keys \['{key}'\]"):
+            config_format.from_dict({**saved, key: value})
 
 
 def test_a_newer_format_is_refused():
-    saved = {**config.to_dict(helpers.tiny_config()), config.FORMAT_KEY: 3}
-    with pytest.raises(config.ConfigError, match="config_format=3: expected 1 or 2"):
-        config.from_dict(saved)
+    saved = {**config_format.to_dict(helpers.tiny_config()), config_format.FORMAT_KEY: 4}
+    with pytest.raises(config.ConfigError, match="config_format=4: expected 1 to 3"):
+        config_format.from_dict(saved)

@@ -1,6 +1,5 @@
 """The SOC objectives (losses.py): hand-computed values, gradient routing, and the SAC reduction."""
 
-import dataclasses
 import math
 
 import chex
@@ -10,6 +9,7 @@ import numpy as np
 import tolerances
 from absl.testing import absltest
 
+from soc_jax import config as config_lib
 from soc_jax import networks
 from soc_jax.algos.soc import clustering, losses, targets
 from soc_jax.algos.soc.networks import Assigner, make_agent
@@ -72,7 +72,7 @@ def _real_networks(num_options: int, observation_size: int = 3, action_size: int
     Returns:
         agent, policy params, critic params and a differently initialised target critic.
     """
-    cfg = dataclasses.replace(Config(), num_options=num_options, hidden_size=8)
+    cfg = config_lib.replace(Config(), num_options=num_options, hidden_size=8)
     agent = make_agent(cfg, observation_size, action_size)
 
     @jax.jit

@@ -1,7 +1,6 @@
 """`option_usage_balance`: a per-option bias on pi_Omega's logits, learned by dual ascent until
 every option runs 1/K of the steps."""
 
-import dataclasses
 import functools
 
 import helpers
@@ -310,12 +309,12 @@ def test_a_window_beyond_the_buffer_draws_from_all_it_holds(recent):
     """A window of 10^6 on a 64-slot buffer holding 20 transitions: the same draw as a window of
     20, ages 0-19 back from the newest slot."""
     setup, state = recent
-    wide = dataclasses.replace(setup.cfg, option_usage_window=10**6)
+    wide = config.replace(setup.cfg, option_usage_window=10**6)
     config.validate(wide)
     key = jax.random.key(7)
     got = rollout.recent_usage_bias(state, key, setup.agent, wide)
     exact = rollout.recent_usage_bias(
-        state, key, setup.agent, dataclasses.replace(setup.cfg, option_usage_window=20)
+        state, key, setup.agent, config.replace(setup.cfg, option_usage_window=20)
     )
     np.testing.assert_array_equal(got, exact)
     narrow = rollout.recent_usage_bias(state, key, setup.agent, setup.cfg)  # window 8

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from soc_jax import config, evaluate, train
+from soc_jax import config, config_format, evaluate, train
 from soc_jax.algos.on_policy.losses import option_bootstrap
 from soc_jax.algos.option_critic import acting, losses
 
@@ -99,12 +99,12 @@ def test_config_sections_refuse_foreign_keys_and_round_trip():
     with pytest.raises(config.ConfigError, match=r"^chunk_steps=2000: expected a multiple of"):
         config.parse_overrides(["algo=option_critic", "rollout_length=7"])
     cfg, _ = config.parse_overrides(["algo=option_critic", "env=chain", "xi=0.05"])
-    saved = json.loads(json.dumps(config.to_dict(cfg)))
+    saved = json.loads(json.dumps(config_format.to_dict(cfg)))
     assert "batch_size" not in saved  # SOC's keys, which option-critic never reads
-    assert config.from_dict(saved) == cfg and cfg.algo_section.xi == 0.05
+    assert config_format.from_dict(saved) == cfg and cfg.algo_section.xi == 0.05
     soc = config.Config()
-    assert config.SECTION_FIELD not in config.to_dict(soc)  # SOC's saved config is unchanged
-    assert config.from_dict(config.to_dict(soc)) == soc
+    assert config.SECTION_FIELD not in config_format.to_dict(soc)  # SOC's saved config is unchanged
+    assert config_format.from_dict(config_format.to_dict(soc)) == soc
 
 
 # --- Learning and the host loop. ---

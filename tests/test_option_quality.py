@@ -12,6 +12,7 @@ import pytest
 import tolerances
 
 from soc_jax import algorithm, evaluation_trace
+from soc_jax import config as config_lib
 from soc_jax.algos.soc import algorithm as soc_algorithm
 from soc_jax.algos.soc import clustering, rollout, targets
 from soc_jax.networks import gaussian_sym_kl
@@ -149,7 +150,7 @@ def test_training_chunk_and_evaluation_pass_the_key_reuse_checker():
     # One seed, which runs unbatched (algorithm.over_seeds): under vmap, jax 0.9.2's checker
     # reports any lax.scan over split keys as a reuse, even
     # jax.vmap(lambda k: lax.scan(lambda c, x: (c, jax.random.normal(x)), 0, split(k, 3))).
-    cfg = dataclasses.replace(helpers.tiny_config(), num_seeds=1, termination_option="uniform")
+    cfg = config_lib.replace(helpers.tiny_config(), num_seeds=1, termination_option="uniform")
     env = helpers.bandit_setup(helpers.tiny_config()).env
     with jax.debug_key_reuse(True):
         algo = soc_algorithm.make_soc(cfg, env, env)

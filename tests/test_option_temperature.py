@@ -1,8 +1,6 @@
 """`target_option_entropy`: the temperature of pi_Omega learned to an entropy target, whatever the
 scale of the option values."""
 
-import dataclasses
-
 import helpers
 import jax
 import jax.numpy as jnp
@@ -10,6 +8,7 @@ import numpy as np
 import optax
 import pytest
 
+from soc_jax import config as config_lib
 from soc_jax import options
 from soc_jax.algos.soc import losses, rollout
 from soc_jax.config import ConfigError, parse_overrides
@@ -54,14 +53,18 @@ def learned_t():
 def test_learned_temperature_lives_in_the_params_and_moves_toward_its_target(learned_t):
     state = learned_t.init(jax.random.key(0))
     cfg = learned_t.cfg
-    np.testing.assert_allclose(state.params.log_option_temperature, np.log(cfg.option_temperature))
+    np.testing.assert_allclose(
+        state.params.log_option_temperature, np.log(cfg.algo_section.option_temperature)
+    )
     batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
     new, metrics = learned_t.update(state, batch._replace(terminal=jnp.zeros(4)))
     gap = float(metrics["options/entropy_gap"])
     assert gap != 0.0 and float(metrics["nonfinite/option_temperature"]) == 0.0
     moved = float(new.params.log_option_temperature - state.params.log_option_temperature)
     assert np.sign(moved) == -np.sign(gap)  # below the target (gap < 0) T rises
-    np.testing.assert_allclose(metrics["options/temperature"], cfg.option_temperature, rtol=1e-6)
+    np.testing.assert_allclose(
+        metrics["options/temperature"], cfg.algo_section.option_temperature, rtol=1e-6
+    )
 
 
 def test_acting_samples_options_at_the_learned_temperature(learned_t):
@@ -109,7 +112,7 @@ def test_learned_temperature_trains_through_a_chunk():
     from soc_jax import algorithm
     from soc_jax.algos.soc import algorithm as soc_algorithm
 
-    cfg = dataclasses.replace(helpers.tiny_config(), num_seeds=1, target_option_entropy=0.5)
+    cfg = config_lib.replace(helpers.tiny_config(), num_seeds=1, target_option_entropy=0.5)
     env = helpers.bandit_setup(helpers.tiny_config()).env
     algo = soc_algorithm.make_soc(cfg, env, env)
     state = algo.init(algorithm.seed_keys(cfg))

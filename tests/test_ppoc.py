@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import tolerances
 
-from soc_jax import config, train
+from soc_jax import config, config_format, train
 from soc_jax.algos.option_critic import losses as option_critic_losses
 from soc_jax.algos.ppoc import losses
 
@@ -165,8 +165,8 @@ def test_policy_over_options_learns_only_where_it_chose():
 def test_config_keys_and_one_line_errors():
     cfg, _ = config.parse_overrides(["algo=ppoc", "env=chain", "rollout_length=25", "clip=0.1"])
     assert cfg.algo_section.clip == 0.1 and cfg.algo_section.num_epochs == 10
-    saved = json.loads(json.dumps(config.to_dict(cfg)))
-    assert config.from_dict(saved) == cfg
+    saved = json.loads(json.dumps(config_format.to_dict(cfg)))
+    assert config_format.from_dict(saved) == cfg
     with pytest.raises(config.ConfigError, match=r"^num_minibatches=3: expected a divisor of "):
         config.parse_overrides(["algo=ppoc", "env=chain", "rollout_length=25", "num_minibatches=3"])
     with pytest.raises(config.ConfigError, match=r"^epsilon is a key of algo=option_critic, not"):

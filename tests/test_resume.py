@@ -17,7 +17,7 @@ import jax
 import numpy as np
 import pytest
 
-from soc_jax import checkpoint, config, train
+from soc_jax import checkpoint, config_format, train
 from soc_jax.algorithm import make_from_config, seed_keys
 from soc_jax.algos.soc import losses
 
@@ -73,7 +73,7 @@ def test_a_restored_state_is_placed_like_a_fresh_one(straight_and_resumed):
     # resume and again for the next; on MJX envs that costs minutes. (The zero-size leaves of
     # MJX states come from the template and are uncommitted, like a fresh state's.)
     straight, _ = straight_and_resumed
-    cfg = config.from_dict(json.loads((straight / "config.json").read_text()))
+    cfg = config_format.from_dict(json.loads((straight / "config.json").read_text()))
     fresh = make_from_config(cfg).init(seed_keys(cfg))
     restored, _, _ = helpers.restore_run(straight)
     assert _placement(restored) == _placement(fresh)
@@ -227,7 +227,7 @@ def test_nonfinite_updates_are_skipped_then_abort_without_a_bad_checkpoint(
     assert trains[-1]["nonfinite/critic"] == [1.0, 1.0]
     state, _, step = helpers.restore_run(run)
     assert step == 200  # the chunk that tripped the guard was never saved
-    saved = config.from_dict(json.loads((run / "config.json").read_text()))
+    saved = config_format.from_dict(json.loads((run / "config.json").read_text()))
     init = make_from_config(saved).init(seed_keys(saved))
     # Every update was skipped: the params are the initial ones, but for the usage bias b, which
     # acting sets from the (initial) networks' values, not the optimizer.

@@ -1,6 +1,5 @@
 """Acting during warm-up (rollout.env_step): uniform actions, or the untrained policy as Brax."""
 
-import dataclasses
 import functools
 
 import helpers
@@ -8,6 +7,7 @@ import jax
 import numpy as np
 import pytest
 
+from soc_jax import config as config_lib
 from soc_jax.algos.soc import rollout
 from soc_jax.config import ConfigError, parse_overrides
 
@@ -15,7 +15,7 @@ from soc_jax.config import ConfigError, parse_overrides
 def _warmup_and_learning_actions(warmup_actions: str):
     """(option, action) of one env_step with learning False and True, same state and key."""
     setup = helpers.bandit_setup(helpers.tiny_config())
-    cfg = dataclasses.replace(setup.cfg, warmup_actions=warmup_actions)
+    cfg = config_lib.replace(setup.cfg, warmup_actions=warmup_actions)
     state = setup.init(jax.random.key(0))
     step = jax.jit(functools.partial(rollout.env_step, agent=setup.agent, env=setup.env, cfg=cfg))
     key = jax.random.key(1)

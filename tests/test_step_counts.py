@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from soc_jax import config, metrics, train
+from soc_jax import cli, config, config_format, metrics, schedule, train
 
 
 @pytest.mark.parametrize(
@@ -25,13 +25,13 @@ from soc_jax import config, metrics, train
     ],
 )
 def test_counts_as_people_write_them(text, value):
-    assert config.parse_count(text) == value
+    assert cli.parse_count(text) == value
 
 
 @pytest.mark.parametrize("text", ["1.5", "k", "1kk", "1e-3", "abc", "1.0001k", "inf", ""])
 def test_a_count_that_is_no_whole_number_is_refused(text):
     with pytest.raises(ValueError):
-        config.parse_count(text)
+        cli.parse_count(text)
 
 
 def test_a_bad_step_count_is_named_with_examples():
@@ -100,14 +100,14 @@ def test_any_sensible_total_steps_is_accepted(algo, num_envs):
         cfg, _ = _resolved(argv)
         assert cfg.total_steps % cfg.chunk_steps == 0
         assert 0 <= cfg.total_steps - asked < cfg.chunk_steps
-        assert cfg.chunk_steps % config.step_unit(cfg)[0] == 0
+        assert cfg.chunk_steps % schedule.step_unit(cfg)[0] == 0
 
 
 def _saved_run(tmp_path, argv: list[str]):
     cfg, _ = config.parse_overrides(argv)
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.json").write_text(json.dumps(config.to_dict(cfg)))
+    (run / "config.json").write_text(json.dumps(config_format.to_dict(cfg)))
     return run, cfg
 
 

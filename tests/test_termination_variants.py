@@ -1,8 +1,6 @@
 """The termination-signal variants: whose beta is trained, how Q_Omega is estimated, and the
 deliberation cost learned for a target option duration."""
 
-import dataclasses
-
 import helpers
 import jax
 import jax.numpy as jnp
@@ -10,6 +8,7 @@ import numpy as np
 import optax
 import pytest
 
+from soc_jax import config as config_lib
 from soc_jax.algos.soc import losses, targets, update
 from soc_jax.algos.soc.types import DeliberationState
 from soc_jax.config import ConfigError, parse_overrides
@@ -85,7 +84,7 @@ def test_termination_option_picks_whose_beta_is_trained():
     pi_next = jax.nn.softmax(jnp.arange(B * K, dtype=jnp.float32).reshape(B, K) / 5.0)
 
     def targets_of(mode):
-        cfg = dataclasses.replace(helpers.tiny_config(), termination_option=mode)
+        cfg = config_lib.replace(helpers.tiny_config(), termination_option=mode)
         return update._termination_targets(assigned, pi_next, cfg)
 
     trained, weights = targets_of("assigned")
@@ -334,7 +333,7 @@ def _dual_ascent_on_a_table(q_next, running, trained, pi_next, cfg, delib, steps
 
 def test_learned_xi_settles_where_mean_beta_is_one_over_d():
     n, d = 64, 4.0
-    cfg = dataclasses.replace(helpers.tiny_config(), target_option_duration=d, deliberation_lr=0.01)
+    cfg = config_lib.replace(helpers.tiny_config(), target_option_duration=d, deliberation_lr=0.01)
     # A fixed advantage table: option 0 runs everywhere, its advantages spread over [-1, 1].
     q_next = jnp.stack([jnp.linspace(-1.0, 1.0, n), jnp.zeros(n)], axis=-1)
     executed = jnp.zeros(n, jnp.int32)
@@ -361,17 +360,17 @@ def _deliberation(xi=0.0, adv_weight=1.0, acting_beta=0.0, acting_weight=1.0):
 
 
 def test_xi_never_goes_negative():
-    cfg = dataclasses.replace(helpers.tiny_config(), target_option_duration=2.0)
+    cfg = config_lib.replace(helpers.tiny_config(), target_option_duration=2.0)
     # The acting options never end: xi falls by lr * 1/D = 5e-4 > 1e-4, and stops at 0.
     out = update.deliberation_step(_deliberation(xi=1e-4, acting_beta=0.0), 1.0, cfg)
     assert float(out.xi) == 0.0
 
 
 def test_xi_follows_the_acting_options_beta_not_the_replay_batch():
-    cfg = dataclasses.replace(helpers.tiny_config(), target_option_duration=5.0)
+    cfg = config_lib.replace(helpers.tiny_config(), target_option_duration=5.0)
     # Running mean 0.06 / 0.2 = 0.3 > 1/5: xi rises by lr * 0.1; nothing seen yet: no step.
     out = update.deliberation_step(_deliberation(acting_beta=0.06, acting_weight=0.2), 1.0, cfg)
-    np.testing.assert_allclose(float(out.xi), cfg.deliberation_lr * 0.1, rtol=1e-5)
+    np.testing.assert_allclose(float(out.xi), cfg.algo_section.deliberation_lr * 0.1, rtol=1e-5)
     unseen = update.deliberation_step(_deliberation(acting_weight=0.0), 1.0, cfg)
     assert float(unseen.xi) == 0.0
 
@@ -412,10 +411,10 @@ def test_observe_acting_beta_per_option_hand_computed():
 
 
 def test_per_option_xi_may_turn_into_a_bonus_and_stops_where_the_option_stops_running():
-    cfg = dataclasses.replace(
+    cfg = config_lib.replace(
         helpers.tiny_config(), target_option_duration=2.0, option_duration_scope="each"
     )
-    lr = cfg.deliberation_lr
+    lr = cfg.algo_section.deliberation_lr
     # Equal shares (K * share = 1): option 0 never ends (its xi falls below 0, a bonus for
     # ending); option 1 always ends (its xi, the cost of ending, rises).
     d = _deliberation(
@@ -439,7 +438,7 @@ def test_per_option_xi_gives_every_option_the_target_duration():
     shared xi option 0 would run long and option 1 end early. One xi per option brings both
     mean betas to 1/D: option 1's xi a cost of ending, option 0's a bonus."""
     n, d = 128, 4.0
-    cfg = dataclasses.replace(
+    cfg = config_lib.replace(
         helpers.tiny_config(),
         target_option_duration=d,
         deliberation_lr=0.002,

@@ -8,14 +8,14 @@ import os
 import pathlib
 import subprocess
 import sys
-import typing
 
 import helpers
 import numpy as np
 import pytest
 
 import envs
-from soc_jax import algorithm, config, console, evaluate, train
+from soc_jax import algorithm, config, config_format, config_help, console, evaluate, train
+from soc_jax.algos.soc import config as soc_config
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 FAST = [
@@ -82,8 +82,8 @@ def test_bad_input_is_refused_before_compiling(argv, expected, no_compile, capsy
 
 @pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
 def test_every_float_key_refuses_non_finite_values(value):
-    hints = typing.get_type_hints(config.Config)
-    floats = [key for key in config.FIELDS if hints[key] is float]
+    keys = config.algo_fields("soc")
+    floats = [key for key in keys if config.field_type("soc", key) is float]
     assert {"gamma", "option_temperature", "dec_nu", "termination_reg"} <= set(floats)
     for key in floats:
         with pytest.raises(config.ConfigError, match=f"^{key}={value}: expected a finite number"):
@@ -96,7 +96,7 @@ def _help_line(text: str, name: str) -> str:
     start = next(i for i, line in enumerate(lines) if line.startswith(f"  {name} "))
     entry = [lines[start]]
     for line in lines[start + 1 :]:
-        if not line.startswith(" " * config.HELP_DOC_COLUMN):
+        if not line.startswith(" " * config_help.HELP_DOC_COLUMN):
             break
         entry.append(line.strip())
     return " ".join(entry)
@@ -113,11 +113,13 @@ def test_help_fits_100_columns(argv, capsys):
 def test_help_lists_every_key_with_type_and_value(capsys):
     assert train.main(["--help"]) == 0
     text = capsys.readouterr().out
-    hopper = config.ENV_PRESETS["hopper"]  # the default env's preset applies to a bare run
-    for name, field in config.FIELDS.items():
+    # The default env's preset applies to a bare run: its shared keys and SOC's.
+    soc_preset = soc_config.SOCConfig.default_layers("hopper", {})[0][1]
+    hopper = {**config.ENV_PRESETS["hopper"], **soc_preset}
+    for name, field in config.algo_fields("soc").items():
         line = _help_line(text, name)
         assert field.metadata["doc"] in line
-        if name in hopper:
+        if hopper.get(name, field.default) != field.default:
             assert f" {hopper[name]!r} " in line
             assert f"[hopper preset; default {field.default!r}]" in line
         else:
@@ -141,48 +143,58 @@ def test_help_after_the_preset_shows_the_values_of_that_run(capsys):
 
 def test_presets_apply_before_later_keys():
     cfg, overrides = config.parse_overrides(["env=bandit", "num_envs=8", "chunk_steps=400"])
-    assert cfg.num_envs == 8 and cfg.batch_size == config.ENV_PRESETS["bandit"]["batch_size"]
+    assert (
+        cfg.num_envs == 8
+        and cfg.algo_section.batch_size == soc_config.PRESETS["bandit"]["batch_size"]
+    )
     assert overrides == {"env": "bandit", "num_envs": 8, "chunk_steps": 400}
     assert config.parse_overrides(["total_steps=1e6"])[0].total_steps == 1_000_000
 
 
 def test_option_defaults_pick_a_set_that_given_keys_win_over(capsys):
-    paper, lasting = config.OPTION_DEFAULTS["paper"], config.OPTION_DEFAULTS["lasting"]
+    paper, lasting = soc_config.OPTION_DEFAULTS["paper"], soc_config.OPTION_DEFAULTS["lasting"]
     assert set(paper) == set(lasting) and all(paper[k] != lasting[k] for k in paper)
     cfg, _ = config.parse_overrides(["termination_option=assigned", "option_defaults=lasting"])
-    assert {k: getattr(cfg, k) for k in lasting} == {**lasting, "termination_option": "assigned"}
+    values = {k: config.value_of(cfg, k) for k in lasting}
+    assert values == {**lasting, "termination_option": "assigned"}
     # Each set makes a valid run on every env with a preset (the probes' small buffers too).
     for env in config.ENV_PRESETS:
-        for name in config.OPTION_DEFAULTS:
+        for name in soc_config.OPTION_DEFAULTS:
             config.parse_overrides([f"env={env}", f"option_defaults={name}"])
-    other = next(n for n in config.OPTION_DEFAULTS if n != config.DEFAULT_OPTION_DEFAULTS)
+    other = next(n for n in soc_config.OPTION_DEFAULTS if n != soc_config.DEFAULT_OPTION_DEFAULTS)
     assert train.main([f"option_defaults={other}", "--help"]) == 0
     line = _help_line(capsys.readouterr().out, "option_value_estimator")
-    default = config.OPTION_DEFAULTS[config.DEFAULT_OPTION_DEFAULTS]["option_value_estimator"]
+    default = soc_config.OPTION_DEFAULTS[soc_config.DEFAULT_OPTION_DEFAULTS][
+        "option_value_estimator"
+    ]
     assert line.endswith(f"[option_defaults={other}; default {default!r}]")
     with pytest.raises(config.ConfigError, match="option_defaults='long': expected one of paper"):
         config.parse_overrides(["option_defaults=long"], check=False)
 
 
-@pytest.mark.parametrize("meant", list(config.OPTION_DEFAULTS))
+@pytest.mark.parametrize("meant", list(soc_config.OPTION_DEFAULTS))
 def test_a_config_saved_without_option_defaults_restores_the_set_it_meant(meant, monkeypatch):
     # Such a config predates the key, and what it leaves out meant the paper's values then
     # (SAVED_WITHOUT_OPTION_DEFAULTS), whichever set is the default now.
-    monkeypatch.setattr(config, "SAVED_WITHOUT_OPTION_DEFAULTS", meant)
-    saved = config.to_dict(config.Config())
-    for key in [*config.OPTION_DEFAULTS[meant], "option_defaults"]:
+    monkeypatch.setattr(soc_config, "SAVED_WITHOUT_OPTION_DEFAULTS", meant)
+    saved = config_format.flat(config_format.to_dict(config.Config()))  # format 1: flat
+    for key in [*soc_config.OPTION_DEFAULTS[meant], "option_defaults"]:
         del saved[key]
-    restored = config.from_dict(saved)
-    assert restored.option_defaults == meant
-    expected = config.OPTION_DEFAULTS[meant]
-    assert {k: getattr(restored, k) for k in expected} == expected
+    restored = config_format.from_dict(saved)
+    assert restored.algo_section.option_defaults == meant
+    expected = soc_config.OPTION_DEFAULTS[meant]
+    assert {k: config.value_of(restored, k) for k in expected} == expected
 
 
 def test_any_brax_env_by_name_in_any_case():
     cfg, overrides = config.parse_overrides(["env=Hopper"])
     assert cfg.env == "hopper" == overrides["env"] and cfg.total_steps == 300_000
     generic, _ = config.parse_overrides(["env=HUMANOID", "num_envs=8"])
-    assert generic.env == "humanoid" and generic.updates_per_step == 8 and generic.num_envs == 8
+    assert (
+        generic.env == "humanoid"
+        and generic.algo_section.updates_per_step == 8
+        and generic.num_envs == 8
+    )
     assert set(config.ENV_PRESETS) == {*envs.TUNED_ENVS, *envs.PROBE_ENVS}
     assert config.CHOICES["env"] == envs.ENV_NAMES
     with pytest.raises(config.ConfigError, match="expected its lower-case name 'ant'"):
@@ -221,7 +233,7 @@ def _lines(run_dir: pathlib.Path) -> list[dict]:
 def test_run_directory_holds_config_metrics_and_tensorboard(sweep_run):
     saved = json.loads((sweep_run / "config.json").read_text())
     assert saved["env"] == "bandit" and saved["num_seeds"] == 2 and saved["total_steps"] == 600
-    assert config.from_dict(saved).run_dir == str(sweep_run)
+    assert config_format.from_dict(saved).run_dir == str(sweep_run)
     lines = _lines(sweep_run)
     evals = [line for line in lines if line["kind"] == "eval"]
     assert [line["step"] for line in evals] == [200, 400, 600]

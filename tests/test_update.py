@@ -3,7 +3,6 @@
 The jitted functions are built once per session (helpers.bandit_setup) and shared by the tests.
 """
 
-import dataclasses
 import functools
 
 import chex
@@ -16,6 +15,7 @@ import tolerances
 
 from soc_jax import algorithm, normalization
 from soc_jax import buffer as buffer_lib
+from soc_jax import config as config_lib
 from soc_jax.algos.soc import algorithm as soc_algorithm
 from soc_jax.algos.soc import update
 from soc_jax.algos.soc.networks import Assigner
@@ -234,7 +234,7 @@ def test_training_options_follow_the_assigner_once_ready(setup, state0, batch):
         np.testing.assert_array_equal(
             update.training_options(ready, batch, agent, cfg), jnp.full(B, near)
         )
-        executed = dataclasses.replace(cfg, option_assignment="executed")
+        executed = config_lib.replace(cfg, option_assignment="executed")
         np.testing.assert_array_equal(
             update.training_options(ready, batch, agent, executed), batch.option
         )
@@ -249,7 +249,7 @@ def test_balanced_assignment_leaves_no_option_without_tuples(setup, state0, batc
     ready = state0.replace(assigner=state0.assigner.replace(params=params, ready=jnp.bool_(True)))
     plain = update.training_options(ready, batch, agent, setup.cfg)
     np.testing.assert_array_equal(plain, jnp.zeros(B))
-    balanced_cfg = dataclasses.replace(setup.cfg, dec_balance_iterations=20)
+    balanced_cfg = config_lib.replace(setup.cfg, dec_balance_iterations=20)
     balanced = update.training_options(ready, batch, agent, balanced_cfg)
     # Balance is of the target's mass (tests/test_clustering.py); its argmax need not split a
     # batch of 4 exactly, but leaves no option without tuples.
@@ -293,7 +293,7 @@ def test_assigner_init_and_step(setup, state0):
     assert bool(ready.assigner.ready) and not bool(state.assigner.ready)
     assert int(ready.assigner.updates) == 0  # pre-training is not counted as DEC updates
     centres = ready.assigner.params["params"]["centres"]  # [K, d]
-    chex.assert_shape(centres, (cfg.num_options, cfg.latent_dim))
+    chex.assert_shape(centres, (cfg.num_options, cfg.algo_section.latent_dim))
     assert not np.allclose(centres, state.assigner.params["params"]["centres"])  # k-means ran
     # k-means++ seeds are latent points and Lloyd moves centres to means of latent points, so
     # every centre lies in the bounding box of the window's latents.
@@ -301,14 +301,14 @@ def test_assigner_init_and_step(setup, state0):
         ready, ready.buffer.data.obs[:40], ready.buffer.data.action[:40], setup.cfg
     )
     z, _ = agent.assigner.apply(
-        ready.assigner.params, x[-cfg.assigner_window :], method=Assigner.encode
+        ready.assigner.params, x[-cfg.algo_section.assigner_window :], method=Assigner.encode
     )
     assert np.all(centres >= z.min(0) - 1e-6) and np.all(centres <= z.max(0) + 1e-6)
     chex.assert_trees_all_equal(ready.params, state.params)  # the main params are untouched
     _assert_all_finite((ready.assigner.params, m_init))
 
     assert _shapes_and_dtypes(stepped) == _shapes_and_dtypes(state)
-    assert int(stepped.assigner.updates) == cfg.assigner_updates
+    assert int(stepped.assigner.updates) == cfg.algo_section.assigner_updates
     assert bool(stepped.assigner.ready)
     assert float(m_step["assigner/nonfinite"]) == 0.0
     _assert_all_finite((stepped.assigner.params, m_step))
@@ -321,7 +321,7 @@ def test_assigner_init_and_step(setup, state0):
 def test_bandit_critic_learns_the_reward():
     # The bandit preset as is. Every step terminates and rewards are exact, so Q(s, a) -> r(a)
     # whatever the entropy term: r(0.5) = 1, r(0) = 0.75, r(-0.5) = 0, r(0.9) = 0.84.
-    cfg = dataclasses.replace(Config(), env="bandit", **ENV_PRESETS["bandit"])
+    cfg = config_lib.replace(Config(), env="bandit", **ENV_PRESETS["bandit"])
     setup = helpers.bandit_setup(cfg)
 
     @jax.jit  # one program (init, fill, 2000 updates): compiles faster than three
@@ -332,7 +332,7 @@ def test_bandit_critic_learns_the_reward():
         state = state.replace(buffer=buffer_lib.add(state.buffer, data))
 
         def one(state, k_sample):
-            minibatch = buffer_lib.sample(state.buffer, k_sample, cfg.batch_size)
+            minibatch = buffer_lib.sample(state.buffer, k_sample, cfg.algo_section.batch_size)
             state, metrics = update.update_step(state, minibatch, setup.agent, cfg)
             return state, metrics["critic/loss"]
 

@@ -9,7 +9,7 @@ import types
 import helpers
 import pytest
 
-from soc_jax import config, train, wandb_mirror
+from soc_jax import config_format, train, wandb_mirror
 
 
 class FakeWandb(types.ModuleType):
@@ -83,7 +83,7 @@ def test_wandb_mode_wins_and_a_run_directory_keeps_its_wandb_run(fake_wandb, mon
 
 
 def test_a_run_saved_without_the_key_resumes_and_may_turn_wandb_on(fake_wandb, tmp_path):
-    saved = config.to_dict(helpers.tiny_config())
+    saved = config_format.to_dict(helpers.tiny_config())
     del saved["wandb"]  # a config.json written before the key existed
     (tmp_path / "config.json").write_text(json.dumps(saved))
     cfg, resuming = train.resolve_config([f"resume={tmp_path}"])

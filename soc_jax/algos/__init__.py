@@ -1,8 +1,8 @@
 """The algorithms a run can train (`algo=`), each in its own package with its config section.
 
 Pure Python: `soc_jax.config` validates `algo=` and finds each algorithm's keys here without
-importing JAX. SOC's package (`soc_jax.algos.soc`) has no section: its keys are the flat fields
-of `Config`, which every algorithm's run reads for the shared settings too.
+importing JAX. A section is a frozen dataclass of the algorithm's own keys, beside the keys every
+run shares (`soc_jax.config.Config`).
 """
 
 from __future__ import annotations
@@ -12,8 +12,9 @@ import importlib
 from typing import Any
 
 DEFAULT_ALGO = "soc"
-# algo -> "module:class" of its config section; SOC's keys are the flat fields of `Config`.
+# algo -> "module:class" of its config section.
 SECTIONS: dict[str, str] = {
+    "soc": "soc_jax.algos.soc.config:SOCConfig",
     "option_critic": "soc_jax.algos.option_critic.config:OptionCriticConfig",
     "ppoc": "soc_jax.algos.ppoc.config:PPOCConfig",
     "adinfohrl": "soc_jax.algos.adinfohrl.config:AdInfoHRLConfig",
@@ -29,8 +30,9 @@ ALGO_NAMES: tuple[str, ...] = tuple(BUILDERS)
 
 
 def section_key(default: Any, doc: str, check: str) -> Any:
-    """A key of a section. `check`: positive | non_negative | unit (in [0, 1]); `soc_jax.config`
-    enforces it, and then the section's own `size_problem(num_envs)` where it has one."""
+    """A key of a section. `check`: positive | non_negative | unit (in [0, 1]) | choice (one of
+    the section's CHOICES) | any; `soc_jax.config_checks` enforces it, then the section's own
+    `cross_check()` and `size_problem(num_envs)` where it has them."""
     return dataclasses.field(default=default, metadata={"doc": doc, "check": check})
 
 
@@ -39,9 +41,9 @@ def _load(spec: str) -> Any:
     return getattr(importlib.import_module(module), name)
 
 
-def section_class(algo: str) -> type | None:
-    """The dataclass of `algo`'s own keys; None for SOC, whose keys are `Config`'s own."""
-    return _load(SECTIONS[algo]) if algo in SECTIONS else None
+def section_class(algo: str) -> type:
+    """The dataclass of `algo`'s own keys."""
+    return _load(SECTIONS[algo])
 
 
 def builder(algo: str) -> Any:

@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -120,24 +121,19 @@ def env_step(
     return new_state, step, metrics
 
 
-def eval_trace(
+def evaluation_acting(
     params: AdInfoHRLParams,
     stats: RunningStats,
-    key: jax.Array,
     nets: AdInfoHRLNets,
-    env: Any,
     normalize: bool,
     option_period: int,
     exploration_noise: float,
-) -> Metrics:
-    """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): argmax
-    gating every `option_period` steps, noiseless actions.
-
-    Returns the per-step [T, N] arrays of `evaluation_trace.run_trace`, so that
-    `evaluation_trace.summarize_trace` reports options the same way. `beta` is the
-    schedule's termination at s' (1 where the option is due for re-selection, else 0);
-    `distinctness` compares the options' exploration Gaussians N(mu_o(s), noise^2).
-    """
+) -> tuple[evaluation_trace.Act, evaluation_trace.End, Callable[[int], jax.Array]]:
+    """The evaluation's `act`, `end` and the initial memory of `end` for a number of envs
+    (`evaluation_trace.run_trace`): argmax gating every `option_period` steps, noiseless
+    actions. `beta` is the schedule's termination at s' (1 where the option is due for
+    re-selection, else 0); the Gaussians distinctness compares are the options' exploration
+    Gaussians N(mu_o(s), noise^2)."""
     log_std = math.log(max(exploration_noise, 1e-6))
 
     def act(obs, option, need_option):
@@ -157,5 +153,31 @@ def eval_trace(
         due = (age + 1) % option_period == 0
         return due.astype(jnp.float32), due, next_age(age, done, option_period)
 
-    age = jnp.zeros(env.num_envs, jnp.int32)
-    return evaluation_trace.run_trace(key, env, act, end, age, end_draws=False)
+    def initial_age(num_envs: int) -> jax.Array:
+        return jnp.zeros(num_envs, jnp.int32)
+
+    return act, end, initial_age
+
+
+def eval_trace(
+    params: AdInfoHRLParams,
+    stats: RunningStats,
+    key: jax.Array,
+    nets: AdInfoHRLNets,
+    env: Any,
+    normalize: bool,
+    option_period: int,
+    exploration_noise: float,
+) -> Metrics:
+    """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): the acting
+    of `evaluation_acting`.
+
+    Returns the per-step [T, N] arrays of `evaluation_trace.run_trace`, so that
+    `evaluation_trace.summarize_trace` reports options the same way.
+    """
+    act, end, initial_age = evaluation_acting(
+        params, stats, nets, normalize, option_period, exploration_noise
+    )
+    return evaluation_trace.run_trace(
+        key, env, act, end, initial_age(env.num_envs), end_draws=False
+    )

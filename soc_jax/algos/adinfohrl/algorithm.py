@@ -12,13 +12,13 @@ import jax.numpy as jnp
 
 from soc_jax import buffer as buffer_lib
 from soc_jax import normalization, step_sums
-from soc_jax.algorithm import Algorithm, cond_with_zeros, counter_metrics
+from soc_jax.algorithm import Acting, Algorithm, acting_from_trace, cond_with_zeros, counter_metrics
 from soc_jax.algos import common
 from soc_jax.algos.adinfohrl import acting, update
 from soc_jax.algos.adinfohrl.networks import AdInfoHRLNets, make_nets
 from soc_jax.algos.adinfohrl.types import AdInfoHRLState, Step
 from soc_jax.config import Config
-from soc_jax.types import Counters, Metrics
+from soc_jax.types import ActingParts, Counters, Metrics
 
 
 def nets_from_config(cfg: Config, observation_size: int, action_size: int) -> AdInfoHRLNets:
@@ -196,6 +196,25 @@ def _trace(state, key: jax.Array, nets: AdInfoHRLNets, eval_env: Any, cfg: Confi
     )
 
 
+def _acting(
+    parts: ActingParts, deterministic: bool, nets: AdInfoHRLNets, cfg: Config
+) -> Acting | None:
+    """`soc_jax.policy`'s acting: the evaluation's (deterministic only)."""
+    if not deterministic:
+        return None
+    section = cfg.algo_section
+    return acting_from_trace(
+        *acting.evaluation_acting(
+            parts.params,
+            parts.stats,
+            nets,
+            cfg.normalize_observations,
+            section.option_period,
+            section.exploration_noise,
+        )
+    )
+
+
 def make_adinfohrl(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
     nets = nets_from_config(cfg, env.observation_size, env.action_size)
 
@@ -209,4 +228,4 @@ def make_adinfohrl(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
         functools.partial(init_state, nets=nets, env=env, cfg=cfg),
         chunk,
         functools.partial(_trace, nets=nets, eval_env=eval_env, cfg=cfg),
-    )
+    )._replace(acting=functools.partial(_acting, nets=nets, cfg=cfg))

@@ -10,7 +10,7 @@ steps, the option network trained on each new window of 5000 transitions.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, ClassVar
+from typing import Any
 
 
 def _key(default: Any, doc: str, check: str) -> Any:
@@ -20,10 +20,6 @@ def _key(default: Any, doc: str, check: str) -> Any:
 
 @dataclasses.dataclass(frozen=True)
 class AdInfoHRLConfig:
-    # What a saved config that lacks a key trained with, where the key's default has changed:
-    # runs saved before `output_init_scale` existed used LeCun-normal kernels.
-    SAVED_WITHOUT: ClassVar[dict[str, Any]] = {"output_init_scale": 0.0}
-
     hidden_size: int = _key(400, "width of the first ReLU layer of every network", "positive")
     hidden_size_2: int = _key(300, "width of the second ReLU layer of every network", "positive")
     actor_lr: float = _key(1e-3, "Adam learning rate of the option actors", "non_negative")
@@ -89,6 +85,12 @@ class AdInfoHRLConfig:
                     f"{large}={getattr(self, large)}"
                 )
         return None
+
+    @staticmethod
+    def migrate(own: dict[str, Any], version: int) -> dict[str, Any]:
+        """The keys of a config saved in format `version` < 3: one saved before
+        `output_init_scale` existed trained with LeCun-normal kernels (0), not today's default."""
+        return {"output_init_scale": 0.0, **own}
 
     def steps_per_update(self, num_envs: int) -> int:
         """Env transitions per seed between rounds of updates: every env-batch step."""

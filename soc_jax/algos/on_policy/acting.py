@@ -92,22 +92,16 @@ def env_step(
     return new_state, step, metrics
 
 
-def eval_trace(
+def evaluation_acting(
     params: OptionCriticParams,
     stats: RunningStats,
-    key: jax.Array,
     nets: OptionCriticNets,
-    env: Any,
     normalize: bool,
     eval_termination: str,
     greedy: Greedy,
-) -> Metrics:
-    """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): `greedy`
-    options, mean actions, terminations by `eval_termination` at s'.
-
-    Returns the per-step [T, N] arrays of `evaluation_trace.run_trace`, so that
-    `evaluation_trace.summarize_trace` reports options the same way for every algorithm.
-    """
+) -> tuple[evaluation_trace.Act, evaluation_trace.End]:
+    """The evaluation's `act` and `end` (`evaluation_trace.run_trace`): `greedy` options where
+    one is needed, mean actions, terminations by `eval_termination` at s'."""
 
     def act(obs, option, need_option):
         x = network_inputs(stats, obs, normalize)
@@ -121,5 +115,24 @@ def eval_trace(
             params.termination, network_inputs(stats, next_obs, normalize)
         )
 
-    end = evaluation_trace.end_by_beta(beta_at, eval_termination)
+    return act, evaluation_trace.end_by_beta(beta_at, eval_termination)
+
+
+def eval_trace(
+    params: OptionCriticParams,
+    stats: RunningStats,
+    key: jax.Array,
+    nets: OptionCriticNets,
+    env: Any,
+    normalize: bool,
+    eval_termination: str,
+    greedy: Greedy,
+) -> Metrics:
+    """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): the acting
+    of `evaluation_acting`.
+
+    Returns the per-step [T, N] arrays of `evaluation_trace.run_trace`, so that
+    `evaluation_trace.summarize_trace` reports options the same way for every algorithm.
+    """
+    act, end = evaluation_acting(params, stats, nets, normalize, eval_termination, greedy)
     return evaluation_trace.run_trace(key, env, act, end)

@@ -15,11 +15,11 @@ import jax
 import jax.numpy as jnp
 
 from soc_jax import normalization, step_sums
-from soc_jax.algorithm import Algorithm, counter_metrics
+from soc_jax.algorithm import Acting, Algorithm, acting_from_trace, counter_metrics
 from soc_jax.algos import common
 from soc_jax.algos.on_policy import acting
 from soc_jax.config import Config
-from soc_jax.types import Counters, Metrics
+from soc_jax.types import ActingParts, Counters, Metrics
 
 
 def initial_fields(key: jax.Array, nets, env: Any) -> dict[str, Any]:
@@ -95,6 +95,18 @@ def _trace(state, key: jax.Array, nets, eval_env: Any, cfg: Config, greedy: acti
     )
 
 
+def _acting(
+    parts: ActingParts, deterministic: bool, nets, cfg: Config, greedy: acting.Greedy
+) -> Acting | None:
+    """`soc_jax.policy`'s acting: the evaluation's (deterministic only)."""
+    if not deterministic:
+        return None
+    act, end = acting.evaluation_acting(
+        parts.params, parts.stats, nets, cfg.normalize_observations, cfg.eval_termination, greedy
+    )
+    return acting_from_trace(act, end)
+
+
 def rollout_algorithm(
     cfg: Config,
     env: Any,
@@ -118,4 +130,4 @@ def rollout_algorithm(
         init,
         chunk,
         functools.partial(_trace, nets=nets, eval_env=eval_env, cfg=cfg, greedy=greedy),
-    )
+    )._replace(acting=functools.partial(_acting, nets=nets, cfg=cfg, greedy=greedy))

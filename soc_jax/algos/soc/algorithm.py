@@ -13,6 +13,7 @@ from soc_jax import buffer as buffer_lib
 from soc_jax import evaluation_trace, normalization, step_sums
 from soc_jax.algorithm import Algorithm, cond_with_zeros, counter_metrics, over_seeds
 from soc_jax.algos.soc import clustering, rollout
+from soc_jax.algos.soc.acting import soc_acting
 from soc_jax.algos.soc.networks import Agent, init_params, make_agent
 from soc_jax.algos.soc.types import AssignerState, DeliberationState, SOCState
 from soc_jax.algos.soc.update import assigner_init, assigner_step, update_step
@@ -22,7 +23,7 @@ from soc_jax.types import ActingParts, Counters, Metrics, Transition
 
 def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
     k_params, k_env, k_state = jax.random.split(key, 3)
-    params, assigner_params = init_params(agent, k_params, cfg.init_alpha)
+    params, assigner_params = init_params(agent, k_params, cfg.algo_section.init_alpha)
     o, a, n = agent.observation_size, agent.action_size, env.num_envs
     example = Transition(
         obs=jnp.zeros(o),
@@ -35,9 +36,11 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
     )
     zero = jnp.zeros((), jnp.int32)
     deliberation = None
-    if cfg.target_option_duration > 0 and agent.has_options:
+    if cfg.algo_section.target_option_duration > 0 and agent.has_options:
         zero = jnp.zeros(())
-        per_option = jnp.zeros(agent.num_options if cfg.option_duration_scope == "each" else ())
+        per_option = jnp.zeros(
+            agent.num_options if cfg.algo_section.option_duration_scope == "each" else ()
+        )
         deliberation = DeliberationState(
             xi=per_option,
             adv_sq=zero,
@@ -55,7 +58,7 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
             updates=zero,
             ready=jnp.zeros((), jnp.bool_),
         ),
-        buffer=buffer_lib.init_buffer(example, cfg.buffer_size),
+        buffer=buffer_lib.init_buffer(example, cfg.algo_section.buffer_size),
         stats=normalization.init_stats(o + a),
         env=env.reset(k_env),
         option=jnp.zeros(n, jnp.int32),
@@ -74,16 +77,18 @@ RECENT_USAGE_TAG = 0x5EC7
 
 def _gradient_updates(state: SOCState, key: jax.Array, agent: Agent, cfg: Config):
     def one(state, k_sample):
-        batch = buffer_lib.sample(state.buffer, k_sample, cfg.batch_size)
+        batch = buffer_lib.sample(state.buffer, k_sample, cfg.algo_section.batch_size)
         return update_step(state, batch, agent, cfg)
 
-    state, metrics = jax.lax.scan(one, state, jax.random.split(key, cfg.updates_per_step))
+    state, metrics = jax.lax.scan(
+        one, state, jax.random.split(key, cfg.algo_section.updates_per_step)
+    )
     return state, jax.tree.map(jnp.mean, metrics)
 
 
 def assigner_start(cfg: Config) -> int:
     """Transitions after which the assigner is pre-trained: warm-up done and a window stored."""
-    return max(cfg.learning_starts, cfg.assigner_window)
+    return max(cfg.algo_section.learning_starts, cfg.algo_section.assigner_window)
 
 
 def train_iteration(
@@ -97,24 +102,31 @@ def train_iteration(
     done_before = t * cfg.num_envs
     done_after = done_before + cfg.num_envs
     state, transition, metrics = rollout.env_step(
-        state.replace(key=key), k_env, done_before >= cfg.learning_starts, agent, env, cfg
+        state.replace(key=key),
+        k_env,
+        done_before >= cfg.algo_section.learning_starts,
+        agent,
+        env,
+        cfg,
     )
     state = state.replace(buffer=buffer_lib.add(state.buffer, transition))
 
-    learn = done_after >= cfg.learning_starts
+    learn = done_after >= cfg.algo_section.learning_starts
     state, m_update = cond_with_zeros(
         learn, functools.partial(_gradient_updates, agent=agent, cfg=cfg), state, k_update
     )
     metrics.update({f"update/{k}": v for k, v in m_update.items()})
     metrics["count/update"] = learn.astype(jnp.float32)
-    if state.params.option_bias is not None and cfg.option_usage_states == "recent":
+    if state.params.option_bias is not None and cfg.algo_section.option_usage_states == "recent":
         bias = rollout.recent_usage_bias(
             state, jax.random.fold_in(k_update, RECENT_USAGE_TAG), agent, cfg
         )
         state = state.replace(params=state.params.replace(option_bias=bias))
 
-    if cfg.option_assignment == "dec" and agent.has_options:  # one cluster: nothing to learn
-        start, window = assigner_start(cfg), cfg.assigner_window
+    if (
+        cfg.algo_section.option_assignment == "dec" and agent.has_options
+    ):  # one cluster: nothing to learn
+        start, window = assigner_start(cfg), cfg.algo_section.assigner_window
         first = (done_before < start) & (done_after >= start)
         state, m_init = cond_with_zeros(
             first, functools.partial(assigner_init, agent=agent, cfg=cfg), state, k_assign
@@ -228,6 +240,7 @@ def make_soc(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
         summarize_trace=functools.partial(summarize_evaluation, num_options=agent.num_options),
         evaluation_metrics=evaluation_metrics,
         acting_parts=soc_acting_parts,
+        acting=functools.partial(soc_acting, agent=agent, cfg=cfg),
     )
 
 

@@ -100,20 +100,20 @@ def has_options(num_options: int) -> bool:
 
 
 def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
-    k, h = cfg.num_options, cfg.hidden_size
+    k, h = cfg.num_options, cfg.algo_section.hidden_size
     # With one option nothing reads beta: no gradient, no optimizer state, no update; the params
     # stay so that the checkpoint layout does not depend on K.
-    beta_tx = optax.adam(cfg.termination_lr) if has_options(k) else optax.set_to_zero()
-    learned_temperature = cfg.target_option_entropy > 0 and has_options(k)
-    balanced = cfg.option_usage_balance > 0 and has_options(k)
+    beta_tx = optax.adam(cfg.algo_section.termination_lr) if has_options(k) else optax.set_to_zero()
+    learned_temperature = cfg.algo_section.target_option_entropy > 0 and has_options(k)
+    balanced = cfg.algo_section.option_usage_balance > 0 and has_options(k)
     groups = {
-        "policy": optax.adam(cfg.policy_lr),
-        "critic": optax.adam(cfg.critic_lr),
+        "policy": optax.adam(cfg.algo_section.policy_lr),
+        "critic": optax.adam(cfg.algo_section.critic_lr),
         "termination": beta_tx,
-        "log_alpha": optax.adam(cfg.alpha_lr),
+        "log_alpha": optax.adam(cfg.algo_section.alpha_lr),
         # Only where it exists: an empty group would still add optimizer leaves to every checkpoint.
         **(
-            {"log_option_temperature": optax.adam(cfg.option_temperature_lr)}
+            {"log_option_temperature": optax.adam(cfg.algo_section.option_temperature_lr)}
             if learned_temperature
             else {}
         ),
@@ -126,15 +126,17 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
         critic=CriticEnsemble(k, h),
         termination=Termination(k, h),
         assigner=Assigner(
-            observation_size + (0 if cfg.assigner_input == "state" else action_size),
-            cfg.latent_dim,
-            cfg.assigner_hidden,
+            observation_size + (0 if cfg.algo_section.assigner_input == "state" else action_size),
+            cfg.algo_section.latent_dim,
+            cfg.algo_section.assigner_hidden,
             k,
         ),
-        init_option_temperature=cfg.option_temperature if learned_temperature else None,
+        init_option_temperature=cfg.algo_section.option_temperature
+        if learned_temperature
+        else None,
         balances_usage=balanced,
         tx=tx,
-        assigner_tx=optax.adam(cfg.assigner_lr),
+        assigner_tx=optax.adam(cfg.algo_section.assigner_lr),
         observation_size=observation_size,
         action_size=action_size,
         num_options=k,

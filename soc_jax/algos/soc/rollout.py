@@ -44,9 +44,9 @@ def policy_act(
         logits = jnp.zeros(prev_option.shape + (agent.num_options,))
     else:
         q_omega = _online_option_values(agent, params, x, k_values, cfg)
-        temperature = policy_over_options.temperature(params, cfg.option_temperature)
+        temperature = policy_over_options.temperature(params, cfg.algo_section.option_temperature)
         fresh = options.choose_options(
-            k_option, q_omega, temperature, cfg.option_epsilon, params.option_bias
+            k_option, q_omega, temperature, cfg.algo_section.option_epsilon, params.option_bias
         )
         option = jnp.where(need_option, fresh, prev_option)
         logits = q_omega / temperature
@@ -70,11 +70,11 @@ def greedy_act(
     where needed, a = tanh(mu_w(s)). Returns (option [N] int32, action [N, A])."""
     x = _inputs(stats, obs, cfg)
     mu, log_std = agent.policy.apply(params.policy, x)
-    temperature = policy_over_options.temperature(params, cfg.option_temperature)
+    temperature = policy_over_options.temperature(params, cfg.algo_section.option_temperature)
     q_omega = None
     if agent.has_options:
         q_omega = targets.greedy_option_values(
-            agent, params, x, mu, log_std, cfg.greedy_option_values
+            agent, params, x, mu, log_std, cfg.algo_section.greedy_option_values
         )
     return greedy_choice(params, x, mu, prev_option, need_option, agent, q_omega, temperature)
 
@@ -138,7 +138,9 @@ def env_step(
             state.params, state.stats, env_state.obs, state.option, need_option, k_act, agent, cfg
         )
 
-    if cfg.warmup_actions == "policy":  # Brax's prefill: the (untrained) policy acts throughout
+    if (
+        cfg.algo_section.warmup_actions == "policy"
+    ):  # Brax's prefill: the (untrained) policy acts throughout
         option, action, logits = act_with_policy()
     else:
         option, action, logits = jax.lax.cond(
@@ -184,15 +186,18 @@ def env_step(
     )
     params = state.params
     if params.option_bias is not None:
-        if cfg.option_usage_rule == "sinkhorn" and cfg.option_usage_states == "recent":
+        if (
+            cfg.algo_section.option_usage_rule == "sinkhorn"
+            and cfg.algo_section.option_usage_states == "recent"
+        ):
             bias = params.option_bias  # `recent_usage_bias`, after the updates
-        elif cfg.option_usage_rule == "sinkhorn":
+        elif cfg.algo_section.option_usage_rule == "sinkhorn":
             bias = policy_over_options.sinkhorn_step(
-                params.option_bias, logits, cfg.option_usage_balance
+                params.option_bias, logits, cfg.algo_section.option_usage_balance
             )
         else:  # dual ascent on the shares of the executed options
             bias = policy_over_options.balance_step(
-                params.option_bias, option, cfg.option_usage_balance
+                params.option_bias, option, cfg.algo_section.option_usage_balance
             )
         params = params.replace(option_bias=bias)
     new_state = state.replace(
@@ -227,15 +232,17 @@ def recent_usage_bias(state: SOCState, key: jax.Array, agent: Agent, cfg: Config
     (200k steps) the stored b was up to 2.7 logits from the potentials of the same states on the
     current networks, which gave one option 0.80-0.90 of the greedy choices."""
     buffer = state.buffer
-    window = jnp.clip(buffer.size, 1, cfg.option_usage_window)
+    window = jnp.clip(buffer.size, 1, cfg.algo_section.option_usage_window)
     k_age, k_values = jax.random.split(key)
-    age = jax.random.randint(k_age, (cfg.option_usage_sample,), 0, window)
+    age = jax.random.randint(k_age, (cfg.algo_section.option_usage_sample,), 0, window)
     idx = (buffer.position - 1 - age) % buffer_lib.capacity_of(buffer)
     params = state.params
     x = _inputs(state.stats, buffer.data.obs[idx], cfg)
-    temperature = policy_over_options.temperature(params, cfg.option_temperature)
+    temperature = policy_over_options.temperature(params, cfg.algo_section.option_temperature)
     logits = _online_option_values(agent, params, x, k_values, cfg) / temperature
-    return policy_over_options.sinkhorn_step(params.option_bias, logits, cfg.option_usage_balance)
+    return policy_over_options.sinkhorn_step(
+        params.option_bias, logits, cfg.algo_section.option_usage_balance
+    )
 
 
 def eval_trace(
@@ -259,16 +266,20 @@ def eval_trace(
         before the assigner is ready) and latent [T, N, d].
     """
     n = env.num_envs
-    use_dec = assigner is not None and agent.has_options and cfg.option_assignment == "dec"
+    use_dec = (
+        assigner is not None and agent.has_options and cfg.algo_section.option_assignment == "dec"
+    )
 
     def act(obs, option, need_option):
         x = _inputs(stats, obs, cfg)
         mu, log_std = agent.policy.apply(params.policy, x)  # all K: distinctness reads them
         if agent.has_options:
             q_omega = targets.greedy_option_values(
-                agent, params, x, mu, log_std, cfg.greedy_option_values
+                agent, params, x, mu, log_std, cfg.algo_section.greedy_option_values
             )
-            temperature = policy_over_options.temperature(params, cfg.option_temperature)
+            temperature = policy_over_options.temperature(
+                params, cfg.algo_section.option_temperature
+            )
             logits = options.option_logits(q_omega, temperature, params.option_bias)
             option_entropy = options.entropy(jax.nn.softmax(logits))
         else:
@@ -278,9 +289,13 @@ def eval_trace(
         )
         extras = {"option_entropy": option_entropy}
         if use_dec:
-            x_dec = option_assignment.assigner_features(stats, obs, action, cfg.assigner_input)
+            x_dec = option_assignment.assigner_features(
+                stats, obs, action, cfg.algo_section.assigner_input
+            )
             z, centres = agent.assigner.apply(assigner.params, x_dec, method=Assigner.encode)
-            cluster = jnp.argmax(clustering.soft_assignment(z, centres, cfg.dec_nu), axis=-1)
+            cluster = jnp.argmax(
+                clustering.soft_assignment(z, centres, cfg.algo_section.dec_nu), axis=-1
+            )
             extras["cluster"] = jnp.where(assigner.ready, cluster, -1).astype(jnp.int32)
             extras["latent"] = z
         return evaluation_trace.Acted(option, action, mu, log_std, extras)
@@ -298,5 +313,5 @@ def _online_option_values(
     """Q_Omega(s, .) [N, K] from the online networks: what the agent acts on. Sampling an option
     from a softmax needs no unbiased V_Omega, so acting uses one draw even with `double`."""
     return targets.agent_option_values(
-        agent, params, params.critic, x, key, cfg.option_temperature, "single"
+        agent, params, params.critic, x, key, cfg.algo_section.option_temperature, "single"
     )[0]

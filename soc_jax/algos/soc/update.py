@@ -28,7 +28,9 @@ def _apply_gradients(finite: jax.Array, grads: Params, state: SOCState, agent: A
     """(params, opt, target critic) after an optimizer step and the Polyak update; the state's
     own if not finite."""
     params, opt = nonfinite.apply_where(finite, agent.tx, grads, state.opt, state.params)
-    target = optax.incremental_update(params.critic, state.target_critic, cfg.tau)  # (new, old)
+    target = optax.incremental_update(
+        params.critic, state.target_critic, cfg.algo_section.tau
+    )  # (new, old)
     return params, opt, nonfinite.select(finite, target, state.target_critic)
 
 
@@ -39,16 +41,22 @@ def net_inputs(state: SOCState, obs: jax.Array, cfg: Config) -> jax.Array:
 
 def assigner_inputs(state: SOCState, obs: jax.Array, action: jax.Array, cfg: Config) -> jax.Array:
     """x = normalise([s, a]) (or normalise(s), `assigner_input=state`) with the running stats."""
-    return option_assignment.assigner_features(state.stats, obs, action, cfg.assigner_input)
+    return option_assignment.assigner_features(
+        state.stats, obs, action, cfg.algo_section.assigner_input
+    )
 
 
 def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Config) -> jax.Array:
     """w_t for each tuple: `dec` uses the assigner's cluster once it is ready, `executed` never."""
-    if cfg.option_assignment == "executed" or not agent.has_options:
+    if cfg.algo_section.option_assignment == "executed" or not agent.has_options:
         return batch.option
     x = assigner_inputs(state, batch.obs, batch.action, cfg)
     dec = option_assignment.dec_options(
-        state.assigner.params, agent.assigner, x, cfg.dec_nu, cfg.dec_balance_iterations
+        state.assigner.params,
+        agent.assigner,
+        x,
+        cfg.algo_section.dec_nu,
+        cfg.algo_section.dec_balance_iterations,
     )
     return option_assignment.training_options(batch.option, dec, state.assigner.ready)
 
@@ -58,7 +66,7 @@ def _termination_targets(
 ) -> tuple[jax.Array | None, jax.Array | None]:
     """The termination loss's (option, option_weights): whose beta(s') each tuple trains, its
     assigned option, or every option with weight 1/K."""
-    if cfg.termination_option == "uniform":
+    if cfg.algo_section.termination_option == "uniform":
         return None, jnp.full_like(pi_next, 1.0 / pi_next.shape[-1])
     return option, None
 
@@ -121,18 +129,18 @@ def deliberation_step(
     EMA takes the batch's mean squared advantage.
     """
     seen = d.acting_weight > 0
-    step = jnp.where(seen, acting_mean_beta(d) - 1.0 / cfg.target_option_duration, 0.0)
-    if cfg.option_duration_scope == "each":
+    step = jnp.where(seen, acting_mean_beta(d) - 1.0 / cfg.algo_section.target_option_duration, 0.0)
+    if cfg.algo_section.option_duration_scope == "each":
         # The dual of sum_w share_w (beta_w - 1/D) = 0, times K: at equal shares each xi_w moves
         # as the shared xi would, and an option that has stopped running stops moving. Without
         # the share, an unused option's stale mean drove its xi without bound (to 77 advantage
         # stds on hopper), and it ran for hundreds of steps once chosen again.
         step = step * (d.acting_weight * d.acting_weight.shape[0])
-    xi = d.xi + cfg.deliberation_lr * step
+    xi = d.xi + cfg.algo_section.deliberation_lr * step
     # One cost for all options is a cost of ending (>= 0, the paper's xi). Per option it may
     # turn into a bonus: an option that leads V_Omega wherever it runs never ends at xi = 0,
     # and only a negative xi ends it after D steps on average.
-    if cfg.option_duration_scope == "all":
+    if cfg.algo_section.option_duration_scope == "all":
         xi = jnp.maximum(0.0, xi)
     return d.replace(
         xi=xi,
@@ -150,7 +158,7 @@ def update_step(
     obs, next_obs = net_inputs(state, batch.obs, cfg), net_inputs(state, batch.next_obs, cfg)
     option = training_options(state, batch, agent, cfg)  # [B]
     k = agent.num_options
-    temperature = policy_over_options.temperature(p, cfg.option_temperature)
+    temperature = policy_over_options.temperature(p, cfg.algo_section.option_temperature)
 
     # Targets: computed once, shared by the critic and termination losses.
     q_next, pi_next, v_next = targets.agent_option_values(
@@ -160,7 +168,7 @@ def update_step(
         next_obs,
         k_next,
         temperature,
-        cfg.option_value_estimator,
+        cfg.algo_section.option_value_estimator,
     )
     grad = jax.value_and_grad
     deliberation = state.deliberation
@@ -172,12 +180,16 @@ def update_step(
         u_next = q_next
     else:
         if deliberation is None:
-            xi, relative, scale = cfg.termination_reg, cfg.termination_reg_mode == "relative", 1.0
+            xi, relative, scale = (
+                cfg.algo_section.termination_reg,
+                cfg.algo_section.termination_reg_mode == "relative",
+                1.0,
+            )
         else:
             xi, relative, scale = deliberation.xi, False, _advantage_scale(deliberation)
         trained_option, trained_weights = _termination_targets(option, pi_next, cfg)
         q_term, v_term = q_next, v_next
-        if cfg.termination_advantage == "adjusted":
+        if cfg.algo_section.termination_advantage == "adjusted":
             q_term, v_term = targets.chosen_by_values(
                 q_next, v_next, pi_next, p.option_bias, temperature
             )
@@ -193,7 +205,7 @@ def update_step(
             relative,
             trained_weights,
             scale,
-            cfg.termination_entropy,
+            cfg.algo_section.termination_entropy,
         )
         beta_next = m_b.pop("termination/beta_all")  # [B, K], the same forward pass
         advantage_sq = m_b.pop("termination/advantage_sq")
@@ -203,14 +215,18 @@ def update_step(
             m_b["termination/advantage_scale"] = scale
             acting = acting_mean_beta(deliberation)
             m_b["termination/acting_beta"] = jnp.mean(acting)
-            if cfg.option_duration_scope == "each":  # one xi and acting beta per option
+            if (
+                cfg.algo_section.option_duration_scope == "each"
+            ):  # one xi and acting beta per option
                 m_b["termination/xi"] = jnp.mean(xi)  # the costs this update used
                 m_b["termination/xi_min"] = jnp.min(xi)
                 m_b["termination/xi_max"] = jnp.max(xi)
                 m_b["termination/acting_beta_max"] = jnp.max(acting)
                 m_b["termination/acting_beta_min"] = jnp.min(acting)
     y = targets.soft_option_target(batch.reward, batch.terminal, cfg.gamma, u_next)  # [B, K]
-    head_mask = jnp.ones_like(y) if cfg.critic_heads == "all" else jax.nn.one_hot(option, k)
+    head_mask = (
+        jnp.ones_like(y) if cfg.algo_section.critic_heads == "all" else jax.nn.one_hot(option, k)
+    )
     alpha = jnp.exp(p.log_alpha)
 
     (l_q, m_q), g_q = grad(losses.critic_loss, has_aux=True)(
@@ -221,13 +237,13 @@ def update_step(
     )
     log_prob = m_pi.pop("policy/log_prob")
     (l_a, m_a), g_a = grad(losses.alpha_loss, has_aux=True)(
-        p.log_alpha, log_prob, option, -cfg.target_entropy_scale * agent.action_size
+        p.log_alpha, log_prob, option, -cfg.algo_section.target_entropy_scale * agent.action_size
     )
     trained = {"critic": (l_q, g_q), "policy": (l_pi, g_pi), "alpha": (l_a, g_a)}
 
     g_temperature, m_temperature = None, {}
     if p.log_option_temperature is not None:
-        target_entropy = cfg.target_option_entropy * jnp.log(jnp.float32(k))
+        target_entropy = cfg.algo_section.target_option_entropy * jnp.log(jnp.float32(k))
         (l_t, m_temperature), g_temperature = grad(losses.option_temperature_loss, has_aux=True)(
             p.log_option_temperature, options.entropy(pi_next), target_entropy
         )
@@ -250,9 +266,11 @@ def update_step(
     params, opt, target = _apply_gradients(finite, grads, state, agent, cfg)
     if deliberation is not None:
         deliberation = nonfinite.select(finite, deliberation, state.deliberation)
-    if cfg.option_usage_rule == "sinkhorn" and p.option_bias is not None:
+    if cfg.algo_section.option_usage_rule == "sinkhorn" and p.option_bias is not None:
         # A fixed T gives a ratio of exactly 1: b is unchanged.
-        new_temperature = policy_over_options.temperature(params, cfg.option_temperature)
+        new_temperature = policy_over_options.temperature(
+            params, cfg.algo_section.option_temperature
+        )
         params = params.replace(
             option_bias=policy_over_options.follow_temperature(
                 params.option_bias, temperature, new_temperature
@@ -291,7 +309,7 @@ def update_step(
 
 
 def _window_inputs(state: SOCState, cfg: Config) -> tuple[jax.Array, Transition]:
-    data = buffer_lib.newest(state.buffer, cfg.assigner_window)
+    data = buffer_lib.newest(state.buffer, cfg.algo_section.assigner_window)
     return assigner_inputs(state, data.obs, data.action, cfg), data
 
 
@@ -313,9 +331,9 @@ def _refit_centres(assigner_params, agent: Agent, x: jax.Array, key: jax.Array |
     """k-means in latent space: k-means++ seeding when `key` is given, else the current centres."""
     z, centres = agent.assigner.apply(assigner_params, x, method=Assigner.encode)
     if key is not None:
-        centres = clustering.kmeans(key, z, agent.num_options, cfg.kmeans_iters)
+        centres = clustering.kmeans(key, z, agent.num_options, cfg.algo_section.kmeans_iters)
     else:
-        centres = clustering.lloyd(z, centres, cfg.kmeans_iters)
+        centres = clustering.lloyd(z, centres, cfg.algo_section.kmeans_iters)
     return _set_centres(assigner_params, centres)
 
 
@@ -328,7 +346,7 @@ def assigner_init(
 
     def pretrain(carry, k_batch):
         params, opt = carry
-        idx = jax.random.randint(k_batch, (cfg.assigner_batch,), 0, x.shape[0])
+        idx = jax.random.randint(k_batch, (cfg.algo_section.assigner_batch,), 0, x.shape[0])
         (loss, _), g = jax.value_and_grad(losses.reconstruction_loss, has_aux=True)(
             params, agent.assigner, x[idx]
         )
@@ -337,13 +355,15 @@ def assigner_init(
 
     a = state.assigner
     (params, opt), rec = jax.lax.scan(
-        pretrain, (a.params, a.opt), jax.random.split(k_batches, cfg.assigner_pretrain_steps)
+        pretrain,
+        (a.params, a.opt),
+        jax.random.split(k_batches, cfg.algo_section.assigner_pretrain_steps),
     )
     params = _refit_centres(params, agent, x, k_means, cfg)
     assigner = AssignerState(
         params=params, opt=opt, updates=a.updates, ready=jnp.ones((), jnp.bool_)
     )
-    rec_last = rec[-1] if cfg.assigner_pretrain_steps else jnp.zeros(())
+    rec_last = rec[-1] if cfg.algo_section.assigner_pretrain_steps else jnp.zeros(())
     return state.replace(assigner=assigner), {"assigner/pretrain_reconstruction": rec_last}
 
 
@@ -351,17 +371,17 @@ def vat_noise(
     key: jax.Array, assigner_params, agent: Agent, x: jax.Array, cfg: Config
 ) -> jax.Array:
     """The VAT perturbation r: Gaussian with std vat_eps, or Miyato's one power-iteration step."""
-    noise = cfg.vat_eps * jax.random.normal(key, x.shape)
-    if cfg.vat_mode == "gaussian":
+    noise = cfg.algo_section.vat_eps * jax.random.normal(key, x.shape)
+    if cfg.algo_section.vat_mode == "gaussian":
         return noise
     z, centres = agent.assigner.apply(assigner_params, x, method=Assigner.encode)
-    q = clustering.soft_assignment(z, centres, cfg.dec_nu)
+    q = clustering.soft_assignment(z, centres, cfg.algo_section.dec_nu)
     unit = lambda v: v / (jnp.linalg.norm(v, axis=-1, keepdims=True) + 1e-8)  # noqa: E731
     probe = 1e-6 * unit(noise)
-    g = jax.grad(lambda r: losses.vat_loss(assigner_params, agent.assigner, x, q, r, cfg.dec_nu))(
-        probe
-    )
-    return cfg.vat_eps * unit(jax.lax.stop_gradient(g))
+    g = jax.grad(
+        lambda r: losses.vat_loss(assigner_params, agent.assigner, x, q, r, cfg.algo_section.dec_nu)
+    )(probe)
+    return cfg.algo_section.vat_eps * unit(jax.lax.stop_gradient(g))
 
 
 def assigner_step(
@@ -375,43 +395,58 @@ def assigner_step(
     """
     x, data = _window_inputs(state, cfg)
     z, centres = agent.assigner.apply(state.assigner.params, x, method=Assigner.encode)
-    q_window = clustering.soft_assignment(z, centres, cfg.dec_nu)
-    if cfg.dec_balance_iterations > 0:
-        p_window = clustering.balanced_target(q_window, cfg.dec_balance_iterations)
+    q_window = clustering.soft_assignment(z, centres, cfg.algo_section.dec_nu)
+    if cfg.algo_section.dec_balance_iterations > 0:
+        p_window = clustering.balanced_target(q_window, cfg.algo_section.dec_balance_iterations)
     else:
         p_window = clustering.target_distribution(q_window)
     weights = losses.AssignerWeights(
-        cfg.lambda_kl,
-        cfg.lambda_rec,
-        cfg.lambda_vat,
-        cfg.lambda_act,
-        cfg.lambda_sparsity,
-        cfg.lambda_variance,
+        cfg.algo_section.lambda_kl,
+        cfg.algo_section.lambda_rec,
+        cfg.algo_section.lambda_vat,
+        cfg.algo_section.lambda_act,
+        cfg.algo_section.lambda_sparsity,
+        cfg.algo_section.lambda_variance,
     )
 
     def one_update(carry, inputs):
         params, opt = carry
         i, k_step = inputs
         k_idx, k_pair, k_noise = jax.random.split(k_step, 3)
-        idx = jax.random.randint(k_idx, (cfg.assigner_batch,), 0, x.shape[0])
-        pair = jax.random.permutation(k_pair, cfg.assigner_batch)
+        idx = jax.random.randint(k_idx, (cfg.algo_section.assigner_batch,), 0, x.shape[0])
+        pair = jax.random.permutation(k_pair, cfg.algo_section.assigner_batch)
         xb, ob = x[idx], data.obs[idx]
         mu, log_std = _policy_distribution(state, ob, data.option[idx], agent, cfg)
         d_act = gaussian_sym_kl(mu, log_std, mu[pair], log_std[pair])
         noise = vat_noise(k_noise, params, agent, xb, cfg)
         (_, metrics), g = jax.value_and_grad(losses.assigner_loss, has_aux=True)(
-            params, agent.assigner, xb, p_window[idx], noise, pair, d_act, weights, cfg.dec_nu
+            params,
+            agent.assigner,
+            xb,
+            p_window[idx],
+            noise,
+            pair,
+            d_act,
+            weights,
+            cfg.algo_section.dec_nu,
         )
         ok = nonfinite.all_finite(g)
         params, opt = nonfinite.apply_where(ok, agent.assigner_tx, g, opt, params)
-        refit = (phase * cfg.assigner_updates + i + 1) % cfg.kmeans_every == 0
+        refit = (
+            phase * cfg.algo_section.assigner_updates + i + 1
+        ) % cfg.algo_section.kmeans_every == 0
         params = jax.lax.cond(
             refit, lambda q: _refit_centres(q, agent, x, None, cfg), lambda q: q, params
         )
         return (params, opt), {**metrics, "assigner/nonfinite": (~ok).astype(jnp.float32)}
 
     a = state.assigner
-    steps = (jnp.arange(cfg.assigner_updates), jax.random.split(key, cfg.assigner_updates))
+    steps = (
+        jnp.arange(cfg.algo_section.assigner_updates),
+        jax.random.split(key, cfg.algo_section.assigner_updates),
+    )
     (params, opt), metrics = jax.lax.scan(one_update, (a.params, a.opt), steps)
-    assigner = a.replace(params=params, opt=opt, updates=a.updates + cfg.assigner_updates)
+    assigner = a.replace(
+        params=params, opt=opt, updates=a.updates + cfg.algo_section.assigner_updates
+    )
     return state.replace(assigner=assigner), jax.tree.map(jnp.mean, metrics)

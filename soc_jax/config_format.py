@@ -1,0 +1,75 @@
+"""The saved form of a run configuration (a run directory's config.json) and its versions: an old
+run's config is read by its format and migrated explicitly, so that it resumes with the meaning
+it was started with. Pure Python.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from soc_jax import algos
+from soc_jax.config import CHOICES, FIELDS, Config, section_fields
+from soc_jax.config_checks import SECTION_FIELD, ConfigError, validate
+
+# The saved form's version, so that an old run's config.json is read with the meaning it was
+# started with. Format 1 (no FORMAT_KEY) and 2 saved SOC's keys flat among the shared ones; a
+# section's `migrate(own, version)` brings its keys of an older format to the current one.
+FORMAT_KEY = "config_format"
+CONFIG_FORMAT = 3
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    """The saved form: its format, the shared keys, and the algorithm's section."""
+    return {
+        FORMAT_KEY: CONFIG_FORMAT,
+        **{k: getattr(cfg, k) for k in FIELDS},
+        SECTION_FIELD: dataclasses.asdict(cfg.algo_section),
+    }
+
+
+def _migrated(data: dict[str, Any], algo: str) -> dict[str, Any]:
+    """A saved config of any format as the current one reads it (a copy, without FORMAT_KEY)."""
+    data = dict(data)
+    version = data.pop(FORMAT_KEY, 1)
+    if version not in range(1, CONFIG_FORMAT + 1):
+        raise ConfigError(
+            f"saved config has {FORMAT_KEY}={version!r}: expected 1 to {CONFIG_FORMAT} "
+            "(written by a newer soc_jax?)"
+        )
+    if SECTION_FIELD not in data:  # SOC's keys saved flat (formats 1 and 2)
+        data[SECTION_FIELD] = {k: data.pop(k) for k in list(data) if k not in FIELDS}
+    migrate = getattr(algos.section_class(algo), "migrate", None)
+    if migrate is not None and version < CONFIG_FORMAT:
+        try:
+            data[SECTION_FIELD] = migrate(data[SECTION_FIELD], version)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+    return data
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    """Rebuild a saved config; unknown keys are an incompatible run."""
+    algo = data.get("algo", algos.DEFAULT_ALGO)
+    if algo not in CHOICES["algo"]:
+        raise ConfigError(
+            f"saved config has algo={algo!r}: expected one of {', '.join(CHOICES['algo'])}"
+        )
+    data = _migrated(data, algo)
+    unknown = sorted(set(data) - {*FIELDS, SECTION_FIELD})
+    own = data.pop(SECTION_FIELD)
+    unknown += sorted(set(own) - set(section_fields(algo)))
+    if unknown:
+        raise ConfigError(
+            f"saved config has unknown keys {unknown} for algo={algo}: incompatible soc_jax version"
+        )
+    cfg = Config(**data, algo_section=algos.section_class(algo)(**own))
+    validate(cfg)
+    return cfg
+
+
+def flat(data: dict[str, Any]) -> dict[str, Any]:
+    """A saved config of any format as one dict of its command-line keys, migrated."""
+    data = _migrated(data, data.get("algo", algos.DEFAULT_ALGO))
+    own = data.pop(SECTION_FIELD)
+    return {**data, **own}
