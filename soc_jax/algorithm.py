@@ -71,6 +71,9 @@ class Algorithm(NamedTuple):
     evaluation_metrics: Callable[[Metrics], dict[str, Any]]
     # (state, with_assigner) -> what `trace` reads of a state, so a checkpoint restores only it
     acting_parts: Callable[[Any, bool], ActingParts]
+    # The state's top-level fields whose every leaf is [seeds, num_envs, ...]: what
+    # `shard=env` splits across devices (soc_jax/sharding.py); every other leaf is replicated.
+    env_axis_fields: tuple[str, ...]
     # (one seed's ActingParts, deterministic) -> how that seed acts step by step, for
     # `soc_jax.policy`; None where the algorithm has no such acting (deterministic=False of an
     # algorithm that acts only as its evaluation does). Called inside jit: parts may be traced.

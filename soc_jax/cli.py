@@ -93,6 +93,14 @@ def arguments_unless_help(argv: Sequence[str] | None, doc: str | None) -> list[s
 _SUFFIXES = {"k": 1_000, "m": 1_000_000}
 
 
+def parse_bool(text: str) -> bool:
+    """`1|true|yes` or `0|false|no`, any case; ValueError for anything else."""
+    lowered = text.lower()
+    if lowered not in ("1", "true", "yes", "0", "false", "no"):
+        raise ValueError(text)
+    return lowered in ("1", "true", "yes")
+
+
 def parse_count(text: str) -> int:
     """`"200000"`, `"200k"`, `"1.5M"`, `"1e6"` -> an exact int; ValueError for a fraction or
     anything else."""

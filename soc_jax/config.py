@@ -207,16 +207,7 @@ def field_type(algo: str, key: str) -> type:
 def _coerce(key: str, text: str, algo: str) -> Any:
     kind = field_type(algo, key)
     try:
-        if kind is bool:
-            lowered = text.lower()
-            if lowered not in ("1", "true", "yes", "0", "false", "no"):
-                raise ValueError
-            return lowered in ("1", "true", "yes")
-        if kind is int:
-            return cli.parse_count(text)
-        if kind is float:
-            return float(text)
-        return text
+        return {bool: cli.parse_bool, int: cli.parse_count, float: float}.get(kind, str)(text)
     except ValueError:
         steps = (*STEP_KEYS, *getattr(algos.section_class(algo), "STEP_KEYS", ()))
         example = " such as 100000, 100k, 1.5M or 1e6" if key in steps else ""
@@ -280,11 +271,9 @@ def parse_overrides(argv: Sequence[str], check: bool = True) -> tuple[Config, di
     overrides = {k: _coerce(k, v, algo) for k, v in pairs.items()}
     if "env" in overrides:
         overrides["env"] = _canonical_env(overrides["env"])
-    for key, value in overrides.items():
+    for key, value in overrides.items():  # before a choice picks a set, with or without check
         if key != "env" and choices(algo, key):
-            check_choice(
-                key, value, choices(algo, key)
-            )  # before a choice picks a set, with or without check
+            check_choice(key, value, choices(algo, key))
     env = overrides.get("env", Config.env)
     own = {k: v for k, v in overrides.items() if k not in FIELDS}
     section = {}

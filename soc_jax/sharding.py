@@ -25,7 +25,6 @@ from soc_jax.algorithm import Algorithm
 from soc_jax.config import Config, ConfigError
 
 SEED_AXIS, ENV_AXIS = "seed", "env"
-ENV_FIELD = "env"  # the state field of every algorithm that holds the batched env state
 
 
 def device_count(cfg: Config) -> int:
@@ -104,17 +103,25 @@ def make(cfg: Config) -> Placement:
     return Placement(Mesh(np.array(chosen), (axis,)), cfg.shard)
 
 
-def state_shardings(placement: Placement, shapes: Any, num_envs: int) -> Any:
-    """The sharding of each leaf of a state whose shapes are `shapes`."""
+def state_shardings(
+    placement: Placement, shapes: Any, num_envs: int, env_axis_fields: tuple[str, ...]
+) -> Any:
+    """The sharding of each leaf of a state whose shapes are `shapes`: by seed, or, with
+    shard=env, the leaves of `env_axis_fields` (`Algorithm.env_axis_fields`) split along their
+    env axis and every other leaf replicated."""
     if placement.shard == "seed":
         return jax.tree.map(lambda _: placement.sharding(SEED_AXIS), shapes)
 
     def leaf(path, shape) -> NamedSharding:
-        top_level = len(path) == 1
-        in_env = getattr(path[0], "name", None) == ENV_FIELD
-        if (top_level or in_env) and len(shape.shape) >= 2 and shape.shape[1] == num_envs:
-            return placement.sharding(None, ENV_AXIS)
-        return placement.sharding()
+        field = getattr(path[0], "name", getattr(path[0], "key", None))  # dataclass or dict
+        if field not in env_axis_fields:
+            return placement.sharding()
+        if len(shape.shape) < 2 or shape.shape[1] != num_envs:
+            raise ValueError(
+                f"state field {jax.tree_util.keystr(path)} has shape {shape.shape}, declared "
+                f"an env-axis field: expected [seeds, num_envs={num_envs}, ...]"
+            )
+        return placement.sharding(None, ENV_AXIS)
 
     return jax.tree_util.tree_map_with_path(leaf, shapes)
 
@@ -128,7 +135,7 @@ def place(algo: Algorithm, placement: Placement, cfg: Config) -> Algorithm:
     from soc_jax.algorithm import seed_keys
 
     shapes = jax.eval_shape(algo.init, seed_keys(cfg))
-    state = state_shardings(placement, shapes, cfg.num_envs)
+    state = state_shardings(placement, shapes, cfg.num_envs, algo.env_axis_fields)
     whole = placement.sharding()
     return algo._replace(
         init=jax.jit(algo.init, in_shardings=placement.seeds, out_shardings=state),

@@ -226,3 +226,22 @@ def test_more_devices_than_visible_is_refused_before_anything_is_written(tmp_pat
 def test_placement_keys_may_change_on_resume_and_are_shared_by_every_algorithm():
     for key in ("devices", "shard", "coordinator_address", "num_processes", "process_id"):
         assert key in train.RESUME_MAY_CHANGE and key in config.SHARED_KEYS
+
+
+def test_shard_env_splits_only_the_declared_fields_and_names_a_field_without_the_env_axis():
+    import jax
+    from jax.sharding import Mesh
+
+    from soc_jax import sharding
+
+    mesh = Mesh(np.array(jax.devices()[:1]), (sharding.ENV_AXIS,))
+    placement = sharding.Placement(mesh, "env")
+    shapes = {
+        "option": jax.ShapeDtypeStruct((2, 5), np.int32),
+        "params": jax.ShapeDtypeStruct((2, 5, 3), np.float32),  # [2, 5] by chance only
+    }
+    placed = sharding.state_shardings(placement, shapes, num_envs=5, env_axis_fields=("option",))
+    assert placed["option"].spec == (None, sharding.ENV_AXIS)
+    assert placed["params"].spec == ()
+    with pytest.raises(ValueError, match=r"\['params'\] has shape \(2, 5, 3\).*num_envs=4"):
+        sharding.state_shardings(placement, shapes, num_envs=4, env_axis_fields=("params",))

@@ -175,8 +175,8 @@ def test_option_defaults_pick_a_set_that_given_keys_win_over(capsys):
 @pytest.mark.parametrize("meant", list(soc_config.OPTION_DEFAULTS))
 def test_a_config_saved_without_option_defaults_restores_the_set_it_meant(meant, monkeypatch):
     # Such a config predates the key, and what it leaves out meant the paper's values then
-    # (SAVED_WITHOUT_OPTION_DEFAULTS), whichever set is the default now.
-    monkeypatch.setattr(soc_config, "SAVED_WITHOUT_OPTION_DEFAULTS", meant)
+    # (BEFORE_OPTION_DEFAULTS_KEY), whichever set is the default now.
+    monkeypatch.setattr(soc_config, "BEFORE_OPTION_DEFAULTS_KEY", meant)
     saved = config_format.flat(config_format.to_dict(config.Config()))  # format 1: flat
     for key in [*soc_config.OPTION_DEFAULTS[meant], "option_defaults"]:
         del saved[key]

@@ -28,6 +28,8 @@ def assemble(
     init: Callable[[jax.Array], Any],
     chunk: Callable[[Any, jax.Array], tuple[Any, Metrics]],
     trace: Callable[[Any, jax.Array], Metrics],
+    env_axis_fields: tuple[str, ...],
+    acting: Callable | None = None,
 ) -> Algorithm:
     """The `Algorithm` of one seed's init(key), chunk(state, env steps done) and
     trace(state or ActingParts, key): jitted over `cfg.num_seeds` seeds, evaluated by
@@ -47,6 +49,8 @@ def assemble(
         summarize_trace=lambda trace, key: summarize_trace(trace, key, k),
         evaluation_metrics=evaluation_metrics,
         acting_parts=lambda state, _with_assigner: ActingParts(state.params, state.stats),
+        env_axis_fields=env_axis_fields,
+        acting=acting,
     )
 
 

@@ -228,4 +228,6 @@ def make_adinfohrl(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
         functools.partial(init_state, nets=nets, env=env, cfg=cfg),
         chunk,
         functools.partial(_trace, nets=nets, eval_env=eval_env, cfg=cfg),
-    )._replace(acting=functools.partial(_acting, nets=nets, cfg=cfg))
+        env_axis_fields=("env", "option", "option_log_prob", "option_age", "episode_return"),
+        acting=functools.partial(_acting, nets=nets, cfg=cfg),
+    )

@@ -130,4 +130,6 @@ def rollout_algorithm(
         init,
         chunk,
         functools.partial(_trace, nets=nets, eval_env=eval_env, cfg=cfg, greedy=greedy),
-    )._replace(acting=functools.partial(_acting, nets=nets, cfg=cfg, greedy=greedy))
+        env_axis_fields=("env", "option", "episode_start", "option_steps", "episode_return"),
+        acting=functools.partial(_acting, nets=nets, cfg=cfg, greedy=greedy),
+    )

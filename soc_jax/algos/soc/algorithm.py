@@ -240,6 +240,7 @@ def make_soc(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
         summarize_trace=functools.partial(summarize_evaluation, num_options=agent.num_options),
         evaluation_metrics=evaluation_metrics,
         acting_parts=soc_acting_parts,
+        env_axis_fields=("env", "option", "option_steps", "episode_return"),
         acting=functools.partial(soc_acting, agent=agent, cfg=cfg),
     )
 

@@ -49,7 +49,7 @@ OPTION_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 DEFAULT_OPTION_DEFAULTS = "lasting"
 # What a saved config written before `option_defaults` existed meant by a key it leaves out.
-SAVED_WITHOUT_OPTION_DEFAULTS = "paper"
+BEFORE_OPTION_DEFAULTS_KEY = "paper"
 
 CHOICES: dict[str, tuple[str, ...]] = {
     "warmup_actions": ("uniform", "policy"),
@@ -369,7 +369,7 @@ def migrated(own: dict[str, Any], version: int) -> dict[str, Any]:
 
     Format 1 may hold the option variants that format 2 removed: dropped where they named what
     every run now does, refused (ValueError) where they trained something else. A config
-    written before `option_defaults` existed meant SAVED_WITHOUT_OPTION_DEFAULTS's values by the
+    written before `option_defaults` existed meant BEFORE_OPTION_DEFAULTS_KEY's values by the
     option keys it leaves out.
     """
     own = dict(own)
@@ -387,8 +387,8 @@ def migrated(own: dict[str, Any], version: int) -> dict[str, Any]:
                 )
     if "option_defaults" not in own:
         own = {
-            "option_defaults": SAVED_WITHOUT_OPTION_DEFAULTS,
-            **OPTION_DEFAULTS[SAVED_WITHOUT_OPTION_DEFAULTS],
+            "option_defaults": BEFORE_OPTION_DEFAULTS_KEY,
+            **OPTION_DEFAULTS[BEFORE_OPTION_DEFAULTS_KEY],
             **own,
         }
     return own
