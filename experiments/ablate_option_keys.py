@@ -34,7 +34,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import screen_table  # noqa: E402
 import xla_cost  # noqa: E402
 
-from soc_jax import files  # noqa: E402
+from soc_jax import config_format, files  # noqa: E402
 
 # Each group back to the paper's values (soc_config.OPTION_DEFAULTS["paper"]). Without the usage
 # balance its bias is 0, and `termination_advantage=adjusted` (which adds that bias to the
@@ -137,7 +137,8 @@ def row_figures(run_dir: pathlib.Path) -> dict[str, Any]:
     steps = [r["step"] for r in evals]
     returns = [list(s) for s in zip(*(r["eval/episode_return"] for r in evals), strict=True)]
     final = evals[-1]
-    learning = json.loads((run_dir / "config.json").read_text()).get("learning_starts", 0)
+    saved = config_format.flat(json.loads((run_dir / "config.json").read_text()))
+    learning = saved.get("learning_starts", 0)
     chunks = [
         r["perf/env_steps_per_s"] for r in records if r["kind"] == "train" and r["step"] > learning
     ]

@@ -578,7 +578,7 @@ ALGO_SPECS: dict[str, AlgoSpec] = {
 
 
 def machine_info() -> dict[str, Any]:
-    from soc_jax.train import package_versions
+    from soc_jax.run_files import package_versions
 
     info: dict[str, Any] = {
         "cpu_count": os.cpu_count(),

@@ -8,62 +8,39 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import datetime
-import importlib.metadata
-import json
 import os
 import pathlib
-import shlex
-import shutil
 import signal
-import subprocess
 import sys
 import time
 from typing import Any, NamedTuple
 
-from soc_jax import cli, config_format, config_help, console, errors, files, rundir, schedule
-from soc_jax import config as config_lib
-from soc_jax.config import Config, ConfigError
-from soc_jax.rundir import COMMAND_FILE, CONFIG_FILE
-
-VERSIONS_FILE = "versions.json"
-EVAL_KEY_TAG = 0x5EED_E7A1  # folds eval keys away from the training keys of the same seed
-PACKAGES = (
-    "soc_jax",
-    "jax",
-    "jaxlib",
-    "flax",
-    "optax",
-    "brax",
-    "mujoco",
-    "mujoco-mjx",
-    "orbax-checkpoint",
-    "numpy",
+from soc_jax import (
+    config_format,
+    config_help,
+    console,
+    errors,
+    resume,
+    run_files,
+    rundir,
+    stopping,
 )
+from soc_jax.config import Config, ConfigError
+from soc_jax.rundir import CONFIG_FILE
+
+EVAL_KEY_TAG = 0x5EED_E7A1  # folds eval keys away from the training keys of the same seed
 EXIT_BAD_INPUT = 2
 EXIT_NONFINITE = 3
 EXIT_INTERRUPTED = 130  # the shell's code for SIGINT
 EXIT_WRITE_FAILED = 4
 
 
-class RunError(RuntimeError):
-    """A run that cannot start or continue; the message says why and what to do."""
-
-
-class NonFiniteError(RunError):
+class NonFiniteError(resume.RunError):
     """Too many consecutive non-finite updates."""
 
 
-class WriteFailedError(RunError):
+class WriteFailedError(resume.RunError):
     """Writing the run directory failed mid-run (a full disk); the checkpoints saved are intact."""
-
-
-# --- Command line and run directory. ---
-
-
-# What a resume may change: the budget, how the machine compiles, where the metrics also go and
-# which devices and processes hold the state (never what is trained).
-RESUME_MAY_CHANGE = ("resume", "total_steps", "compile_cache", "wandb", *config_lib.PLACEMENT_KEYS)
 
 
 def enable_compile_cache(cfg: Config) -> str | None:
@@ -77,174 +54,6 @@ def enable_compile_cache(cfg: Config) -> str | None:
     jax.config.update("jax_compilation_cache_dir", folder)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     return folder
-
-
-def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Config, bool]:
-    """Parse the command line; with `resume=`, the saved config plus an optional new total_steps.
-    The step counts are fitted to whole chunks; what was rounded is appended to `notes`."""
-    resume = next((a.partition("=")[2] for a in argv if a.startswith("resume=")), "")
-    if resume and not any(a.startswith("algo=") for a in argv):
-        # The saved run's algorithm decides which keys the command line may name.
-        saved = rundir.read_config(pathlib.Path(resume), f"resume={resume}")
-        argv = [f"algo={saved.algo}", *argv]
-    cfg, overrides = config_lib.parse_overrides(argv, check=False)
-    notes = [] if notes is None else notes
-    if not cfg.resume:
-        cfg, note = schedule.fit_schedule(cfg, chunk_fixed="chunk_steps" in overrides)
-        notes.extend([note] if note else [])
-        config_lib.validate(cfg)
-        return cfg, False
-    run_dir = pathlib.Path(cfg.resume)
-    saved = rundir.read_config(run_dir, f"resume={cfg.resume}")
-    refused = sorted(
-        k
-        for k, v in overrides.items()
-        if k not in RESUME_MAY_CHANGE and config_lib.value_of(saved, k) != v
-    )
-    if refused:
-        raise RunError(
-            f"resume continues the saved config; only {', '.join(RESUME_MAY_CHANGE[1:])} may "
-            f"change, got "
-            f"{', '.join(f'{k}={overrides[k]!r}' for k in refused)} "
-            f"(saved: {', '.join(f'{k}={config_lib.value_of(saved, k)!r}' for k in refused)})"
-        )
-    changed = {k: overrides[k] for k in RESUME_MAY_CHANGE[1:] if k in overrides}
-    cfg = dataclasses.replace(saved, **changed, resume=str(run_dir), run_dir=str(run_dir))
-    # The saved chunk stays: the run resumes with the meaning it was started with.
-    cfg, note = schedule.fit_schedule(cfg, chunk_fixed=True)
-    notes.extend([note] if note else [])
-    try:
-        config_lib.validate(cfg)
-    except ConfigError as err:
-        if cfg.devices == saved.devices:
-            raise
-        raise ConfigError(f"{err} (the run was saved with devices={saved.devices})") from None
-    return cfg, True
-
-
-def default_run_dir(cfg: Config) -> pathlib.Path:
-    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return pathlib.Path("runs") / cfg.env / stamp
-
-
-def _warn(text: str) -> None:
-    from soc_jax import hosts
-
-    if hosts.is_primary():
-        print(f"warning: {text}", file=sys.stderr, flush=True)
-
-
-def resume_command(run_dir: pathlib.Path | str) -> str:
-    return cli.command("soc_jax.train", f"resume={run_dir}")
-
-
-def next_commands(cfg: Config, run_dir: pathlib.Path) -> list[str]:
-    """What a finished run suggests next: evaluating it, and watching an episode where the env
-    has physics to draw."""
-    from envs import names
-
-    lines = [f"evaluate it: {cli.command('soc_jax.evaluate', f'run_dir={run_dir}')}"]
-    if cfg.env not in names.PROBE_ENVS:
-        lines.append(f"watch it: {cli.command('soc_jax.render', f'run_dir={run_dir}')}")
-    return lines
-
-
-def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
-    """Whether to resume (False: train from step 0); called with the run directory locked.
-
-    A run stopped before its first checkpoint has nothing to resume: both a fresh run into its
-    directory and `resume=` of it start it again from step 0 (its metrics lines and TensorBoard
-    events, written after no checkpoint, are dropped). A run with checkpoints is only resumed.
-    """
-    from soc_jax import checkpoint as ckpt_lib
-    from soc_jax import metrics as metrics_lib
-
-    has_run = (run_dir / CONFIG_FILE).exists()
-    steps = ckpt_lib.complete_steps(run_dir)
-    if steps and not resuming:
-        raise RunError(
-            f"run_dir={run_dir} already holds a run with checkpoints up to step {steps[-1]:,}; "
-            f"continue it with `{resume_command(run_dir)}` or choose another run_dir"
-        )
-    if steps or not has_run:
-        return resuming
-    if resuming:
-        _warn(
-            f"resume={run_dir}: the run stopped before its first checkpoint; starting it again "
-            "from step 0 with its saved config"
-        )
-    else:
-        _warn(
-            f"run_dir={run_dir} holds a run that stopped before its first checkpoint; starting "
-            "this run from step 0 in its place"
-        )
-    (run_dir / metrics_lib.METRICS_FILE).unlink(missing_ok=True)
-    shutil.rmtree(run_dir / metrics_lib.TB_DIR, ignore_errors=True)
-    return False
-
-
-def write_run_files(run_dir: pathlib.Path, cfg: Config, argv: list[str]) -> None:
-    files.write_atomic(
-        run_dir / CONFIG_FILE, json.dumps(config_format.to_dict(cfg), indent=2) + "\n"
-    )
-    command = shlex.join(["python", "-m", "soc_jax.train", *argv])
-    with (run_dir / COMMAND_FILE).open("a", encoding="utf-8") as f:
-        f.write(command + "\n")
-    files.write_atomic(run_dir / VERSIONS_FILE, json.dumps(package_versions(), indent=2) + "\n")
-
-
-def package_versions() -> dict[str, Any]:
-    versions: dict[str, Any] = {}
-    for name in PACKAGES:
-        try:
-            versions[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            versions[name] = None
-    try:
-        here = pathlib.Path(__file__).resolve().parent
-        versions["git_commit"] = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        versions["git_commit"] = None
-    versions["python"] = sys.version.split()[0]
-    return versions
-
-
-# --- Safe stops. ---
-
-
-class StopFlag:
-    """First SIGINT/SIGTERM: finish the chunk, checkpoint, exit. Second SIGINT: exit at once."""
-
-    def __init__(self) -> None:
-        self.requested: str | None = None
-        self.signum = 0  # what the processes of a run compare at each chunk boundary
-        self._previous = {}
-
-    def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._previous[sig] = signal.signal(sig, self._handle)
-
-    def restore(self) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-
-    def _handle(self, signum: int, _frame: Any) -> None:
-        if self.requested is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.requested, self.signum = signal.Signals(signum).name, signum
-        print(
-            f"\n{self.requested}: finishing the current chunk, then checkpointing "
-            "(SIGINT again to exit at once)",
-            file=sys.stderr,
-            flush=True,
-        )
 
 
 # --- The loop. ---
@@ -296,7 +105,7 @@ def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
     """
     from soc_jax import hosts
 
-    run_dir = pathlib.Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
+    run_dir = pathlib.Path(cfg.run_dir) if cfg.run_dir else run_files.default_run_dir(cfg)
     if not hosts.is_primary():
         return _train_as_secondary(cfg, argv, run_dir)
     hint = (
@@ -308,12 +117,14 @@ def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
     try:
         with rundir.RunLock(run_dir, "soc_jax.train", hint, create=not resuming):
             try:
-                resuming = start_in_place(run_dir, resuming)
+                resuming = resume.start_in_place(run_dir, resuming)
                 cfg = dataclasses.replace(
                     cfg, run_dir=str(run_dir), resume=cfg.resume if resuming else ""
                 )
                 if not resuming:
-                    write_run_files(run_dir, cfg, argv)  # before compiling: a crash can restart
+                    run_files.write_run_files(
+                        run_dir, cfg, argv
+                    )  # before compiling: a crash can restart
                 verdict = hosts.from_primary(int(resuming))
                 _train_locked(cfg, resuming, argv, run_dir)
             except OSError as err:  # before the loop: nothing of this run's training is lost
@@ -337,60 +148,19 @@ def _train_as_secondary(cfg: Config, argv: list[str], run_dir: pathlib.Path) -> 
 
     verdict = hosts.from_primary(_FAILED)
     if verdict == _FAILED:
-        raise RunError(f"process 0 could not start the run in {run_dir}; its output says why")
+        raise resume.RunError(
+            f"process 0 could not start the run in {run_dir}; its output says why"
+        )
     resuming = bool(verdict)
     cfg = dataclasses.replace(cfg, run_dir=str(run_dir), resume=cfg.resume if resuming else "")
     _train_locked(cfg, resuming, argv, run_dir)
     return run_dir
 
 
-def _restore(checkpointer, state, run_dir: pathlib.Path):
-    """Restore the newest checkpoint that restores, setting aside (and naming) newer ones."""
-    from soc_jax import checkpoint as ckpt_lib
-
-    try:
-        state, meta, step, skipped = checkpointer.restore_newest(state)
-    except ckpt_lib.CheckpointError as err:
-        raise RunError(
-            f"resume={run_dir}: {err}. If config.json was edited, put it back; to train again "
-            f"from step 0, move {ckpt_lib.CHECKPOINT_DIR}/ out of the run directory"
-        ) from None
-    for bad_step, reason in skipped:
-        moved = checkpointer.set_aside(bad_step)
-        _warn(f"skipped: {reason}; moved it to {moved}; resuming from checkpoint {step}")
-    return state, meta, step
-
-
-def _reconcile_metrics(run_dir: pathlib.Path, meta: dict[str, Any], step: int) -> None:
-    """Cut metrics.jsonl back to the checkpoint's lines; say so when it has fewer."""
-    from soc_jax import metrics as metrics_lib
-
-    path = run_dir / metrics_lib.METRICS_FILE
-    recorded, present = meta["metrics_lines"], metrics_lib.count_lines(path)
-    if not path.exists():
-        _warn(
-            f"{path} is missing: the metrics of the first {step:,} steps are gone; resuming "
-            f"writes a new {metrics_lib.METRICS_FILE} from step {step:,} on"
-        )
-    elif present < recorded:
-        _warn(
-            f"{path} has {present} lines where checkpoint {step} recorded {recorded}; keeping "
-            f"those {present} and appending from step {step:,} on"
-        )
-    else:
-        metrics_lib.truncate_lines(path, recorded)
-
-
-def _resume_hint(checkpointer, run_dir: pathlib.Path) -> str:
-    steps = checkpointer.steps()
-    where = f"checkpoints up to step {steps[-1]:,} are intact" if steps else "no checkpoint yet"
-    return f"{where}; fix the cause, then `{resume_command(run_dir)}`"
-
-
 def _train_locked(cfg: Config, resuming: bool, argv: list[str], run_dir: pathlib.Path) -> None:
     # The stop flag is armed before anything compiles: a Ctrl-C during the minutes of the first
     # compile is honoured at the first chunk boundary, with a checkpoint.
-    stop = StopFlag()
+    stop = stopping.StopFlag()
     stop.install()
     try:
         _say(
@@ -406,7 +176,7 @@ def _say(text: str) -> None:
     print(text, flush=True)
 
 
-def _train_with_stop(cfg, resuming, argv, run_dir: pathlib.Path, stop: StopFlag) -> None:
+def _train_with_stop(cfg, resuming, argv, run_dir: pathlib.Path, stop: stopping.StopFlag) -> None:
     from soc_jax import checkpoint as ckpt_lib
     from soc_jax import hosts, sharding
     from soc_jax.algorithm import make_from_config, seed_keys
@@ -426,7 +196,7 @@ def _train_with_stop(cfg, resuming, argv, run_dir: pathlib.Path, stop: StopFlag)
     try:
         start_steps, last_eval = 0, None
         if resuming:
-            state, meta, start_steps = _restore(checkpointer, state, run_dir)
+            state, meta, start_steps = resume.restore_newest(checkpointer, state, run_dir)
             _say(f"resuming {run_dir} at step {start_steps:,} of {cfg.total_steps:,}")
             saved_on = meta.get("devices", 1)
             if saved_on != placement.devices:
@@ -435,18 +205,18 @@ def _train_with_stop(cfg, resuming, argv, run_dir: pathlib.Path, stop: StopFlag)
                 _say_nothing_to_train(cfg, run_dir, start_steps)
                 return
             if hosts.is_primary():
-                _reconcile_metrics(run_dir, meta, start_steps)
-                write_run_files(run_dir, cfg, argv)
+                resume.reconcile_metrics(run_dir, meta, start_steps)
+                run_files.write_run_files(run_dir, cfg, argv)
             last_eval = meta.get("last_eval")
         programs = _compile(algo, state, cfg, placement)
         try:
             _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, stop)
         except ckpt_lib.CheckpointError as err:
-            raise WriteFailedError(f"{err}; {_resume_hint(checkpointer, run_dir)}") from None
+            raise WriteFailedError(f"{err}; {resume.resume_hint(checkpointer, run_dir)}") from None
         except OSError as err:
             raise WriteFailedError(
                 f"writing {err.filename or run_dir} failed ({errors.reason(err)}); "
-                + _resume_hint(checkpointer, run_dir)
+                + resume.resume_hint(checkpointer, run_dir)
             ) from None
     finally:
         checkpointer.close()
@@ -482,7 +252,7 @@ def _compile(algo, state, cfg: Config, placement) -> Programs:
 def _say_nothing_to_train(cfg: Config, run_dir: pathlib.Path, done: int) -> None:
     """A resume whose total_steps is already reached: nothing is written, config.json kept."""
     if cfg.total_steps < done:
-        _warn(
+        resume.warn(
             f"total_steps={cfg.total_steps:,} is below the {done:,} steps the run has trained: "
             f"nothing to train, and {CONFIG_FILE} is left as it is; give total_steps above "
             f"{done:,} to train on"
@@ -508,7 +278,7 @@ def _logger(cfg: Config, run_dir: pathlib.Path, start_steps: int):
     return metrics_lib.RunLogger(run_dir, purge_step=purge_step, mirror=mirror)
 
 
-def _stop_signal(stop: StopFlag) -> str | None:
+def _stop_signal(stop: stopping.StopFlag) -> str | None:
     """The stop signal any process of the run got (None: none did), the same on all of them,
     so that all stop at this chunk boundary."""
     from soc_jax import hosts
@@ -566,12 +336,12 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
             if stopping and not done:
                 progress.message(
                     f"stopped by {stopping} at {steps:,} steps; checkpoint "
-                    f"saved. Resume with: {resume_command(run_dir)}"
+                    f"saved. Resume with: {resume.resume_command(run_dir)}"
                 )
                 break
         else:
             progress.message(f"done: {steps:,} steps; run directory: {run_dir}")
-            for line in next_commands(cfg, run_dir):
+            for line in run_files.next_commands(cfg, run_dir):
                 progress.message(line)
     finally:
         logger.close()
@@ -590,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         notes: list[str] = []
-        cfg, resuming = resolve_config(argv, notes)
+        cfg, resuming = resume.resolve_config(argv, notes)
         if cfg.wandb:
             from soc_jax import wandb_mirror
 
@@ -599,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
 
         hosts.initialize(cfg)  # before JAX's first use of a device
         sharding.device_count(cfg)
-    except (ConfigError, RunError, rundir.RunDirError) as err:
+    except (ConfigError, resume.RunError, rundir.RunDirError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     enable_compile_cache(cfg)
@@ -613,12 +383,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # a second Ctrl-C: out at once, the newest checkpoint kept
         print(
             f"\nerror: interrupted; resume from the newest checkpoint with "
-            f"`{resume_command(cfg.run_dir or '<run directory>')}` (a run with no checkpoint "
-            "yet restarts in place)",
+            f"`{resume.resume_command(cfg.run_dir or '<run directory>')}` "
+            "(a run with no checkpoint yet restarts in place)",
             file=sys.stderr,
         )
         return EXIT_INTERRUPTED
-    except (RunError, rundir.RunDirError) as err:
+    except (resume.RunError, rundir.RunDirError) as err:
         print(f"\nerror: {err}", file=sys.stderr)
         if isinstance(err, NonFiniteError):
             return EXIT_NONFINITE

@@ -12,7 +12,8 @@ import sys
 
 import pytest
 
-from soc_jax import console, train
+from soc_jax import config as config_lib
+from soc_jax import console, run_files, train
 
 TINY_RUN = [
     "env=bandit",
@@ -92,8 +93,8 @@ def test_the_printed_resume_command_runs_without_activation(two_runs, capsys):
 
 
 def test_a_brax_run_also_suggests_rendering(tmp_path):
-    cfg = train.config_lib.parse_overrides(["env=hopper"])[0]
-    lines = train.next_commands(cfg, tmp_path / "run dir")
+    cfg = config_lib.parse_overrides(["env=hopper"])[0]
+    lines = run_files.next_commands(cfg, tmp_path / "run dir")
     assert lines[1].startswith("watch it: ")
     assert shlex.split(lines[1][len("watch it: ") :]) == [
         sys.executable,

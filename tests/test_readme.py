@@ -11,7 +11,7 @@ import shlex
 
 import pytest
 
-from soc_jax import evaluate, plot, render, train
+from soc_jax import evaluate, plot, render, resume, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text(encoding="utf-8")
@@ -66,7 +66,7 @@ def test_every_readme_command_is_accepted(bandit_run):
             with contextlib.redirect_stdout(io.StringIO()):
                 assert train.main(args) == 0
         elif module == "soc_jax.train":
-            cfg, resuming = train.resolve_config(args)
+            cfg, resuming = resume.resolve_config(args)
             assert resuming == any(a.startswith("resume=") for a in args)
         elif module == "soc_jax.evaluate":
             assert evaluate.parse_args(args)["run_dir"] == str(bandit_run)

@@ -20,6 +20,7 @@ import pytest
 from soc_jax import checkpoint, config_format, train
 from soc_jax.algorithm import make_from_config, seed_keys
 from soc_jax.algos.soc import losses
+from soc_jax.config_checks import SECTION_FIELD
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BASE = helpers.BANDIT_RUN
@@ -119,7 +120,8 @@ def test_checkpoint_of_an_incompatible_config_is_refused(straight_and_resumed, t
     run = tmp_path / "incompatible"
     shutil.copytree(straight_and_resumed[0], run)
     saved = json.loads((run / "config.json").read_text())
-    (run / "config.json").write_text(json.dumps({**saved, "hidden_size": 16}))
+    saved[SECTION_FIELD] = {**saved[SECTION_FIELD], "hidden_size": 16}
+    (run / "config.json").write_text(json.dumps(saved))
     before = helpers.snapshot(run)
     assert train.main([f"resume={run}", "total_steps=1200"]) == train.EXIT_BAD_INPUT
     err = capsys.readouterr().err

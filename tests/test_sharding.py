@@ -21,7 +21,7 @@ import helpers
 import numpy as np
 import pytest
 
-from soc_jax import checkpoint, config, train
+from soc_jax import checkpoint, config, resume, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 # Four seeds of the tiny config; a chunk is 8 steps, evaluations and checkpoints every 16. The
@@ -49,8 +49,8 @@ def _env(devices: int) -> dict[str, str]:
 
 def _command(args: list[str] | tuple[str, ...]) -> list[str]:
     """A training command of the tiny sweep; a resume takes its saved config as it is."""
-    resume = any(a.startswith("resume=") for a in args)
-    return [sys.executable, "-m", "soc_jax.train", *([] if resume else TINY_SWEEP), *args]
+    resuming = any(a.startswith("resume=") for a in args)
+    return [sys.executable, "-m", "soc_jax.train", *([] if resuming else TINY_SWEEP), *args]
 
 
 def _train(*args: str, devices: int = 4) -> subprocess.CompletedProcess:
@@ -225,7 +225,7 @@ def test_more_devices_than_visible_is_refused_before_anything_is_written(tmp_pat
 
 def test_placement_keys_may_change_on_resume_and_are_shared_by_every_algorithm():
     for key in ("devices", "shard", "coordinator_address", "num_processes", "process_id"):
-        assert key in train.RESUME_MAY_CHANGE and key in config.SHARED_KEYS
+        assert key in resume.RESUME_MAY_CHANGE and key in config.SHARED_KEYS
 
 
 def test_shard_env_splits_only_the_declared_fields_and_names_a_field_without_the_env_axis():

@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from soc_jax import cli, config, config_format, metrics, schedule, train
+from soc_jax import cli, config, config_format, metrics, resume, schedule, train
 
 
 @pytest.mark.parametrize(
@@ -36,13 +36,13 @@ def test_a_count_that_is_no_whole_number_is_refused(text):
 
 def test_a_bad_step_count_is_named_with_examples():
     with pytest.raises(config.ConfigError) as err:
-        train.resolve_config(["total_steps=1.5"])
+        resume.resolve_config(["total_steps=1.5"])
     assert str(err.value) == ("total_steps='1.5': expected int such as 100000, 100k, 1.5M or 1e6")
 
 
 def _resolved(argv: list[str]) -> tuple[config.Config, list[str]]:
     notes: list[str] = []
-    cfg, _ = train.resolve_config(argv, notes)
+    cfg, _ = resume.resolve_config(argv, notes)
     return cfg, notes
 
 

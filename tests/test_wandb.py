@@ -9,7 +9,7 @@ import types
 import helpers
 import pytest
 
-from soc_jax import config_format, train, wandb_mirror
+from soc_jax import config_format, resume, train, wandb_mirror
 
 
 class FakeWandb(types.ModuleType):
@@ -86,7 +86,7 @@ def test_a_run_saved_without_the_key_resumes_and_may_turn_wandb_on(fake_wandb, t
     saved = config_format.to_dict(helpers.tiny_config())
     del saved["wandb"]  # a config.json written before the key existed
     (tmp_path / "config.json").write_text(json.dumps(saved))
-    cfg, resuming = train.resolve_config([f"resume={tmp_path}"])
+    cfg, resuming = resume.resolve_config([f"resume={tmp_path}"])
     assert resuming and cfg.wandb is False
-    cfg, _ = train.resolve_config([f"resume={tmp_path}", "wandb=1"])
+    cfg, _ = resume.resolve_config([f"resume={tmp_path}", "wandb=1"])
     assert cfg.wandb is True and cfg.num_options == helpers.TINY["num_options"]
