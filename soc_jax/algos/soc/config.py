@@ -209,7 +209,8 @@ class SOCConfig:
     target_option_duration: float = _key(
         _option_default("target_option_duration"),
         "D > 0 learns the deliberation cost xi by dual ascent until the executed option's mean "
-        "beta(s') is 1/D, on std-normalised advantages (termination_reg is then unused); 0 = off",
+        "beta(s') is 1/D, on advantages divided by their running RMS (termination_reg is then "
+        "unused); 0 = off",
         "non_negative",
     )
     option_duration_scope: str = _key(
@@ -225,7 +226,7 @@ class SOCConfig:
     termination_entropy: float = _key(
         _option_default("termination_entropy"),
         "tau >= 0: a bonus tau H(beta) in the termination loss, so that beta settles at "
-        "sigmoid(-(A + xi) / tau) instead of at 0 or 1 (A in running stds with "
+        "sigmoid(-(A + xi) / tau) instead of at 0 or 1 (A in units of its running RMS with "
         "target_option_duration); 0 = off (the paper)",
         "non_negative",
     )
