@@ -34,7 +34,6 @@ EVAL_KEYS = {
     "termination": str,
     "option_values": str,
 }
-TRACE_KEY_TAG = 0x7_4ACE
 OPTION_VALUES = "greedy_option_values"
 
 
@@ -232,9 +231,10 @@ def trace_keys(cfg: Any) -> Any:
     traces a run's checkpoint."""
     import jax
 
+    from soc_jax import streams
     from soc_jax.algorithm import seed_keys
 
-    return jax.vmap(lambda k: jax.random.fold_in(k, TRACE_KEY_TAG))(seed_keys(cfg))
+    return jax.vmap(lambda k: streams.derive(k, "trace"))(seed_keys(cfg))
 
 
 def _say(text: str) -> None:
@@ -252,6 +252,8 @@ def evaluate_run(
 ) -> dict[str, Any]:
     import jax
 
+    from soc_jax import streams
+
     start = time.time()
     say(f"restoring {run_dir} ...")
     cfg, algo, parts, restored = load_run(run_dir, episodes, step, termination, option_values)
@@ -261,7 +263,9 @@ def evaluate_run(
     say(f"compiling and running {episodes} episode(s) on each of {cfg.num_seeds} seed(s) ...")
     keys = trace_keys(cfg)
     trace = jax.device_get(algo.trace(parts, keys))
-    quality = option_quality(algo, trace, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
+    quality = option_quality(
+        algo, trace, jax.vmap(lambda k: streams.derive(k, "option_quality"))(keys)
+    )
     say(f"  done in {time.time() - start:.0f} s")
     records = episode_records(trace)
     out.mkdir(parents=True, exist_ok=True)

@@ -28,7 +28,6 @@ from soc_jax import (
 from soc_jax.config import Config, ConfigError
 from soc_jax.rundir import CONFIG_FILE
 
-EVAL_KEY_TAG = 0x5EED_E7A1  # folds eval keys away from the training keys of the same seed
 EXIT_BAD_INPUT = 2
 EXIT_NONFINITE = 3
 EXIT_INTERRUPTED = 130  # the shell's code for SIGINT
@@ -73,9 +72,10 @@ def eval_keys(cfg: Config, steps: int):
     """The evaluation's key per seed at `steps`: folded away from the training keys."""
     import jax
 
+    from soc_jax import streams
     from soc_jax.algorithm import seed_keys
 
-    return jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_KEY_TAG), steps))(
+    return jax.vmap(lambda k: jax.random.fold_in(streams.derive(k, "evaluation"), steps))(
         seed_keys(cfg)
     )
 

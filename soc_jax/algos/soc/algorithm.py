@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from soc_jax import buffer as buffer_lib
-from soc_jax import evaluation_trace, normalization, step_sums
+from soc_jax import evaluation_trace, normalization, step_sums, streams
 from soc_jax.algorithm import Algorithm, cond_with_zeros, counter_metrics, over_seeds
 from soc_jax.algos.soc import clustering, rollout
 from soc_jax.algos.soc.acting import soc_acting
@@ -38,9 +38,7 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
     deliberation = None
     if cfg.algo_section.target_option_duration > 0 and agent.has_options:
         zero = jnp.zeros(())
-        per_option = jnp.zeros(
-            agent.num_options if cfg.algo_section.option_duration_scope == "each" else ()
-        )
+        per_option = jnp.zeros(agent.num_options if agent.variants.per_option_duration else ())
         deliberation = DeliberationState(
             xi=per_option,
             adv_sq=zero,
@@ -68,11 +66,6 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
         counters=Counters.zeros(),
         deliberation=deliberation,
     )
-
-
-# Folded into the update key for `rollout.recent_usage_bias`, so that the other streams stay
-# those of a run without it.
-RECENT_USAGE_TAG = 0x5EC7
 
 
 def _gradient_updates(state: SOCState, key: jax.Array, agent: Agent, cfg: Config):
@@ -117,15 +110,13 @@ def train_iteration(
     )
     metrics.update({f"update/{k}": v for k, v in m_update.items()})
     metrics["count/update"] = learn.astype(jnp.float32)
-    if state.params.option_bias is not None and cfg.algo_section.option_usage_states == "recent":
+    if state.params.option_bias is not None and agent.variants.recent_usage_states:
         bias = rollout.recent_usage_bias(
-            state, jax.random.fold_in(k_update, RECENT_USAGE_TAG), agent, cfg
+            state, streams.derive(k_update, "recent_usage"), agent, cfg
         )
         state = state.replace(params=state.params.replace(option_bias=bias))
 
-    if (
-        cfg.algo_section.option_assignment == "dec" and agent.has_options
-    ):  # one cluster: nothing to learn
+    if agent.variants.trains_by_cluster:  # one cluster (K = 1): nothing to learn
         start, window = assigner_start(cfg), cfg.algo_section.assigner_window
         first = (done_before < start) & (done_after >= start)
         state, m_init = cond_with_zeros(
@@ -137,7 +128,7 @@ def train_iteration(
             regular,
             functools.partial(assigner_step, agent=agent, cfg=cfg),
             state,
-            jax.random.fold_in(k_assign, 1),
+            streams.derive(k_assign, "assigner_steps"),
             phase,
         )
         metrics.update({f"update/{k}": v for k, v in {**m_init, **m_assign}.items()})

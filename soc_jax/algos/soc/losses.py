@@ -248,9 +248,10 @@ def vat_loss(
     """KL(q(x) || q(x + r)) averaged over the batch, q(x) held constant.
 
     Miyato et al.'s direction and target: the clean prediction is the fixed reference and the
-    perturbed one is pulled towards it. The paper writes KL(q(x + r) || q(x)); with the clean
-    side held fixed that reverse KL is mode-seeking, and it lets the perturbed prediction drop
-    clusters the clean one gives mass to, which is the smoothness VAT is meant to enforce."""
+    perturbed one is pulled towards it. The paper writes l_vat = KL(q(x + r) || q(x)) (beside
+    its eq 4); with the clean side held fixed that reverse KL is mode-seeking, and it lets the
+    perturbed prediction drop clusters the clean one gives mass to, which is the smoothness VAT
+    is meant to enforce."""
     chex.assert_rank([x, q], 2)
     chex.assert_equal_shape([x, noise])
     z_noisy, centres = assigner.apply(assigner_params, x + noise, method=Assigner.encode)

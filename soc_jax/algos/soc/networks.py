@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from soc_jax.algos.soc import variants
 from soc_jax.algos.soc.types import Params
 from soc_jax.config import Config
 from soc_jax.networks import MLP, CriticEnsemble
@@ -80,6 +81,7 @@ class Agent:
     # The start of the learned option temperature; None where T is fixed (target_option_entropy=0).
     init_option_temperature: float | None
     balances_usage: bool  # option_usage_balance > 0: Params.option_bias exists
+    variants: variants.Variants  # the option variants the config chose
     tx: optax.GradientTransformation
     assigner_tx: optax.GradientTransformation
     observation_size: int
@@ -135,6 +137,7 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
         if learned_temperature
         else None,
         balances_usage=balanced,
+        variants=variants.from_section(cfg.algo_section, has_options(k)),
         tx=tx,
         assigner_tx=optax.adam(cfg.algo_section.assigner_lr),
         observation_size=observation_size,

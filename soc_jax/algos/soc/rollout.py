@@ -66,16 +66,14 @@ def greedy_act(
     agent: Agent,
     cfg: Config,
 ) -> tuple[jax.Array, jax.Array]:
-    """Deterministic acting: w = argmax of a deterministic Q_Omega (`targets.greedy_option_values`)
+    """Deterministic acting: w = argmax of a deterministic Q_Omega (`Variants.greedy_values`)
     where needed, a = tanh(mu_w(s)). Returns (option [N] int32, action [N, A])."""
     x = _inputs(stats, obs, cfg)
     mu, log_std = agent.policy.apply(params.policy, x)
     temperature = policy_over_options.temperature(params, cfg.algo_section.option_temperature)
     q_omega = None
     if agent.has_options:
-        q_omega = targets.greedy_option_values(
-            agent, params, x, mu, log_std, cfg.algo_section.greedy_option_values
-        )
+        q_omega = agent.variants.greedy_values(agent, params, x, mu, log_std)
     return greedy_choice(params, x, mu, prev_option, need_option, agent, q_omega, temperature)
 
 
@@ -186,19 +184,9 @@ def env_step(
     )
     params = state.params
     if params.option_bias is not None:
-        if (
-            cfg.algo_section.option_usage_rule == "sinkhorn"
-            and cfg.algo_section.option_usage_states == "recent"
-        ):
-            bias = params.option_bias  # `recent_usage_bias`, after the updates
-        elif cfg.algo_section.option_usage_rule == "sinkhorn":
-            bias = policy_over_options.sinkhorn_step(
-                params.option_bias, logits, cfg.algo_section.option_usage_balance
-            )
-        else:  # dual ascent on the shares of the executed options
-            bias = policy_over_options.balance_step(
-                params.option_bias, option, cfg.algo_section.option_usage_balance
-            )
+        bias = agent.variants.acting_bias_step(
+            params.option_bias, logits, option, cfg.algo_section.option_usage_balance
+        )
         params = params.replace(option_bias=bias)
     new_state = state.replace(
         params=params,
@@ -255,7 +243,7 @@ def eval_trace(
     assigner: AssignerState | None = None,
 ) -> Metrics:
     """`env.num_envs` evaluation episodes in parallel: mean actions, greedy option choice on a
-    deterministic Q_Omega (`targets.greedy_option_values`), and options that end by
+    deterministic Q_Omega (`Variants.greedy_values`), and options that end by
     `cfg.eval_termination` (sampled from beta by default: the trace is then a function of `key`).
     Each env runs its first episode only; `alive` marks the steps that belong to it.
 
@@ -266,17 +254,13 @@ def eval_trace(
         before the assigner is ready) and latent [T, N, d].
     """
     n = env.num_envs
-    use_dec = (
-        assigner is not None and agent.has_options and cfg.algo_section.option_assignment == "dec"
-    )
+    use_dec = assigner is not None and agent.variants.trains_by_cluster
 
     def act(obs, option, need_option):
         x = _inputs(stats, obs, cfg)
         mu, log_std = agent.policy.apply(params.policy, x)  # all K: distinctness reads them
         if agent.has_options:
-            q_omega = targets.greedy_option_values(
-                agent, params, x, mu, log_std, cfg.algo_section.greedy_option_values
-            )
+            q_omega = agent.variants.greedy_values(agent, params, x, mu, log_std)
             temperature = policy_over_options.temperature(
                 params, cfg.algo_section.option_temperature
             )
@@ -313,5 +297,11 @@ def _online_option_values(
     """Q_Omega(s, .) [N, K] from the online networks: what the agent acts on. Sampling an option
     from a softmax needs no unbiased V_Omega, so acting uses one draw even with `double`."""
     return targets.agent_option_values(
-        agent, params, params.critic, x, key, cfg.algo_section.option_temperature, "single"
+        agent,
+        params,
+        params.critic,
+        x,
+        key,
+        cfg.algo_section.option_temperature,
+        targets.single_draw,
     )[0]

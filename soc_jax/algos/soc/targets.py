@@ -14,7 +14,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from soc_jax import options
+from soc_jax import options, streams
 from soc_jax.networks import tanh_gaussian_log_prob
 
 
@@ -75,13 +75,30 @@ def option_distribution(
     b is the usage-balance bias (None: off); V_Omega is then the value of the biased policy
     that acting follows.
 
-    With weight_q = value_q this is paper eqs 11-12. Passing two independent estimates removes
-    the optimism of the single one, whose softmax weights correlate with their own noise.
+    With weight_q = value_q this is paper eqs 11-12. Two independent estimates break the
+    correlation of the single one's softmax weights with their own noise, which removes its
+    optimism only where the option values are equal (`double_draw`).
     """
     chex.assert_rank(weight_q, 2)
     chex.assert_equal_shape([weight_q, value_q])
     pi_omega = jax.nn.softmax(options.option_logits(weight_q, option_temperature, bias), axis=-1)
     return pi_omega, jnp.sum(pi_omega * value_q, axis=-1)
+
+
+def single_draw(draw: Callable[[jax.Array], jax.Array], key: jax.Array):
+    """`option_value_estimator=single`: one action per option gives both the softmax weights and
+    the values; V_Omega is then biased upward by about (1 - 1/K) sigma^2 / T for per-option
+    noise sigma. (weight_q, value_q) [B, K]."""
+    q = draw(key)
+    return q, q
+
+
+def double_draw(draw: Callable[[jax.Array], jax.Array], key: jax.Array):
+    """`option_value_estimator=double`: the first draw (`single`'s, same key) gives only the
+    softmax weights, a second, independent one the values. Unbiased where the option values are
+    equal; elsewhere it is biased too (at q = [0, 1], T = 0.5, sigma = 0.2 by -0.0125, against
+    +0.0052 for `single_draw`). (weight_q, value_q) [B, K]."""
+    return draw(key), draw(streams.derive(key, "second_value_draw"))
 
 
 def option_values(
@@ -93,25 +110,19 @@ def option_values(
     obs: jax.Array,
     key: jax.Array,
     option_temperature: float,
-    estimator: str = "single",
+    estimator: Callable = single_draw,
     bias: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Q_Omega(s, w), pi_Omega(w | s) and V_Omega(s) from sampled actions (paper eqs 10-12).
 
-    `single`: one action per option for everything; V_Omega is then biased upward by about
-    (1 - 1/K) sigma^2 / T for per-option noise sigma. `double`: a second, independent draw gives
-    the values, the first only the softmax weights (the first draw is `single`'s, same key).
+    `estimator` (`single_draw` or `double_draw`) says which draws of one action per option give
+    the softmax weights and which the values.
 
     Returns:
         q_omega [B, K] (the values), pi_omega [B, K], v_omega [B].
     """
     args = (policy_apply, critic_apply, policy_params, critic_params, log_alpha, obs)
-    weight_q = sampled_option_values(*args, key)
-    value_q = (
-        weight_q
-        if estimator == "single"
-        else sampled_option_values(*args, jax.random.fold_in(key, 1))
-    )
+    weight_q, value_q = estimator(lambda k: sampled_option_values(*args, k), key)
     pi_omega, v_omega = option_distribution(weight_q, value_q, option_temperature, bias)
     return value_q, pi_omega, v_omega
 
@@ -123,9 +134,9 @@ def agent_option_values(
     obs: jax.Array,
     key: jax.Array,
     option_temperature: float,
-    estimator: str,
+    estimator: Callable,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(Q_Omega, pi_Omega, V_Omega) of an `Agent` by `option_value_estimator`, on
+    """(Q_Omega, pi_Omega, V_Omega) of an `Agent` by `estimator` (`option_values`), on
     `critic_params` (online or target). At K = 1 one draw is exact for V_Omega = Q_Omega."""
     return option_values(
         agent.policy.apply,
@@ -152,7 +163,6 @@ def mean_action_values(agent: Any, params: Any, obs: jax.Array, mu: jax.Array) -
 # estimates acting's values; each costs one critic pass over the N x K (state, option) pairs of
 # an evaluation step.
 GREEDY_DRAWS = 16
-GREEDY_DRAW_KEY = 0x6D33D
 
 
 def fixed_draw_option_values(
@@ -172,22 +182,12 @@ def fixed_draw_option_values(
     halfcheetah and ant the two differ by a per-option offset of 2.4-10 logits that varies
     across options by up to 3.4, so a usage bias balanced on acting's values misbalances a
     choice made on the mean action's."""
-    eps = jax.random.normal(jax.random.key(GREEDY_DRAW_KEY), (draws,) + mu.shape[-1:])
+    eps = jax.random.normal(streams.fixed_key("greedy_draws"), (draws,) + mu.shape[-1:])
 
     def one(e: jax.Array) -> jax.Array:
         return soft_values(agent.critic.apply, params.critic, params.log_alpha, obs, mu, log_std, e)
 
     return jnp.mean(jax.lax.map(one, eps), axis=0)
-
-
-def greedy_option_values(
-    agent: Any, params: Any, obs: jax.Array, mu: jax.Array, log_std: jax.Array, how: str
-) -> jax.Array:
-    """The deterministic Q_Omega [B, K] greedy evaluation chooses by (`greedy_option_values`):
-    the mean action's or the fixed-draw soft one."""
-    if how == "mean_action":
-        return mean_action_values(agent, params, obs, mu)
-    return fixed_draw_option_values(agent, params, obs, mu, log_std)
 
 
 def chosen_by_values(

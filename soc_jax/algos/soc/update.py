@@ -48,7 +48,7 @@ def assigner_inputs(state: SOCState, obs: jax.Array, action: jax.Array, cfg: Con
 
 def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Config) -> jax.Array:
     """w_t for each tuple: `dec` uses the assigner's cluster once it is ready, `executed` never."""
-    if cfg.algo_section.option_assignment == "executed" or not agent.has_options:
+    if not agent.variants.trains_by_cluster:
         return batch.option
     x = assigner_inputs(state, batch.obs, batch.action, cfg)
     dec = option_assignment.dec_options(
@@ -59,16 +59,6 @@ def training_options(state: SOCState, batch: Transition, agent: Agent, cfg: Conf
         cfg.algo_section.dec_balance_iterations,
     )
     return option_assignment.training_options(batch.option, dec, state.assigner.ready)
-
-
-def _termination_targets(
-    option: jax.Array, pi_next: jax.Array, cfg: Config
-) -> tuple[jax.Array | None, jax.Array | None]:
-    """The termination loss's (option, option_weights): whose beta(s') each tuple trains, its
-    assigned option, or every option with weight 1/K."""
-    if cfg.algo_section.termination_option == "uniform":
-        return None, jnp.full_like(pi_next, 1.0 / pi_next.shape[-1])
-    return option, None
 
 
 def _advantage_scale(d: DeliberationState) -> jax.Array:
@@ -130,7 +120,8 @@ def deliberation_step(
     """
     seen = d.acting_weight > 0
     step = jnp.where(seen, acting_mean_beta(d) - 1.0 / cfg.algo_section.target_option_duration, 0.0)
-    if cfg.algo_section.option_duration_scope == "each":
+    per_option = d.xi.ndim == 1  # option_duration_scope=each
+    if per_option:
         # The dual of sum_w share_w (beta_w - 1/D) = 0, times K: at equal shares each xi_w moves
         # as the shared xi would, and an option that has stopped running stops moving. Without
         # the share, an unused option's stale mean drove its xi without bound (to 77 advantage
@@ -140,7 +131,7 @@ def deliberation_step(
     # One cost for all options is a cost of ending (>= 0, the paper's xi). Per option it may
     # turn into a bonus: an option that leads V_Omega wherever it runs never ends at xi = 0,
     # and only a negative xi ends it after D steps on average.
-    if cfg.algo_section.option_duration_scope == "all":
+    if not per_option:
         xi = jnp.maximum(0.0, xi)
     return d.replace(
         xi=xi,
@@ -168,7 +159,7 @@ def update_step(
         next_obs,
         k_next,
         temperature,
-        cfg.algo_section.option_value_estimator,
+        agent.variants.option_value_draws,
     )
     grad = jax.value_and_grad
     deliberation = state.deliberation
@@ -182,17 +173,15 @@ def update_step(
         if deliberation is None:
             xi, relative, scale = (
                 cfg.algo_section.termination_reg,
-                cfg.algo_section.termination_reg_mode == "relative",
+                agent.variants.relative_termination_reg,
                 1.0,
             )
         else:
             xi, relative, scale = deliberation.xi, False, _advantage_scale(deliberation)
-        trained_option, trained_weights = _termination_targets(option, pi_next, cfg)
-        q_term, v_term = q_next, v_next
-        if cfg.algo_section.termination_advantage == "adjusted":
-            q_term, v_term = targets.chosen_by_values(
-                q_next, v_next, pi_next, p.option_bias, temperature
-            )
+        trained_option, trained_weights = agent.variants.termination_targets(option, pi_next)
+        q_term, v_term = agent.variants.termination_values(
+            q_next, v_next, pi_next, p.option_bias, temperature
+        )
         (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
             p.termination,
             agent.termination.apply,
@@ -215,18 +204,14 @@ def update_step(
             m_b["termination/advantage_scale"] = scale
             acting = acting_mean_beta(deliberation)
             m_b["termination/acting_beta"] = jnp.mean(acting)
-            if (
-                cfg.algo_section.option_duration_scope == "each"
-            ):  # one xi and acting beta per option
+            if agent.variants.per_option_duration:  # one xi and acting beta per option
                 m_b["termination/xi"] = jnp.mean(xi)  # the costs this update used
                 m_b["termination/xi_min"] = jnp.min(xi)
                 m_b["termination/xi_max"] = jnp.max(xi)
                 m_b["termination/acting_beta_max"] = jnp.max(acting)
                 m_b["termination/acting_beta_min"] = jnp.min(acting)
     y = targets.soft_option_target(batch.reward, batch.terminal, cfg.gamma, u_next)  # [B, K]
-    head_mask = (
-        jnp.ones_like(y) if cfg.algo_section.critic_heads == "all" else jax.nn.one_hot(option, k)
-    )
+    head_mask = agent.variants.head_mask(option, y)
     alpha = jnp.exp(p.log_alpha)
 
     (l_q, m_q), g_q = grad(losses.critic_loss, has_aux=True)(
@@ -266,7 +251,7 @@ def update_step(
     params, opt, target = _apply_gradients(finite, grads, state, agent, cfg)
     if deliberation is not None:
         deliberation = nonfinite.select(finite, deliberation, state.deliberation)
-    if cfg.algo_section.option_usage_rule == "sinkhorn" and p.option_bias is not None:
+    if agent.variants.bias_follows_temperature and p.option_bias is not None:
         # A fixed T gives a ratio of exactly 1: b is unchanged.
         new_temperature = policy_over_options.temperature(
             params, cfg.algo_section.option_temperature
@@ -372,7 +357,7 @@ def vat_noise(
 ) -> jax.Array:
     """The VAT perturbation r: Gaussian with std vat_eps, or Miyato's one power-iteration step."""
     noise = cfg.algo_section.vat_eps * jax.random.normal(key, x.shape)
-    if cfg.algo_section.vat_mode == "gaussian":
+    if not agent.variants.adversarial_vat:
         return noise
     z, centres = agent.assigner.apply(assigner_params, x, method=Assigner.encode)
     q = clustering.soft_assignment(z, centres, cfg.algo_section.dec_nu)

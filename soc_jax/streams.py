@@ -1,0 +1,41 @@
+"""The named random streams that are folded off another key: `derive(key, name)` is
+`jax.random.fold_in(key, TAGS[name])`, and `fixed_key(name)` a key that no seed changes.
+
+A tag is part of what a seeded run means: changing one changes every number drawn from its
+stream, so a tag is never renumbered or reused; a new stream gets a new name and tag. Streams
+folded off different keys may share a tag (1 below): their parents already differ.
+"""
+
+from __future__ import annotations
+
+import jax
+
+TAGS: dict[str, int] = {
+    # train.py: evaluation episodes, away from the training keys of the same seed.
+    "evaluation": 0x5EED_E7A1,
+    # evaluate.py: the trace every script replays from a run's checkpoint, and the option
+    # quality figures computed on it.
+    "trace": 0x7_4ACE,
+    "option_quality": 1,
+    # SOC (algos/soc/algorithm.py): the recent states that set the usage bias, off the update
+    # key, so that a run without it keeps the other streams; the assigner's minibatch steps,
+    # off the key of its pre-training.
+    "recent_usage": 0x5EC7,
+    "assigner_steps": 1,
+    # SOC (algos/soc/targets.py): the second, independent action draw of the double estimator.
+    "second_value_draw": 1,
+}
+FIXED_KEYS: dict[str, int] = {
+    # SOC's evaluation: the noise draws of `targets.fixed_draw_option_values`, the same at every
+    # state and step.
+    "greedy_draws": 0x6D33D,
+}
+
+
+def derive(key: jax.Array, name: str) -> jax.Array:
+    """The stream `name` of `key`."""
+    return jax.random.fold_in(key, TAGS[name])
+
+
+def fixed_key(name: str) -> jax.Array:
+    return jax.random.key(FIXED_KEYS[name])
