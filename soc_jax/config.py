@@ -11,7 +11,7 @@ learning curve.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from typing import Any
 
 from envs import names as env_names  # pure Python: importing it does not import Brax
@@ -19,7 +19,7 @@ from soc_jax import algos, cli  # pure Python too: the algorithm names, their ke
 from soc_jax.config_checks import SECTION_FIELD, ConfigError, check_choice, field_types, validate
 
 
-def _field(default: Any, doc: str, check: str = "any", choices: tuple[str, ...] = ()) -> Any:
+def _field(default: Any, doc: str, check: str = "any", choices: Collection[str] = ()) -> Any:
     """A shared key; `check` and `choices` as `soc_jax.config_checks` reads them."""
     return dataclasses.field(
         default=default, metadata={"doc": doc, "check": "choice" if choices else check,
@@ -36,7 +36,7 @@ class Config:
     algo: str = _field(
         algos.DEFAULT_ALGO,
         "algorithm; `algo=X --help` lists X's own keys",
-        choices=algos.ALGO_NAMES,
+        choices=algos.ALGO_NAMES,  # a live view: `algos.register` adds to it
     )
     env: str = _field("hopper", "environment; picks its preset first", choices=env_names.ENV_NAMES)
     backend: str = _field("mjx", "Brax physics backend", choices=env_names.BACKENDS)
@@ -161,7 +161,7 @@ SHARED_KEYS = tuple(FIELDS)
 # Where the state lives and which processes hold it: read by the one host loop of every algorithm,
 # and free to change on a resume (docs/scaling.md).
 PLACEMENT_KEYS = ("devices", "shard", "coordinator_address", "num_processes", "process_id")
-CHOICES: dict[str, tuple[str, ...]] = {
+CHOICES: dict[str, Collection[str]] = {
     k: f.metadata["choices"] for k, f in FIELDS.items() if f.metadata["choices"]
 }
 STEP_KEYS = ("total_steps", "eval_every", "checkpoint_every", "chunk_steps")

@@ -13,7 +13,7 @@ import pathlib
 import sys
 from typing import Any
 
-from soc_jax import cli, console
+from soc_jax import cli, config_format, console
 
 PLOT_FILE = "curves.png"
 PANELS = (
@@ -72,7 +72,8 @@ def plot_runs(runs: list[pathlib.Path], path: pathlib.Path) -> list[str]:
 
     from soc_jax import metrics, plotting
 
-    configs = [json.loads((run / "config.json").read_text()) for run in runs]
+    # Flat and migrated: the runs are compared key by key, whatever format saved them.
+    configs = [config_format.flat(json.loads((run / "config.json").read_text())) for run in runs]
     keys = differing_keys(configs)
     colours = plt.get_cmap("tab10").colors
     fig, axes = plotting.figure(len(PANELS))

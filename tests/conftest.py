@@ -1,4 +1,5 @@
-"""Shared test set-up: a persistent XLA compilation cache inside the checkout (ignored by git)."""
+"""Shared test set-up: a persistent XLA compilation cache inside the checkout (ignored by git), and
+`algo=stub` (tests/stub_algorithm), the stand-in algorithm of the host-loop tests, registered."""
 
 import os
 import pathlib
@@ -17,24 +18,17 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 import pathlib  # noqa: E402
 
 import pytest  # noqa: E402
+import stub_algorithm  # noqa: E402, F401  (registers algo=stub)
 
 
 @pytest.fixture(scope="session")
 def bandit_run(tmp_path_factory) -> pathlib.Path:
-    """A finished two-seed bandit run (600 steps, checkpoints at 400 and 600), shared by the tests
-    that read a run directory."""
+    """A finished two-seed SOC bandit run (`helpers.BANDIT_RUN` for 600 steps, checkpoints at 400
+    and 600), shared by the tests that read a run directory."""
+    import helpers
+
     from soc_jax import train
 
     run_dir = tmp_path_factory.mktemp("bandit_run") / "run"
-    argv = [
-        "env=bandit",
-        "num_seeds=2",
-        "total_steps=600",
-        "chunk_steps=200",
-        "learning_starts=200",
-        "eval_every=200",
-        "checkpoint_every=400",
-        f"run_dir={run_dir}",
-    ]
-    assert train.main(argv) == 0
+    assert train.main([*helpers.BANDIT_RUN, "total_steps=600", f"run_dir={run_dir}"]) == 0
     return run_dir

@@ -111,13 +111,14 @@ def random_bandit_batch(key: jax.Array, size: int, num_options: int) -> Transiti
 
 # --- Run directories. ---
 
-# A two-seed bandit run with a chunk, an evaluation and a checkpoint every few hundred steps.
+# A two-seed SOC bandit run with a chunk and an evaluation every 200 steps, a checkpoint every 400:
+# conftest's `bandit_run` is it for 600 steps.
 BANDIT_RUN = [
     "env=bandit",
     "num_seeds=2",
     "chunk_steps=200",
     "learning_starts=200",
-    "eval_every=400",
+    "eval_every=200",
     "checkpoint_every=400",
 ]
 

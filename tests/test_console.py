@@ -1,6 +1,7 @@
 """What a newcomer's terminal shows: two runs sharing one compilation cache print only this
 project's lines, and every command the program prints runs as printed, without activating the
-virtualenv."""
+virtualenv. The runs train `algo=stub` (tests/stub_algorithm): what they print is the host loop's
+and the libraries', and no real agent needs compiling on the fresh cache."""
 
 from __future__ import annotations
 
@@ -11,27 +12,28 @@ import subprocess
 import sys
 
 import pytest
+import stub_algorithm
 
 from soc_jax import config as config_lib
 from soc_jax import console, run_files, train
 
 TINY_RUN = [
+    f"algo={stub_algorithm.NAME}",
     "env=bandit",
     "total_steps=200",
     "chunk_steps=200",
-    "learning_starts=200",
     "eval_every=200",
 ]
 
 
 def _plain_env(cache: pathlib.Path) -> dict[str, str]:
     """The environment of a shell where the virtualenv was never activated, with nothing set
-    that quiets XLA: the tools must do that themselves."""
+    that quiets XLA: the tools must do that themselves. It knows algo=stub."""
     venv_bin = str(pathlib.Path(sys.executable).parent)
     env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "TF_CPP_MIN_LOG_LEVEL")}
     env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if p != venv_bin)
     env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
-    return env
+    return stub_algorithm.child_env(env)
 
 
 def _run(argv: list[str], env: dict[str, str], cwd: pathlib.Path) -> subprocess.CompletedProcess:

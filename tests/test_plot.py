@@ -6,6 +6,7 @@ import json
 import shutil
 
 from soc_jax import plot
+from soc_jax.config_checks import SECTION_FIELD
 
 
 def test_two_runs_are_drawn_and_labelled_by_the_key_that_differs(bandit_run, tmp_path, capsys):
@@ -13,7 +14,8 @@ def test_two_runs_are_drawn_and_labelled_by_the_key_that_differs(bandit_run, tmp
     other = tmp_path / "other"
     shutil.copytree(bandit_run, other, ignore=shutil.ignore_patterns("checkpoints", "tb"))
     cfg = json.loads((other / "config.json").read_text())
-    (other / "config.json").write_text(json.dumps({**cfg, "option_epsilon": 0.1, "seed": 5}))
+    section = {**cfg[SECTION_FIELD], "option_epsilon": 0.1}
+    (other / "config.json").write_text(json.dumps({**cfg, SECTION_FIELD: section, "seed": 5}))
     out = tmp_path / "figures" / "curves.png"
     assert plot.main([str(bandit_run), str(other), f"out={out}"]) == 0
     assert out.read_bytes().startswith(b"\x89PNG")

@@ -1,4 +1,7 @@
-"""Reliability: exact resume, safe stops, crash-safe checkpoints, non-finite guards, bad input."""
+"""Reliability: exact resume, safe stops, crash-safe checkpoints, non-finite guards, bad input.
+
+The host loop's behaviour is tested on `algo=stub` (tests/stub_algorithm), which compiles no real
+agent; one SOC run resumed against a straight one keeps the real agent's checkpoints covered."""
 
 from __future__ import annotations
 
@@ -16,14 +19,15 @@ import helpers
 import jax
 import numpy as np
 import pytest
+import stub_algorithm
+from stub_algorithm import algorithm as stub
 
-from soc_jax import checkpoint, config_format, train
+from soc_jax import checkpoint, config, config_format, train
 from soc_jax.algorithm import make_from_config, seed_keys
-from soc_jax.algos.soc import losses
 from soc_jax.config_checks import SECTION_FIELD
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-BASE = helpers.BANDIT_RUN
+BASE = stub_algorithm.BANDIT_RUN
 
 
 @pytest.fixture(scope="module")
@@ -36,13 +40,23 @@ def straight_and_resumed(tmp_path_factory):
     return straight, split
 
 
+def _assert_same_state(run_a: pathlib.Path, run_b: pathlib.Path, step: int) -> None:
+    state_a, _, step_a = helpers.restore_run(run_a)
+    state_b, _, step_b = helpers.restore_run(run_b)
+    assert step_a == step_b == step
+    for a, b in zip(helpers.state_arrays(state_a), helpers.state_arrays(state_b), strict=True):
+        np.testing.assert_array_equal(a, b)  # params, optimiser, keys, counters, env state, ...
+
+
 def test_resumed_run_equals_the_straight_run_bitwise(straight_and_resumed):
     straight, split = straight_and_resumed
-    state_a, meta_a, step_a = helpers.restore_run(straight)
-    state_b, meta_b, step_b = helpers.restore_run(split)
-    assert step_a == step_b == 800
-    for a, b in zip(helpers.state_arrays(state_a), helpers.state_arrays(state_b), strict=True):
-        np.testing.assert_array_equal(a, b)  # params, buffer, keys, counters, env state
+    _assert_same_state(straight, split, 800)
+    # Not vacuous: every leaf that learns moved between the two checkpoints.
+    before, _, _ = helpers.restore_run(straight, 400)
+    after, _, _ = helpers.restore_run(straight, 800)
+    for name in ("params", "opt", "stats", "history", "key", "counters"):
+        old, new = (helpers.state_arrays(getattr(s, name)) for s in (before, after))
+        assert any(not np.array_equal(a, b) for a, b in zip(old, new, strict=True)), name
     assert helpers.run_lines(straight) == helpers.run_lines(split)  # no duplicated or missing step
     assert [line["step"] for line in helpers.run_lines(split) if line["kind"] == "train"] == [
         200,
@@ -51,6 +65,16 @@ def test_resumed_run_equals_the_straight_run_bitwise(straight_and_resumed):
         800,
     ]
     assert json.loads((split / "config.json").read_text())["total_steps"] == 800
+
+
+def test_a_resumed_soc_run_equals_the_straight_run_bitwise(bandit_run, tmp_path):
+    """The real agent's whole state (networks, optimisers, replay buffer, assigner, keys)
+    round-trips through its checkpoints: conftest's 600-step SOC run is the straight one."""
+    split = tmp_path / "split"
+    assert train.main([*helpers.BANDIT_RUN, "total_steps=400", f"run_dir={split}"]) == 0
+    assert train.main([f"resume={split}", "total_steps=600"]) == 0
+    _assert_same_state(bandit_run, split, 600)
+    assert helpers.run_lines(bandit_run) == helpers.run_lines(split)
 
 
 def test_restoring_twice_gives_identical_pytrees(straight_and_resumed):
@@ -68,16 +92,40 @@ def _placement(tree):
     return [(type(x), x.committed, x.sharding) for x in jax.tree.leaves(tree)]
 
 
+def _assert_placed_alike(restored, fresh) -> None:
+    assert any(np.size(x) == 0 for x in jax.tree.leaves(restored))
+    assert _placement(restored) == _placement(fresh)
+
+
 def test_a_restored_state_is_placed_like_a_fresh_one(straight_and_resumed):
     # The chunk's compiled program is keyed on how its inputs are placed. A restored leaf that is
     # committed where a fresh one is not compiles the chunk once for the first call after a
     # resume and again for the next; on MJX envs that costs minutes. (The zero-size leaves of
-    # MJX states come from the template and are uncommitted, like a fresh state's.)
+    # MJX states, and the stub's, come from the template and are uncommitted, like a fresh
+    # state's.)
     straight, _ = straight_and_resumed
     cfg = config_format.from_dict(json.loads((straight / "config.json").read_text()))
     fresh = make_from_config(cfg).init(seed_keys(cfg))
     restored, _, _ = helpers.restore_run(straight)
-    assert _placement(restored) == _placement(fresh)
+    _assert_placed_alike(restored, fresh)
+
+
+def test_a_restored_mjx_state_is_placed_like_a_fresh_one(tmp_path):
+    """A real MJX env state, many of its leaves zero-size, through a step-0 checkpoint: restored
+    bitwise and placed as a fresh one. Only the init is compiled."""
+    argv = [f"algo={stub_algorithm.NAME}", "env=inverted_pendulum", "backend=mjx", "num_envs=2"]
+    cfg, _ = config.parse_overrides([*argv, "episode_length=10", "eval_episodes=2"])
+    init = make_from_config(cfg).init
+    fresh = init(seed_keys(cfg))
+    saver = checkpoint.Checkpointer(tmp_path, cfg.keep_checkpoints)
+    try:
+        saver.save(0, fresh, {})
+        restored, _, _ = saver.restore(init(seed_keys(cfg)))
+    finally:
+        saver.close()
+    _assert_placed_alike(restored, fresh)
+    for a, b in zip(helpers.state_arrays(restored), helpers.state_arrays(fresh), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_resume_refuses_overrides_other_than_total_steps(straight_and_resumed, capsys):
@@ -120,7 +168,7 @@ def test_checkpoint_of_an_incompatible_config_is_refused(straight_and_resumed, t
     run = tmp_path / "incompatible"
     shutil.copytree(straight_and_resumed[0], run)
     saved = json.loads((run / "config.json").read_text())
-    saved[SECTION_FIELD] = {**saved[SECTION_FIELD], "hidden_size": 16}
+    saved[SECTION_FIELD] = {**saved[SECTION_FIELD], "history": 8}  # a leaf of another shape
     (run / "config.json").write_text(json.dumps(saved))
     before = helpers.snapshot(run)
     assert train.main([f"resume={run}", "total_steps=1200"]) == train.EXIT_BAD_INPUT
@@ -130,13 +178,15 @@ def test_checkpoint_of_an_incompatible_config_is_refused(straight_and_resumed, t
 
 
 def _start(args: list[str], tmp_path: pathlib.Path) -> subprocess.Popen:
-    env = {
-        **os.environ,
-        # This checkout's soc_jax, whatever the child's working directory or installed copy.
-        "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
-        "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
-    }
+    # This checkout's soc_jax, whatever the child's working directory or installed copy, and
+    # algo=stub.
+    env = stub_algorithm.child_env(
+        {
+            **os.environ,
+            "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
+            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
+        }
+    )
     return subprocess.Popen(
         [sys.executable, "-m", "soc_jax.train", *args],
         cwd=tmp_path,
@@ -209,33 +259,29 @@ def test_sigkill_during_saves_leaves_the_newest_complete_checkpoint(tmp_path):
 def test_nonfinite_updates_are_skipped_then_abort_without_a_bad_checkpoint(
     tmp_path, monkeypatch, capsys
 ):
-    original = losses.critic_loss
-
-    def poisoned(*args, **kwargs):
-        loss, metrics = original(*args, **kwargs)
-        return loss * np.nan, metrics
-
-    monkeypatch.setattr(losses, "critic_loss", poisoned)
+    original = stub.policy_loss
+    monkeypatch.setattr(stub, "policy_loss", lambda *args: original(*args) * np.nan)
     run = tmp_path / "nan"
     code = train.main(
         helpers.override(
-            BASE, "total_steps=2000", "checkpoint_every=200", "max_nonfinite=20", f"run_dir={run}"
+            BASE, "total_steps=2000", "checkpoint_every=200", "max_nonfinite=60", f"run_dir={run}"
         )
     )
     assert code == train.EXIT_NONFINITE
-    assert "failing losses: critic" in capsys.readouterr().err
+    assert "failing losses: policy" in capsys.readouterr().err
     trains = [line for line in helpers.run_lines(run) if line["kind"] == "train"]
-    assert trains[-1]["counters/nonfinite_updates"] == [51, 51]  # 1 + 50 updates, all skipped
-    assert trains[-1]["nonfinite/critic"] == [1.0, 1.0]
+    # Two chunks of 50 updates, all skipped: 50 < 60 after the first, 100 after the second.
+    assert trains[-1]["counters/nonfinite_updates"] == [100, 100]
+    assert trains[-1]["nonfinite/policy"] == [50.0, 50.0]
     state, _, step = helpers.restore_run(run)
     assert step == 200  # the chunk that tripped the guard was never saved
     saved = config_format.from_dict(json.loads((run / "config.json").read_text()))
     init = make_from_config(saved).init(seed_keys(saved))
-    # Every update was skipped: the params are the initial ones, but for the usage bias b, which
-    # acting sets from the (initial) networks' values, not the optimizer.
-    trained, initial = (p.replace(option_bias=None) for p in (state.params, init.params))
-    for a, b in zip(jax.tree.leaves(trained), jax.tree.leaves(initial), strict=True):
-        np.testing.assert_array_equal(a, b)
+    # Every update was skipped: the params and the optimiser are the initial ones.
+    for part in ("params", "opt"):
+        trained, initial = getattr(state, part), getattr(init, part)
+        for a, b in zip(jax.tree.leaves(trained), jax.tree.leaves(initial), strict=True):
+            np.testing.assert_array_equal(a, b)
     assert not checkpoint.nonfinite_leaves(state)
 
 
@@ -248,34 +294,23 @@ def test_checkpointer_refuses_a_nonfinite_state(tmp_path):
     ckpt.close()
 
 
-def test_a_resumed_mjx_run_asks_for_each_program_once(tmp_path, caplog):
-    """On a real MJX env, whose states have zero-size leaves, the resumed process requests the
-    training chunk and the evaluation once each (plus the init that gives the restore its
-    template): a restored state placed unlike a fresh one would request the chunk again at its
-    first or second call. Requests are counted, not XLA compilations, so the persistent cache
-    may serve them."""
+def test_a_resumed_run_asks_for_each_program_once(tmp_path, caplog):
+    """With a state that has zero-size leaves (as MJX states do; the stub's has one), the resumed
+    process requests the training chunk and the evaluation once each (plus the init that gives
+    the restore its template): a restored state placed unlike a fresh one would request the
+    chunk again at its first or second call. Requests are counted, not XLA compilations, so the
+    persistent cache may serve them."""
     import logging
 
-    run = tmp_path / "pendulum"
+    run = tmp_path / "run"
     tiny = [
-        "env=inverted_pendulum",
-        "backend=mjx",
+        f"algo={stub_algorithm.NAME}",
+        "env=bandit",
         "num_envs=2",
-        "hidden_size=8",
-        "batch_size=4",
-        "learning_starts=8",
         "chunk_steps=8",
         "eval_every=8",
         "eval_episodes=1",
-        "episode_length=10",
         "checkpoint_every=8",
-        "buffer_size=64",
-        "assigner_window=8",
-        "assigner_batch=4",
-        "assigner_hidden=8",
-        "assigner_updates=2",
-        "assigner_pretrain_steps=2",
-        "updates_per_step=1",
     ]
     assert train.main([*tiny, "total_steps=16", f"run_dir={run}"]) == 0
     previous = jax.config.jax_log_compiles

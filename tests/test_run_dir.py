@@ -1,6 +1,7 @@
 """One writer per run directory, no dead ends, and faults that end in one `error:` line.
 
-Every run here is the bandit probe env; a run that is changed is a copy of one finished run.
+Every run here is `algo=stub` (tests/stub_algorithm: no real agent to compile) on the bandit probe
+env; a run that is changed is a copy of one finished run.
 """
 
 from __future__ import annotations
@@ -18,11 +19,12 @@ import sys
 import helpers
 import numpy as np
 import pytest
+import stub_algorithm
 
 from soc_jax import checkpoint, evaluate, rundir, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-BASE = helpers.BANDIT_RUN
+BASE = stub_algorithm.BANDIT_RUN
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,10 @@ sharded checkpoints resume (on the same or another device count), and a run over
 on localhost equals the one-process run, stopping all its processes at one chunk boundary.
 
 The device count is fixed when JAX starts, so every sharded run is a `python -m soc_jax.train`
-child with XLA_FLAGS; the bad-input checks run in this process (one device).
+child with XLA_FLAGS; the bad-input checks run in this process (one device). The runs train
+`algo=stub` (tests/stub_algorithm), whose state has replicated leaves and env-axis ones like every
+algorithm's; that each real algorithm declares its env-axis fields rightly is checked on its
+state's shapes, with nothing compiled.
 """
 
 from __future__ import annotations
@@ -20,16 +23,17 @@ import sys
 import helpers
 import numpy as np
 import pytest
+import stub_algorithm
 
 from soc_jax import checkpoint, config, resume, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-# Four seeds of the tiny config; a chunk is 8 steps, evaluations and checkpoints every 16. The
-# options train on the tuples they executed: no DEC assigner, whose programs would take most of
-# each run's compile time (it shards like every other per-seed leaf).
+# Four seeds of four bandit envs; a chunk is 8 steps, evaluations and checkpoints every 16.
 TINY_SWEEP = [
-    *(f"{k}={v}" for k, v in helpers.TINY.items()),
-    "option_assignment=executed",
+    f"algo={stub_algorithm.NAME}",
+    "env=bandit",
+    "num_envs=4",
+    "chunk_steps=8",
     "num_seeds=4",
     "eval_episodes=2",
     "eval_every=16",
@@ -39,12 +43,13 @@ TIMEOUT = 300
 
 
 def _env(devices: int) -> dict[str, str]:
-    return {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
-        "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
-        "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
-    }
+    return stub_algorithm.child_env(
+        {
+            **os.environ,
+            "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
+            "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
+        }
+    )
 
 
 def _command(args: list[str] | tuple[str, ...]) -> list[str]:
@@ -245,3 +250,28 @@ def test_shard_env_splits_only_the_declared_fields_and_names_a_field_without_the
     assert placed["params"].spec == ()
     with pytest.raises(ValueError, match=r"\['params'\] has shape \(2, 5, 3\).*num_envs=4"):
         sharding.state_shardings(placement, shapes, num_envs=4, env_axis_fields=("params",))
+
+
+@pytest.mark.parametrize("algo", ["soc", "option_critic", "ppoc", "adinfohrl"])
+def test_each_algorithm_s_env_axis_fields_are_split_along_their_env_axis(algo):
+    """shard=env on every real algorithm's state, from its shapes alone: each declared field is
+    one of the state's, and every leaf of it is [seeds, num_envs, ...] (state_shardings names a
+    leaf that is not)."""
+    import jax
+    from jax.sharding import Mesh
+
+    from soc_jax import algorithm, sharding
+
+    cfg, _ = resume.resolve_config([f"algo={algo}", "env=bandit", "num_seeds=2", "num_envs=3"])
+    built = algorithm.make_from_config(cfg)
+    shapes = jax.eval_shape(built.init, algorithm.seed_keys(cfg))
+    mesh = Mesh(np.array(jax.devices()[:1]), (sharding.ENV_AXIS,))
+    placed = sharding.state_shardings(
+        sharding.Placement(mesh, "env"), shapes, cfg.num_envs, built.env_axis_fields
+    )
+    split = {
+        getattr(path[0], "name", getattr(path[0], "key", None))
+        for path, leaf in jax.tree_util.tree_flatten_with_path(placed)[0]
+        if leaf.spec == (None, sharding.ENV_AXIS)
+    }
+    assert split == set(built.env_axis_fields)

@@ -8,6 +8,7 @@ import types
 
 import helpers
 import pytest
+import stub_algorithm
 
 from soc_jax import config_format, resume, train, wandb_mirror
 
@@ -52,7 +53,7 @@ def test_without_the_package_wandb_1_is_refused_before_compiling(monkeypatch, tm
 
 def test_a_run_logs_every_metrics_line_to_wandb_offline(fake_wandb, tmp_path):
     run_dir = tmp_path / "run"
-    tiny = [f"{k}={v}" for k, v in helpers.TINY.items()]
+    tiny = [f"algo={stub_algorithm.NAME}", "env=bandit", "num_envs=4", "chunk_steps=8"]
     argv = [*tiny, "total_steps=16", "eval_every=8", "eval_episodes=2", "wandb=1"]
     assert train.main([*argv, f"run_dir={run_dir}"]) == 0
 
