@@ -219,7 +219,25 @@ def test_bench_smoke_writes_rows_ratios_and_rounds(tmp_path):
     assert set(ratios) == set(intervals) == {f"{bench.TWIN}/soc-k4", "soc-k4-update/matmul-peak"}
     for name, (low, high) in intervals.items():
         assert low <= ratios[name] <= high
-    assert 0 < k4["update_gflop"] and result["matmul_peak_gflops"] > k4["update_gflops_per_s"]
+    # Each round's update item ran UPDATES_PER_SCAN updates of the counted FLOPs, the peak item
+    # one f32 2048^3 product; the reported FLOP/s are the medians of those rounds' rates, and
+    # the isolated upd/s is the one over the FLOPs of one update.
+    work = {"soc-k4-update": k4["update_gflop"] * 1e9 * bench.UPDATES_PER_SCAN}
+    work[bench.MATMUL] = 2.0 * 2048**3
+    for item, flops in work.items():
+        rates, seconds = bandit["rates"][item], bandit["seconds"][item]
+        done_work = [r * s for r, s in zip(rates, seconds, strict=True)]
+        assert done_work == pytest.approx([flops] * 5, rel=1e-9)
+    update_rates = bandit["rates"]["soc-k4-update"]
+    assert k4["update_gflops_per_s"] == statistics.median(update_rates) / 1e9
+    assert result["matmul_peak_gflops"] == statistics.median(bandit["rates"][bench.MATMUL]) / 1e9
+    per_round = [a / b for a, b in zip(update_rates, bandit["rates"][bench.MATMUL], strict=True)]
+    assert ratios["soc-k4-update/matmul-peak"] == statistics.median(per_round)
+    assert k4["isolated_updates_per_s"] == pytest.approx(
+        k4["update_gflops_per_s"] / k4["update_gflop"], rel=1e-9
+    )
+    # A network of width 8 runs far below the peak of a 2048^3 product.
+    assert result["matmul_peak_gflops"] > k4["update_gflops_per_s"]
     assert (
         f"A/A {ratios[f'{bench.TWIN}/soc-k4']:.3f}" in done.stdout and f"wrote {out}" in done.stdout
     )

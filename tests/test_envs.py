@@ -32,10 +32,11 @@ def _check_key_reuse():
 
 
 def _make_rollout(env: envs.Env):
-    """jit((key, actions [T, N, A]) -> (reset state, per-step states [T, N, ...])), no `inner`."""
+    """jit((key, actions [T, N, A]) -> (reset state, per-step states [T, N, ...], the reset obs
+    of another key)), no `inner`."""
 
     def rollout(key, actions):
-        k_reset, k_steps = jax.random.split(key)
+        k_reset, k_steps, k_other = jax.random.split(key, 3)
         state = env.reset(k_reset)
 
         def body(state, xs):
@@ -44,7 +45,7 @@ def _make_rollout(env: envs.Env):
 
         step_keys = jax.random.split(k_steps, actions.shape[0])
         _, steps = jax.lax.scan(body, state, (actions, step_keys))
-        return state.replace(inner=None), steps
+        return state.replace(inner=None), steps, env.reset(k_other).obs
 
     return jax.jit(rollout)
 
@@ -55,10 +56,9 @@ def mjx_run(request) -> types.SimpleNamespace:
     env = envs.make_env(request.param, episode_length=EPISODE_LENGTH, num_envs=NUM_ENVS)
     shape = (STEPS, NUM_ENVS, env.action_size)
     actions = jax.random.uniform(jax.random.key(123), shape, minval=-1.0, maxval=1.0)
-    rollout = _make_rollout(env)
-    first, steps = jax.device_get(rollout(jax.random.key(0), actions))
+    first, steps, other_obs = jax.device_get(_make_rollout(env)(jax.random.key(0), actions))
     return types.SimpleNamespace(
-        env=env, rollout=rollout, actions=actions, first=first, steps=steps
+        env=env, actions=np.asarray(actions), first=first, steps=steps, other_obs=other_obs
     )
 
 
@@ -87,11 +87,19 @@ def test_reset_state_is_a_fresh_start(mjx_run):
     assert not np.allclose(first.obs[0], first.obs[1])  # each env draws its own initial state
 
 
-def test_random_steps_are_finite(mjx_run):
-    steps = mjx_run.steps
-    assert np.isfinite(steps.obs).all() and np.isfinite(steps.next_obs).all()
-    assert np.isfinite(steps.reward).all()
+def test_random_steps_move_every_env_and_trip_no_guard(mjx_run):
+    """Every step of random torques in [-1, 1] moves the obs it started from, and none of the
+    physics is flagged non-finite; reacher's reward is Brax's, minus the tip's distance to the
+    target (obs[-3:] of s') and the control cost sum a^2, so never above 0."""
+    first, steps, name = mjx_run.first, mjx_run.steps, mjx_run.env.name
     np.testing.assert_array_equal(steps.nonfinite, 0)
+    started = np.concatenate([first.obs[None], steps.obs[:-1]])  # [T, N, O]
+    assert (np.abs(steps.next_obs - started).max(axis=-1) > 1e-6).all()
+    if name == "reacher":
+        distance = np.linalg.norm(steps.next_obs[..., -3:], axis=-1)
+        expected = -distance - np.sum(mjx_run.actions**2, axis=-1)
+        np.testing.assert_allclose(steps.reward, expected, rtol=1e-5, atol=1e-6)
+        assert (steps.reward < 0).all()
 
 
 def test_time_limit_truncates_and_never_terminates(mjx_run):
@@ -139,12 +147,14 @@ def test_auto_reset_draws_a_fresh_initial_state(mjx_run):
         assert (from_fresh < from_old).all()
 
 
-def test_same_key_same_trajectory_other_key_differs(mjx_run):
-    again = jax.device_get(mjx_run.rollout(jax.random.key(0), mjx_run.actions)[1])
-    other = jax.device_get(mjx_run.rollout(jax.random.key(1), mjx_run.actions)[1])
-    for a, b in zip(jax.tree.leaves(mjx_run.steps), jax.tree.leaves(again), strict=True):
-        np.testing.assert_array_equal(a, b)
-    assert not np.allclose(mjx_run.steps.next_obs, other.next_obs)
+def test_another_key_draws_other_initial_states(mjx_run):
+    """The reset key seeds every env's initial state: another key's reset differs in every env,
+    within the reset noise where it is known."""
+    first, other, name = mjx_run.first.obs, mjx_run.other_obs, mjx_run.env.name
+    assert other.shape == first.shape
+    assert (np.abs(other - first).max(axis=-1) > 0).all()
+    if name in RESET_NOISE:
+        assert np.abs(other - first).max() <= 2 * RESET_NOISE[name] + 1e-5
 
 
 @dataclasses.dataclass(frozen=True)

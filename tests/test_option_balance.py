@@ -85,44 +85,40 @@ def test_no_balance_adds_nothing_to_the_params():
     assert state.params.option_bias is None
 
 
-def _acting_of_env_step(setup, state, key):
-    """`policy_act` as `rollout.env_step(state, key, learning=True)` calls it: its own key split."""
-    k_act = jax.random.split(key, 3)[0]
-    return rollout.policy_act(
-        state.params,
-        state.stats,
-        state.env.obs,
-        state.option,
-        state.option_steps == 0,
-        k_act,
-        setup.agent,
-        setup.cfg,
-    )
+def _constant_values(params, heads):
+    """`params` whose critics answer Q_i(s, a) = heads[i] [K] at every (s, a) (zero weights, the
+    output layer's bias heads[i]), with alpha = e^-80: acting's one-draw Q_Omega(s, w) =
+    min_i heads[i][w] - alpha_w log pi(a_w | s, w) is then min_i heads[i][w] at every state,
+    whatever the action drawn."""
+    critic = jax.tree.map(jnp.zeros_like, params.critic)
+    critic["params"]["Vmap_CriticMember_0"]["MLP_0"]["Dense_2"]["bias"] = jnp.array(heads)
+    return params.replace(critic=critic, log_alpha=jnp.full_like(params.log_alpha, -80.0))
 
 
-def _biased_state_and_env_step(setup, bias):
-    """The setup's initial state with `bias` on pi_Omega's logits, and its jitted env step."""
-    state = setup.init(jax.random.key(0))
-    state = state.replace(params=state.params.replace(option_bias=jnp.array(bias)))
-    step = jax.jit(
-        functools.partial(rollout.env_step, agent=setup.agent, env=setup.env, cfg=setup.cfg)
-    )
-    return state, step
+# Critic 0 answers (0.5, -0.3), critic 1 (0.9, -0.1): Q_Omega is their minimum, (0.5, -0.3), at
+# every state. At T = 0.5 the logits are (1.0, -0.6): a lead of 1.6 everywhere, whose balancing
+# potentials are minus the centred logits, g = (-0.8, 0.8).
+HEADS = [[0.5, -0.3], [0.9, -0.1]]
+HEADS_POTENTIALS = np.array([-0.8, 0.8])
+# The fixed T of the Sinkhorn setups below: not 1, so that a value not divided by T shows.
+USAGE_TEMPERATURE = 0.5
 
 
 @pytest.fixture(scope="module")
-def balanced_by():
-    """rule -> a bandit setup that balances usage by that `option_usage_rule`, built once."""
-    setups = {}
-
-    def setup(rule):
-        if rule not in setups:
-            setups[rule] = helpers.bandit_setup(
-                helpers.tiny_config(option_usage_balance=0.1, option_usage_rule=rule)
-            )
-        return setups[rule]
-
-    return setup
+def sinkhorn_acting():
+    """A bandit setup that balances usage by Sinkhorn potentials of the envs' states at T = 0.5,
+    and its jitted env step."""
+    setup = helpers.bandit_setup(
+        helpers.tiny_config(
+            option_usage_balance=0.1,
+            option_usage_rule="sinkhorn",
+            option_temperature=USAGE_TEMPERATURE,
+        )
+    )
+    step = jax.jit(
+        functools.partial(rollout.env_step, agent=setup.agent, env=setup.env, cfg=setup.cfg)
+    )
+    return setup, step
 
 
 # --- option_usage_rule=sinkhorn: the potentials that balance the current states' logits. ---
@@ -185,7 +181,8 @@ def test_sinkhorn_potentials_answer_only_differences_between_options():
 def test_sinkhorn_step_is_a_running_mean_of_the_potentials():
     """Option 0 leads by 2 at every state: its potentials are (-1, 1), so at rate 0.25 b =
     (0.4, -0.4) moves to 0.75 b + 0.25 (-1, 1) = (0.05, -0.05). States that prefer each option
-    equally need none: b decays by 1 - rate. Rate 0 keeps b."""
+    equally need none: b decays by 1 - rate. Rate 1 forgets b, and b = (-1, 1) is the fixed
+    point at any rate (a step b + rate g, or one on the biased logits, would move it)."""
     bias = jnp.array([0.4, -0.4])
     lead = jnp.array([[2.0, 0.0]] * 8)
     np.testing.assert_allclose(
@@ -195,21 +192,42 @@ def test_sinkhorn_step_is_a_running_mean_of_the_potentials():
     np.testing.assert_allclose(
         policy_over_options.sinkhorn_step(bias, even, 0.25), [0.3, -0.3], atol=1e-6
     )
-    np.testing.assert_array_equal(policy_over_options.sinkhorn_step(bias, lead, 0.0), bias)
+    np.testing.assert_allclose(
+        policy_over_options.sinkhorn_step(bias, lead, 1.0), [-1.0, 1.0], atol=1e-6
+    )
+    for rate in (0.25, 0.5):
+        np.testing.assert_allclose(
+            policy_over_options.sinkhorn_step(jnp.array([-1.0, 1.0]), lead, rate),
+            [-1.0, 1.0],
+            atol=1e-6,
+        )
 
 
-def test_acting_sets_the_bias_from_the_unbiased_logits_sinkhorn_potentials(balanced_by):
-    setup = balanced_by("sinkhorn")
-    state, step = _biased_state_and_env_step(setup, [-0.3, 0.3])
-    acted, _, _ = step(state, jax.random.key(4), np.bool_(True))
-    _, _, logits = _acting_of_env_step(setup, state, jax.random.key(4))
-    old = state.params.option_bias
-    expected = policy_over_options.sinkhorn_step(old, logits, 0.1)
-    np.testing.assert_allclose(acted.params.option_bias, expected, rtol=1e-5, atol=1e-7)
-    assert not np.allclose(expected, old)
+def test_acting_sets_the_bias_from_the_unbiased_logits_sinkhorn_potentials(sinkhorn_acting):
+    """b <- 0.9 b + 0.1 g, g the potentials of the envs' Q_Omega / T without b. On HEADS' values
+    g = (-0.8, 0.8), so b = (-0.3, 0.3) moves to (-0.35, 0.35); the potentials of the biased
+    logits would give (-0.32, 0.32), those of Q_Omega without / T (-0.31, 0.31), of the larger
+    critic (-0.37, 0.37)."""
+    setup, step = sinkhorn_acting
+    state = setup.init(jax.random.key(0))
+    old = np.array([-0.3, 0.3], np.float32)
+
+    def acted_bias(params, bias, learning=True):
+        s = state.replace(params=params.replace(option_bias=jnp.asarray(bias)))
+        return np.asarray(step(s, jax.random.key(4), np.bool_(learning))[0].params.option_bias)
+
+    constant = _constant_values(state.params, HEADS)
+    np.testing.assert_allclose(
+        acted_bias(constant, old), 0.9 * old + 0.1 * HEADS_POTENTIALS, atol=1e-5
+    )
+    # On the initial networks, whose values vary by state and draw, the step is the same running
+    # mean: what b moves to, less 0.9 b, is centred, and the same whatever b (the same key).
+    moved = [acted_bias(state.params, b) - 0.9 * b for b in (old, np.float32([0.5, -0.5]))]
+    np.testing.assert_allclose(moved[0], moved[1], atol=1e-6)
+    np.testing.assert_allclose(np.sum(moved[0]), 0.0, atol=1e-6)
+    assert np.max(np.abs(moved[0])) > 1e-3
     # The warm-up's uniform choice has potentials 0: b decays towards 0.
-    warm, _, _ = step(state, jax.random.key(4), np.bool_(False))
-    np.testing.assert_allclose(warm.params.option_bias, 0.9 * old, rtol=1e-5)
+    np.testing.assert_allclose(acted_bias(constant, old, learning=False), 0.9 * old, rtol=1e-6)
 
 
 def test_the_sinkhorn_bias_follows_the_temperature_as_a_shift_of_the_values():
@@ -244,8 +262,10 @@ def test_an_update_keeps_the_sinkhorn_shift_of_the_values_as_the_temperature_lea
 # --- option_usage_states=recent: potentials over recent buffer states, on the current networks.
 
 
-# Sinkhorn potentials solved over 6 states drawn from the newest 8 transitions, at rate 0.5.
+# Sinkhorn potentials solved over 6 states drawn from the newest 8 transitions, at rate 0.5, of
+# values at T = 0.5.
 RECENT_KEYS = {
+    "option_temperature": USAGE_TEMPERATURE,
     "option_usage_balance": 0.5,
     "option_usage_rule": "sinkhorn",
     "option_usage_states": "recent",
@@ -268,35 +288,42 @@ def recent():
     return setup, state.replace(buffer=buffer, params=params)
 
 
-def test_recent_usage_bias_is_the_running_mean_of_the_drawn_states_potentials(recent):
+@pytest.fixture(scope="module")
+def recent_bias(recent):
+    """`rollout.recent_usage_bias` of the `recent` setup, jitted once: (state, key) -> b."""
+    setup, _ = recent
+    return jax.jit(functools.partial(rollout.recent_usage_bias, agent=setup.agent, cfg=setup.cfg))
+
+
+def test_recent_usage_bias_is_the_running_mean_of_the_current_values_potentials(
+    recent, recent_bias
+):
+    """b <- 0.5 b + 0.5 g, g the potentials of the drawn states' Q_Omega / T on the networks in
+    the state. HEADS' values give g = (-0.8, 0.8): b = (-0.3, 0.3) moves to (-0.55, 0.55) (the
+    potentials of the biased logits would give (-0.4, 0.4)); with the critics' heads swapped
+    the lead is option 1's, g = (0.8, -0.8), and b moves to (0.25, -0.25)."""
     setup, state = recent
-    key = jax.random.key(5)
-    got = rollout.recent_usage_bias(state, key, setup.agent, setup.cfg)
-    # The same draw by hand: ages 0-7 back from the newest slot, 19.
-    k_age, k_values = jax.random.split(key)
-    age = jax.random.randint(k_age, (6,), 0, 8)
-    x = rollout._inputs(state.stats, state.buffer.data.obs[19 - age], setup.cfg)
-    logits = rollout._online_option_values(setup.agent, state.params, x, k_values, setup.cfg)
-    temperature = policy_over_options.temperature(state.params, setup.cfg.option_temperature)
-    expected = policy_over_options.sinkhorn_step(
-        state.params.option_bias, logits / temperature, 0.5
-    )
-    np.testing.assert_allclose(
-        got, expected, **tolerances.float32(ACTING_TERMS, logits / temperature)
-    )
-    assert not np.allclose(got, state.params.option_bias)
+    bias = state.params.option_bias
+    np.testing.assert_allclose(bias, [-0.3, 0.3])
+
+    def moved(heads):
+        s = state.replace(params=_constant_values(state.params, heads))
+        return recent_bias(s, jax.random.key(5))
+
+    np.testing.assert_allclose(moved(HEADS), [-0.55, 0.55], atol=1e-5)
+    np.testing.assert_allclose(moved(np.flip(HEADS, -1)), [0.25, -0.25], atol=1e-5)
 
 
-def test_recent_usage_bias_reads_only_the_window(recent):
+def test_recent_usage_bias_reads_only_the_window(recent, recent_bias):
     """Obs older than the window hold NaN: any draw among them would make b NaN."""
-    setup, state = recent
+    _, state = recent
 
     def finite_biases(nan_slots):
         obs = state.buffer.data.obs.at[:nan_slots].set(jnp.nan)
         data = state.buffer.data._replace(obs=obs)
         s = state.replace(buffer=state.buffer.replace(data=data))
         return [
-            bool(np.all(np.isfinite(rollout.recent_usage_bias(s, k, setup.agent, setup.cfg))))
+            bool(np.all(np.isfinite(recent_bias(s, k))))
             for k in jax.random.split(jax.random.key(0), 20)
         ]
 
@@ -305,19 +332,21 @@ def test_recent_usage_bias_reads_only_the_window(recent):
     assert not all(finite_biases(13))
 
 
-def test_a_window_beyond_the_buffer_draws_from_all_it_holds(recent):
+def test_a_window_beyond_the_buffer_draws_from_all_it_holds(recent, recent_bias):
     """A window of 10^6 on a 64-slot buffer holding 20 transitions: the same draw as a window of
     20, ages 0-19 back from the newest slot."""
     setup, state = recent
     wide = config.replace(setup.cfg, option_usage_window=10**6)
     config.validate(wide)
+
+    def bias_of(cfg):
+        return jax.jit(functools.partial(rollout.recent_usage_bias, agent=setup.agent, cfg=cfg))
+
     key = jax.random.key(7)
-    got = rollout.recent_usage_bias(state, key, setup.agent, wide)
-    exact = rollout.recent_usage_bias(
-        state, key, setup.agent, config.replace(setup.cfg, option_usage_window=20)
-    )
+    got = bias_of(wide)(state, key)
+    exact = bias_of(config.replace(setup.cfg, option_usage_window=20))(state, key)
     np.testing.assert_array_equal(got, exact)
-    narrow = rollout.recent_usage_bias(state, key, setup.agent, setup.cfg)  # window 8
+    narrow = recent_bias(state, key)  # window 8
     assert not np.allclose(got, narrow)
 
 
@@ -352,31 +381,19 @@ def test_recent_states_refuse_keys_that_cannot_hold(overrides, bad):
 
 
 def test_a_training_iteration_sets_the_bias_from_the_recent_states():
-    """Before learning starts nothing else moves the params: the iteration's b is exactly the
-    buffer step's on its own output state, with the key the iteration folds for it."""
+    """Before learning starts acting leaves b and no update moves the networks: the iteration's
+    b is the recent states' step on HEADS' values, (-0.3, 0.3) -> (-0.55, 0.55)."""
     setup = helpers.bandit_setup(helpers.tiny_config(**RECENT_KEYS, learning_starts=64))
     state = setup.init(jax.random.key(0))
-    state = state.replace(params=state.params.replace(option_bias=jnp.array([-0.3, 0.3])))
+    params = _constant_values(state.params, HEADS).replace(option_bias=jnp.array([-0.3, 0.3]))
     iteration = jax.jit(
         functools.partial(
             soc_algorithm.train_iteration, agent=setup.agent, env=setup.env, cfg=setup.cfg
         )
     )
-    out, _ = iteration(state, jnp.int32(0))
-    k_update = jax.random.split(state.key, 4)[2]
-    before = out.replace(params=out.params.replace(option_bias=state.params.option_bias))
-    expected = rollout.recent_usage_bias(
-        before,
-        jax.random.fold_in(k_update, soc_algorithm.RECENT_USAGE_TAG),
-        setup.agent,
-        setup.cfg,
-    )
-    # The iteration's program against this one: the states' option values sum the networks'
-    # fan-ins; the potentials are option values over T = 1, of size ~1.
-    np.testing.assert_allclose(
-        out.params.option_bias, expected, **tolerances.float32(ACTING_TERMS, 1.0)
-    )
-    assert not np.allclose(out.params.option_bias, state.params.option_bias)
+    out, metrics = iteration(state.replace(params=params), jnp.int32(0))
+    assert float(metrics["count/update"]) == 0.0
+    np.testing.assert_allclose(out.params.option_bias, [-0.55, 0.55], atol=1e-5)
 
 
 # --- greedy_option_values=soft: greedy evaluation on the values the usage bias balances. ---
@@ -427,7 +444,7 @@ def test_greedy_acting_chooses_by_the_soft_values_with_the_bias(soft_greedy):
     bias = jnp.array([0.7, -0.7])
     p = state.params.replace(option_bias=bias)
     q = targets.fixed_draw_option_values(setup.agent, p, x, mu, log_std)
-    temperature = policy_over_options.temperature(p, setup.cfg.option_temperature)
+    temperature = policy_over_options.temperature(p, setup.cfg.algo_section.option_temperature)
     need = jnp.array([True, True, True, False])
     prev = jnp.array([1, 1, 0, 1])
     option, action = rollout.greedy_act(p, state.stats, obs, prev, need, setup.agent, setup.cfg)
@@ -440,8 +457,8 @@ def test_greedy_acting_chooses_by_the_soft_values_with_the_bias(soft_greedy):
     )
     # The mean action's values are another estimate: the run's key picks between them.
     mean_cfg = helpers.tiny_config(option_usage_balance=0.1)
-    q_mean = targets.greedy_option_values(
-        setup.agent, p, x, mu, log_std, mean_cfg.greedy_option_values
+    q_mean = helpers.bandit_setup(mean_cfg).agent.variants.greedy_values(
+        setup.agent, p, x, mu, log_std
     )
     np.testing.assert_allclose(q_mean, targets.mean_action_values(setup.agent, p, x, mu))
     assert not np.allclose(q_mean, q)

@@ -9,7 +9,7 @@ import optax
 import pytest
 
 from soc_jax import config as config_lib
-from soc_jax.algos.soc import losses, targets, update
+from soc_jax.algos.soc import losses, targets, update, variants
 from soc_jax.algos.soc.types import DeliberationState
 from soc_jax.config import ConfigError, parse_overrides
 
@@ -85,7 +85,7 @@ def test_termination_option_picks_whose_beta_is_trained():
 
     def targets_of(mode):
         cfg = config_lib.replace(helpers.tiny_config(), termination_option=mode)
-        return update._termination_targets(assigned, pi_next, cfg)
+        return variants.from_section(cfg.algo_section, True).termination_targets(assigned, pi_next)
 
     trained, weights = targets_of("assigned")
     np.testing.assert_array_equal(trained, assigned)
@@ -142,6 +142,11 @@ def test_termination_metrics_skip_terminal_tuples():
 # --- option_value_estimator: the single estimator's optimism and the double one's absence. ---
 
 
+# States of the statistical checks of the estimators; one size, so that their eager ops share
+# their compiled shapes.
+NOISY_STATES = 200_000
+
+
 def _noisy_table_estimates(estimator, sigma, temperature, n, key):
     """V_Omega estimates on a table whose true option values are all 0, with per-draw noise sigma.
 
@@ -174,18 +179,18 @@ def _noisy_table_estimates(estimator, sigma, temperature, n, key):
 
 @pytest.mark.parametrize("sigma,temperature", [(0.1, 1.0), (0.2, 2.0)])
 def test_single_estimator_bias_matches_theory_and_double_is_unbiased(sigma, temperature):
-    n = 200_000
-    v_single = _noisy_table_estimates("single", sigma, temperature, n, jax.random.key(2))
-    v_double = _noisy_table_estimates("double", sigma, temperature, n, jax.random.key(3))
+    n = NOISY_STATES
+    v_single = _noisy_table_estimates(targets.single_draw, sigma, temperature, n, jax.random.key(2))
+    v_double = _noisy_table_estimates(targets.double_draw, sigma, temperature, n, jax.random.key(3))
     theory = (1.0 - 1.0 / K) * sigma**2 / temperature
     stderr = float(jnp.std(v_double)) / np.sqrt(n)
     np.testing.assert_allclose(float(jnp.mean(v_single)), theory, rtol=0.1)
     assert abs(float(jnp.mean(v_double))) < 4 * stderr < 0.2 * theory
 
 
-def _table_option_values(mu, log_std, estimator, key):
-    """option_values on a table: the policy's (mu, log_std) [K] at every state, and a critic
-    whose value of option w's action a is a (one action dimension), alpha = e^-80."""
+def _table_option_values(mu, log_std, estimator, key, n=B):
+    """option_values on a table of n states: the policy's (mu, log_std) [K] at every state, and
+    a critic whose value of option w's action a is a (one action dimension), alpha = e^-80."""
 
     def policy_apply(_, obs):
         shape = obs.shape[:-1] + (K, 1)
@@ -195,7 +200,7 @@ def _table_option_values(mu, log_std, estimator, key):
         q = jnp.broadcast_to(actions, actions.shape[:-1] + (K,))
         return jnp.stack([q, q])
 
-    args = (policy_apply, critic_apply, None, None, jnp.full((K,), -80.0), jnp.zeros((B, 1)))
+    args = (policy_apply, critic_apply, None, None, jnp.full((K,), -80.0), jnp.zeros((n, 1)))
     return targets.option_values(*args, key, 0.5, estimator)
 
 
@@ -204,7 +209,7 @@ def test_both_estimators_give_the_values_of_a_deterministic_policy():
     at T = 0.5, pi_Omega = softmax(Q_Omega / T) = (0.2675, 0.6741, 0.0583) and V_Omega = 0.2671,
     whichever estimator."""
     mu, log_std = jnp.array([0.0, 0.5, -1.0]), jnp.full(K, -30.0)
-    for estimator in ("single", "double"):
+    for estimator in (targets.single_draw, targets.double_draw):
         q, pi, v = _table_option_values(mu, log_std, estimator, jax.random.key(4))
         np.testing.assert_allclose(q, np.tile([0.0, 0.46211716, -0.76159416], (B, 1)), atol=1e-6)
         np.testing.assert_allclose(pi, np.tile([0.26753, 0.67415, 0.05832], (B, 1)), atol=1e-4)
@@ -212,19 +217,30 @@ def test_both_estimators_give_the_values_of_a_deterministic_policy():
 
 
 def test_double_estimator_weights_from_one_draw_values_from_another():
-    """With noisy actions, `double` keeps `single`'s softmax weights (the same first draw) but
-    values from a second draw: its pi_Omega is not the softmax of the values it returns, and
-    V_Omega is the pi-weighted mean of those values."""
-    mu, log_std = jnp.zeros(K), jnp.zeros(K)
+    """With noisy actions (std 1) `double` keeps `single`'s softmax weights (the same first draw)
+    and takes its values from a second, independent draw of the same policy. Over 200k states:
+    single's weight of an option rises with that option's value, double's is uncorrelated with
+    it; double's mean value of option w is E tanh(mu_w + Z), Z ~ N(0, 1) (quadrature), which is
+    not the mean action's tanh(mu_w); V_Omega is pi_Omega's mean of the values it returns."""
+    n = NOISY_STATES
+    mu, log_std = jnp.array([0.0, 0.5, -1.0]), jnp.zeros(K)
     key = jax.random.key(4)
-    q_single, pi_single, v_single = _table_option_values(mu, log_std, "single", key)
-    q_double, pi_double, v_double = _table_option_values(mu, log_std, "double", key)
-    np.testing.assert_allclose(pi_single, jax.nn.softmax(q_single / 0.5, axis=-1), rtol=1e-5)
-    np.testing.assert_allclose(v_single, jnp.sum(pi_single * q_single, -1), rtol=1e-5)
+    q_single, pi_single, _ = _table_option_values(mu, log_std, targets.single_draw, key, n)
+    q_double, pi_double, v_double = _table_option_values(mu, log_std, targets.double_draw, key, n)
     np.testing.assert_array_equal(pi_double, pi_single)
-    assert float(jnp.min(jnp.abs(q_double - q_single))) > 1e-4  # another draw, every entry
-    assert not np.allclose(pi_double, jax.nn.softmax(q_double / 0.5, axis=-1), atol=1e-3)
     np.testing.assert_allclose(v_double, jnp.sum(pi_double * q_double, -1), rtol=1e-5)
+
+    def correlation(pi, q):  # per option, across the states
+        return np.array([np.corrcoef(pi[:, w], q[:, w])[0, 1] for w in range(K)])
+
+    assert np.all(correlation(pi_single, q_single) > 0.5)
+    # Independent draws: each sample correlation is within 4 of its standard errors, 1/sqrt(n).
+    assert np.all(np.abs(correlation(pi_double, q_double)) < 4 / np.sqrt(n))
+    x, w = np.polynomial.hermite_e.hermegauss(40)  # weights of exp(-x^2 / 2), summing to sqrt(2 pi)
+    mean_value = w @ np.tanh(np.asarray(mu)[None] + x[:, None]) / np.sqrt(2 * np.pi)
+    assert np.all(np.abs(mean_value - np.tanh(mu))[1:] > 0.15)  # (0, 0.30, -0.55) against tanh
+    se = np.std(q_double, axis=0) / np.sqrt(n)
+    np.testing.assert_array_less(np.abs(np.mean(q_double, axis=0) - mean_value), 4 * se)
 
 
 # --- termination_advantage=adjusted: the advantage on the values pi_Omega chooses by. ---
@@ -470,7 +486,7 @@ def test_learned_xi_lives_in_the_state_and_the_metrics():
     batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
     new, metrics = setup.update(state, batch._replace(terminal=jnp.zeros(4)))
     np.testing.assert_allclose(
-        float(new.deliberation.xi), setup.cfg.deliberation_lr * 0.3, rtol=1e-5
+        float(new.deliberation.xi), setup.cfg.algo_section.deliberation_lr * 0.3, rtol=1e-5
     )
     np.testing.assert_allclose(metrics["termination/acting_beta"], 0.5)
     np.testing.assert_allclose(metrics["termination/xi"], state.deliberation.xi)
@@ -494,7 +510,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
     )
     batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
     new, metrics = setup.update(state, batch._replace(terminal=jnp.zeros(4)))
-    lr = setup.cfg.deliberation_lr
+    lr = setup.cfg.algo_section.deliberation_lr
     np.testing.assert_allclose(new.deliberation.xi, [lr * 0.3, -lr * 0.1], rtol=1e-5)
     np.testing.assert_allclose(metrics["termination/acting_beta"], 0.3, rtol=1e-6)
     np.testing.assert_allclose(metrics["termination/acting_beta_max"], 0.5, rtol=1e-6)
