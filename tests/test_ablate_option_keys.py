@@ -21,7 +21,7 @@ def test_each_row_sets_its_group_back_to_the_papers_values_and_nothing_else():
         cfg, _ = config.parse_overrides(ablate.train_argv("hopper", row, pathlib.Path("r"))[:-1])
         for key in lasting:
             expected = overrides.get(key, lasting[key])
-            assert getattr(cfg, key) == expected, (row, key)
+            assert getattr(cfg.algo_section, key) == expected, (row, key)
             if key in overrides:
                 assert overrides[key] == paper[key], (row, key)
         # no-e names termination_advantage too: group (a)'s key, which is raw without a bias.

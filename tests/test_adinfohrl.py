@@ -324,7 +324,9 @@ def test_the_option_burst_moves_only_the_option_network(chain_setup):
 def test_config_keys_refuse_and_round_trip():
     with pytest.raises(config.ConfigError, match=r"^option_window=900: expected at most buffer"):
         config.parse_overrides(["algo=adinfohrl", "buffer_size=800", "option_window=900"])
-    with pytest.raises(config.ConfigError, match=r"^exploration_noise=0.0: expected a number > 0"):
+    with pytest.raises(
+        config.ConfigError, match=r"^exploration_noise=0.0: expected a finite number > 0"
+    ):
         config.parse_overrides(["algo=adinfohrl", "exploration_noise=0"])
     with pytest.raises(config.ConfigError, match=r"^mi_weight is a key of algo=adinfohrl, not of"):
         config.parse_overrides(["mi_weight=0.5"])
@@ -337,12 +339,11 @@ def test_config_keys_refuse_and_round_trip():
 def test_a_config_saved_before_output_init_scale_keeps_its_initialisation():
     cfg, _ = config.parse_overrides(["algo=adinfohrl", "env=chain"])
     assert cfg.algo_section.output_init_scale == 0.003  # the reference code's
-    saved = json.loads(json.dumps(config_format.to_dict(cfg)))
-    del saved["algo_section"]["output_init_scale"]
-    assert (
-        config_format.from_dict(saved).algo_section.output_init_scale == 0.0
-    )  # what it trained with
-    saved["algo_section"]["output_init_scale"] = 0.01
+    # Saved in format 2 (every key flat), before the key existed: it trained with LeCun (0).
+    saved = {**config_format.flat(config_format.to_dict(cfg)), config_format.FORMAT_KEY: 2}
+    del saved["output_init_scale"]
+    assert config_format.from_dict(saved).algo_section.output_init_scale == 0.0
+    saved["output_init_scale"] = 0.01
     assert config_format.from_dict(saved).algo_section.output_init_scale == 0.01
 
 

@@ -12,6 +12,7 @@ import helpers
 import jax
 import numpy as np
 import pytest
+import tolerances
 
 from soc_jax import algorithm, checkpoint, config_format, train
 from soc_jax import config as config_lib
@@ -39,11 +40,28 @@ def test_a_format_1_run_resumes_bitwise_like_an_uninterrupted_run(tmp_path):
     state_fresh, _, step_fresh = helpers.restore_run(fresh, 32)
     assert step_old == step_fresh == 32 and meta_old[checkpoint.FORMAT_KEY] == checkpoint.FORMAT
     assert jax.tree.structure(state_old) == jax.tree.structure(state_fresh)
+    # The stored steps 0-16 ran on the machine that wrote the data, whose vector width may round
+    # float32 sums differently from this one's: floats agree to rounding over the 16 steps (the
+    # network's fan-in of hidden_size terms per layer, both ways), everything else (buffer
+    # positions, keys, counters) exactly. Resume on one machine is bitwise (test_resume.py).
+    hidden = json.loads((FORMAT_1_RUN / "config.json").read_text())["hidden_size"]
+    close = tolerances.float32(16 * 2 * hidden, 1.0)
     for a, b in zip(
         helpers.state_arrays(state_old), helpers.state_arrays(state_fresh), strict=True
     ):
-        np.testing.assert_array_equal(a, b)  # params, optimiser, buffer, keys, env state
-    assert helpers.run_lines(old) == helpers.run_lines(fresh)
+        if np.issubdtype(np.asarray(a).dtype, np.floating):
+            np.testing.assert_allclose(a, b, **close)
+        else:
+            np.testing.assert_array_equal(a, b)  # keys, counters, buffer positions, options
+    lines_old, lines_fresh = helpers.run_lines(old), helpers.run_lines(fresh)
+    assert [sorted(x) for x in lines_old] == [sorted(x) for x in lines_fresh]
+    for x, y in zip(lines_old, lines_fresh, strict=True):
+        for key, value in x.items():
+            if isinstance(value, str) or value is None:
+                assert value == y[key], key
+            else:
+                as_floats = (np.asarray(v, float) for v in (value, y[key]))  # None: nan
+                np.testing.assert_allclose(*as_floats, **close)
 
 
 def test_format_1_leaves_land_on_their_fields(tmp_path):

@@ -13,7 +13,8 @@ import experiment_scripts
 import numpy as np
 import pytest
 
-from soc_jax import plotting
+from soc_jax import config_format, plotting
+from soc_jax.algos.soc import config as soc_config
 
 compare = experiment_scripts.load("compare")
 
@@ -37,7 +38,7 @@ class FakeRunner:
         if self.stop_on_seed in unit.seeds:
             raise KeyboardInterrupt
         option_set = compare.option_set(unit.algo)  # a SOC column records its option keys
-        option_keys = compare.config_lib.OPTION_DEFAULTS[option_set] if option_set else {}
+        option_keys = soc_config.OPTION_DEFAULTS[option_set] if option_set else {}
         return {
             "steps": STEPS,
             "returns": [[100.0 * s + step / 1000 for step in STEPS] for s in unit.seeds],
@@ -129,7 +130,7 @@ def test_a_soc_cell_recorded_under_other_option_keys_is_trained_again(tmp_path, 
     assert compare.main(_argv(tmp_path, "--algos", "soc"), specs=_specs(FakeRunner())) == 0
     path = tmp_path / "results" / "hopper.json"
     data = json.loads(path.read_text())
-    other_keys = {"fake": True, **compare.config_lib.OPTION_DEFAULTS[other]}
+    other_keys = {"fake": True, **soc_config.OPTION_DEFAULTS[other]}
     data["algos"]["soc"]["settings"] = other_keys  # trained under the other default
     data["algos"][variant] = {**data["algos"]["soc"]}
     path.write_text(json.dumps(data))
@@ -139,7 +140,7 @@ def test_a_soc_cell_recorded_under_other_option_keys_is_trained_again(tmp_path, 
     # The shipped column is trained again; the other set's column holds its own keys: read.
     assert again.calls == [("hopper", "soc", (0, 1, 2))]
     out = capsys.readouterr().out
-    first_key, first_value = next(iter(compare.config_lib.OPTION_DEFAULTS[other].items()))
+    first_key, first_value = next(iter(soc_config.OPTION_DEFAULTS[other].items()))
     assert f"hopper soc: the recorded cell has {first_key}={first_value!r}" in out
     assert "training it again" in out and f"hopper {variant} seeds [0, 1, 2]: in " in out
     saved = json.loads(path.read_text())["algos"]
@@ -237,7 +238,7 @@ def test_soc_run_dir_states(tmp_path):
     run_dir = tmp_path / "bandit-soc"
     assert compare.soc_run_state(run_dir, cfg) == "fresh"
     run_dir.mkdir()
-    (run_dir / "config.json").write_text(json.dumps(compare.config_lib.to_dict(cfg)))
+    (run_dir / "config.json").write_text(json.dumps(config_format.to_dict(cfg)))
     assert compare.soc_run_state(run_dir, cfg) == "stale"  # no checkpoint yet
     (run_dir / "checkpoints" / "200").mkdir(parents=True)
     eval_line = {"step": 200, "kind": "eval", "eval/episode_return": [0.5, 0.6]}
@@ -256,12 +257,12 @@ def test_soc_columns_are_matched_by_their_option_keys_values_not_by_their_set_s_
     (variant, other), *_ = compare.SOC_VARIANTS.items()
     argv = compare.soc_overrides("bandit", opts, tmp_path / f"bandit-{variant}", variant)
     assert argv[1] == f"option_defaults={other}" and not any(a.startswith("algo=") for a in argv)
-    shipped = compare.config_lib.DEFAULT_OPTION_DEFAULTS
+    shipped = soc_config.DEFAULT_OPTION_DEFAULTS
     assert compare.option_set("soc") == shipped != other
     soc_argv = compare.soc_overrides("bandit", opts, tmp_path)[1:]
     by_set = {
         name: compare.soc_config("bandit", *soc_argv, f"option_defaults={name}")
-        for name in compare.config_lib.OPTION_DEFAULTS
+        for name in soc_config.OPTION_DEFAULTS
     }
     run_dir = tmp_path / "bandit-soc"
     (run_dir / "checkpoints" / "400").mkdir(parents=True)
@@ -270,7 +271,7 @@ def test_soc_columns_are_matched_by_their_option_keys_values_not_by_their_set_s_
     ]
     (run_dir / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in eval_lines))
     # The lasting keys given one by one, saved before `option_defaults` existed: the same run.
-    saved = compare.config_lib.to_dict(by_set["lasting"])
+    saved = config_format.flat(config_format.to_dict(by_set["lasting"]))  # format 1: flat
     del saved["option_defaults"]
     (run_dir / "config.json").write_text(json.dumps(saved))
     assert compare.soc_run_state(run_dir, by_set["lasting"]) == "done"

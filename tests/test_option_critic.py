@@ -4,6 +4,7 @@ exactly."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import helpers
@@ -103,7 +104,8 @@ def test_config_sections_refuse_foreign_keys_and_round_trip():
     assert "batch_size" not in saved  # SOC's keys, which option-critic never reads
     assert config_format.from_dict(saved) == cfg and cfg.algo_section.xi == 0.05
     soc = config.Config()
-    assert config.SECTION_FIELD not in config_format.to_dict(soc)  # SOC's saved config is unchanged
+    # SOC's keys are saved as its section too (format 3), not flat among the shared ones.
+    assert config_format.to_dict(soc)[config.SECTION_FIELD] == dataclasses.asdict(soc.algo_section)
     assert config_format.from_dict(config_format.to_dict(soc)) == soc
 
 

@@ -128,7 +128,7 @@ def test_greedy_evaluation_values_are_the_mean_actions_q(setup):
         q = setup.agent.critic.apply(state.params.critic, obs, jnp.tanh(mu[:, w]))  # [2, N, K]
         # Another program over the same critic: a value sums obs + action, then two hidden
         # layers' fan-ins.
-        terms = 2 + 2 * setup.cfg.hidden_size
+        terms = 2 + 2 * setup.cfg.algo_section.hidden_size
         np.testing.assert_allclose(
             got[:, w], jnp.min(q[:, :, w], axis=0), **tolerances.float32(terms, q)
         )

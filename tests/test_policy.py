@@ -44,7 +44,7 @@ def _replay(pi: policy.Policy, trace: dict, key: jax.Array):
 def _action_tolerance(pi) -> dict[str, float]:
     """The loaded policy and the evaluation are two programs over one network: a mean action
     sums the fan-ins of its layers (obs, then two hidden layers), squashed into [-1, 1]."""
-    hidden = pi.cfg.hidden_size
+    hidden = pi.cfg.algo_section.hidden_size
     return tolerances.float32(pi.observation_size + 2 * hidden, 1.0)
 
 

@@ -4,6 +4,8 @@ import math
 
 import experiment_scripts
 
+from soc_jax.config_checks import SECTION_FIELD
+
 screen_table = experiment_scripts.load("screen_table")
 
 
@@ -22,7 +24,8 @@ def test_welch_t_hand_computed():
 
 def test_a_variant_is_what_differs_from_the_env_preset():
     preset = screen_table.env_defaults("hopper")
-    config = {**preset, "termination_option": "assigned", "total_steps": 5, "run_dir": "x"}
+    section = {**preset[SECTION_FIELD], "termination_option": "assigned"}
+    config = {**preset, SECTION_FIELD: section, "total_steps": 5, "run_dir": "x"}
     # Where a run ran and for how long is not what it trained.
     assert screen_table.variant_of(config, preset) == {"termination_option": "assigned"}
     assert screen_table.variant_of(preset, preset) == {}

@@ -3,6 +3,7 @@
 The jitted functions are built once per session (helpers.bandit_setup) and shared by the tests.
 """
 
+import dataclasses
 import functools
 
 import chex
@@ -17,7 +18,7 @@ from soc_jax import algorithm, normalization
 from soc_jax import buffer as buffer_lib
 from soc_jax import config as config_lib
 from soc_jax.algos.soc import algorithm as soc_algorithm
-from soc_jax.algos.soc import update
+from soc_jax.algos.soc import update, variants
 from soc_jax.algos.soc.networks import Assigner
 from soc_jax.algos.soc.types import SOCState
 from soc_jax.config import ENV_PRESETS, Config
@@ -72,7 +73,7 @@ def test_update_step_keeps_tree_and_counts(setup, state0, batch):
         ), name
     # Polyak with tau = 0.005 and the arguments the right way round: the target moves 0.5% of
     # the way to the new critic (it started equal to the online critic).
-    tau = setup.cfg.tau
+    tau = setup.cfg.algo_section.tau
     expected = jax.tree.map(
         lambda q, t: tau * q + (1.0 - tau) * t, new.params.critic, state0.target_critic
     )
@@ -121,7 +122,7 @@ def test_update_step_vmapped_over_seeds(setup, state0, batch, vupdate):
     # The vmapped program sums in its own order: a gradient entry adds the batch and the
     # layers' fan-ins, and Adam's first step moves a parameter of size ~1 by lr times a ratio
     # of such sums.
-    tol = tolerances.float32(B + 2 * setup.cfg.hidden_size + 4, 1.0)
+    tol = tolerances.float32(B + 2 * setup.cfg.algo_section.hidden_size + 4, 1.0)
     for i, state in enumerate((s1, same_key)):  # each slice is that seed's own update
         solo, solo_metrics = setup.update(state, batch)
         chex.assert_trees_all_close(
@@ -130,7 +131,9 @@ def test_update_step_vmapped_over_seeds(setup, state0, batch, vupdate):
         np.testing.assert_allclose(
             metrics["policy/loss"][i],
             solo_metrics["policy/loss"],
-            **tolerances.float32(B + 2 * setup.cfg.hidden_size + 4, solo_metrics["policy/loss"]),
+            **tolerances.float32(
+                B + 2 * setup.cfg.algo_section.hidden_size + 4, solo_metrics["policy/loss"]
+            ),
         )
     critic_leaf = jax.tree.leaves(new.params.critic)[0]
     assert not np.allclose(critic_leaf[0], critic_leaf[1])  # the two seeds differ
@@ -235,8 +238,11 @@ def test_training_options_follow_the_assigner_once_ready(setup, state0, batch):
             update.training_options(ready, batch, agent, cfg), jnp.full(B, near)
         )
         executed = config_lib.replace(cfg, option_assignment="executed")
+        executed_agent = dataclasses.replace(
+            agent, variants=variants.from_section(executed.algo_section, agent.has_options)
+        )
         np.testing.assert_array_equal(
-            update.training_options(ready, batch, agent, executed), batch.option
+            update.training_options(ready, batch, executed_agent, executed), batch.option
         )
 
 
