@@ -130,6 +130,30 @@ def override(argv: list[str], *pairs: str) -> list[str]:
     return [arg for arg in argv if arg.partition("=")[0] not in keys] + list(pairs)
 
 
+# An untrained inverted pendulum on Brax's cheapest pipeline, 4 control steps: seconds to build.
+# The shared keys and network width of the render and policy tests; each adds its algorithm's.
+TINY_BRAX = [
+    "env=inverted_pendulum",
+    "backend=spring",
+    "episode_length=8",
+    "num_envs=1",
+    "num_options=3",
+    "hidden_size=8",
+]
+
+
+def replay_policy(pi: Any, trace: dict, key: jax.Array) -> tuple[np.ndarray, np.ndarray]:
+    """Feed an evaluation trace's observations to a loaded policy's `act` step by step (key
+    folded with the step): its (actions, options) [T, N]."""
+    state = pi.initial_state(trace["obs"].shape[1])
+    actions, chosen = [], []
+    for t in range(trace["obs"].shape[0]):
+        action, state = pi.act(trace["obs"][t], jax.random.fold_in(key, t), state)
+        actions.append(np.asarray(action))
+        chosen.append(np.asarray(state.option))
+    return np.stack(actions), np.stack(chosen)
+
+
 def untrained_run(run_dir: pathlib.Path, argv: list[str]) -> Config:
     """A run directory of the config `argv` holding only its step-0 checkpoint: what a policy
     loads from, without compiling a training step."""

@@ -29,18 +29,6 @@ def _evaluation_trace(pi: policy.Policy, episodes: int, key: jax.Array):
     return jax.tree.map(lambda x: np.asarray(x[0]), algo.trace(parts, key[None]))
 
 
-def _replay(pi: policy.Policy, trace: dict, key: jax.Array):
-    """Feed the trace's observations to `act` step by step; (actions, options) [T, N]."""
-    n = trace["obs"].shape[1]
-    state = pi.initial_state(n)
-    actions, chosen = [], []
-    for t in range(trace["obs"].shape[0]):
-        action, state = pi.act(trace["obs"][t], jax.random.fold_in(key, t), state)
-        actions.append(np.asarray(action))
-        chosen.append(np.asarray(state.option))
-    return np.stack(actions), np.stack(chosen)
-
-
 def _action_tolerance(pi) -> dict[str, float]:
     """The loaded policy and the evaluation are two programs over one network: a mean action
     sums the fan-ins of its layers (obs, then two hidden layers), squashed into [-1, 1]."""
@@ -52,7 +40,7 @@ def test_loaded_policy_acts_as_the_evaluation(bandit_run):
     pi = policy.load(bandit_run, seed=1)
     assert pi.step == 600 and (pi.observation_size, pi.action_size) == (1, 1)
     trace = _evaluation_trace(pi, 4, jax.random.key(3))
-    actions, chosen = _replay(pi, trace, jax.random.key(4))
+    actions, chosen = helpers.replay_policy(pi, trace, jax.random.key(4))
     np.testing.assert_allclose(actions, trace["action"], **_action_tolerance(pi))
     np.testing.assert_array_equal(chosen, trace["option"])
     # Seed 1 is its own network, not seed 0's.
@@ -94,7 +82,7 @@ def test_options_persist_until_they_terminate(tmp_path):
     helpers.untrained_run(run_dir, ["env=chain", "num_options=3", "eval_termination=threshold"])
     pi = policy.load(run_dir)
     trace = _evaluation_trace(pi, 4, jax.random.key(5))
-    actions, chosen = _replay(pi, trace, jax.random.key(6))
+    actions, chosen = helpers.replay_policy(pi, trace, jax.random.key(6))
     alive = trace["alive"].astype(bool)
     np.testing.assert_array_equal(chosen[alive], trace["option"][alive])
     np.testing.assert_allclose(actions[alive], trace["action"][alive], **_action_tolerance(pi))

@@ -40,12 +40,7 @@ PPOC_CHAIN = [
 # renders SOC's: the render compiles the env and the policy, not a training chunk.
 PPOC_BRAX = [
     "algo=ppoc",
-    "env=inverted_pendulum",
-    "backend=spring",
-    "episode_length=8",
-    "num_envs=1",
-    "num_options=3",
-    "hidden_size=8",
+    *helpers.TINY_BRAX,
     "rollout_length=8",
     "num_minibatches=1",
 ]
@@ -96,23 +91,12 @@ def _evaluation_trace(pi: policy.Policy, episodes: int, key: jax.Array):
     return jax.tree.map(lambda x: np.asarray(x[0]), algo.trace(parts, key[None]))
 
 
-def _replay(pi: policy.Policy, trace: dict, key: jax.Array):
-    """The trace's observations through `act`, step by step: (actions, options) [T, N]."""
-    state = pi.initial_state(trace["obs"].shape[1])
-    actions, chosen = [], []
-    for t in range(trace["obs"].shape[0]):
-        action, state = pi.act(trace["obs"][t], jax.random.fold_in(key, t), state)
-        actions.append(np.asarray(action))
-        chosen.append(np.asarray(state.option))
-    return np.stack(actions), np.stack(chosen)
-
-
 def _acts_as_the_evaluation(pi: policy.Policy, episodes: int) -> np.ndarray:
     """Asserts that the replayed options equal the evaluation's exactly and the actions up to
     the rounding of two programs over one network (a layer sums obs, then two hidden layers);
     returns `alive`."""
     trace = _evaluation_trace(pi, episodes, jax.random.key(5))
-    actions, chosen = _replay(pi, trace, jax.random.key(6))
+    actions, chosen = helpers.replay_policy(pi, trace, jax.random.key(6))
     alive = trace["alive"].astype(bool)
     np.testing.assert_array_equal(chosen[alive], trace["option"][alive])
     hidden = config_lib.value_of(pi.cfg, "hidden_size")
@@ -161,7 +145,7 @@ def test_adinfohrl_reselects_on_its_schedule_across_calls(chain_runs):
     carries persists in the policy's state."""
     pi = policy.load(chain_runs / "adinfohrl")
     trace = _evaluation_trace(pi, 4, jax.random.key(1))
-    _, chosen = _replay(pi, trace, jax.random.key(2))
+    _, chosen = helpers.replay_policy(pi, trace, jax.random.key(2))
     period = config_lib.value_of(pi.cfg, "option_period")
     off_schedule = np.arange(1, chosen.shape[0]) % period != 0
     np.testing.assert_array_equal(chosen[1:][off_schedule], chosen[:-1][off_schedule])

@@ -18,14 +18,9 @@ import pytest
 import envs
 from soc_jax import render, viewer
 
-# An untrained inverted pendulum on Brax's cheapest pipeline, 4 control steps: seconds to build.
+# SOC's keys of a tiny replay and assigner on helpers.TINY_BRAX.
 TINY_BRAX = [
-    "env=inverted_pendulum",
-    "backend=spring",
-    "episode_length=8",
-    "num_envs=1",
-    "num_options=3",
-    "hidden_size=8",
+    *helpers.TINY_BRAX,
     "buffer_size=64",
     "batch_size=4",
     "learning_starts=8",

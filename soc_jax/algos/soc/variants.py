@@ -64,17 +64,13 @@ def dual_bias(bias, logits, option, rate):
     return policy_over_options.balance_step(bias, option, rate)
 
 
-def _fixed_draw_values(agent, params, obs, mu, log_std):
-    return targets.fixed_draw_option_values(agent, params, obs, mu, log_std)
-
-
 def _mean_action_values(agent, params, obs, mu, log_std):
     del log_std
     return targets.mean_action_values(agent, params, obs, mu)
 
 
 ESTIMATORS = {"single": targets.single_draw, "double": targets.double_draw}
-GREEDY_VALUES = {"mean_action": _mean_action_values, "soft": _fixed_draw_values}
+GREEDY_VALUES = {"mean_action": _mean_action_values, "soft": targets.fixed_draw_option_values}
 TERMINATION_TARGETS = {"assigned": assigned_termination, "uniform": uniform_termination}
 TERMINATION_VALUES = {"raw": raw_termination_values, "adjusted": targets.chosen_by_values}
 HEAD_MASKS = {"assigned": assigned_head, "all": every_head}
