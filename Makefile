@@ -12,7 +12,7 @@ EXTRAS := dev$(if $(EXTRA),$(comma)$(EXTRA),)
 BENCH_OUT ?= runs/bench.json
 TRAIN_OVERRIDES := env=$(ENV) $(if $(STEPS),total_steps=$(STEPS),) $(ARGS)
 
-.PHONY: FORCE install test train evaluate render plot quickstart smoke bench compare timings lint clean
+.PHONY: FORCE install test test-all train evaluate render plot quickstart smoke bench compare timings lint clean
 
 # Re-running is a no-op unless pyproject.toml changed (or EXTRA is given).
 install: $(STAMP)
@@ -25,7 +25,11 @@ $(STAMP): pyproject.toml $(if $(EXTRA),FORCE,)
 	touch $(STAMP)
 
 test: install
-	$(PY) -m pytest -q --durations=15 tests
+	$(PY) -m pytest -q -n auto --dist loadfile --durations=15 tests
+
+# Also the tests marked slow: the MJX rollouts of ant, walker2d and halfcheetah.
+test-all: install
+	$(PY) -m pytest -q -n auto --dist loadfile --durations=15 -m "" tests
 
 train: install
 	$(PY) -m soc_jax.train $(TRAIN_OVERRIDES)

@@ -1,8 +1,11 @@
 """Tests for envs: the Brax suite on MJX, and the wrapper's time limit, auto-reset and guards.
 
 Compiling a Brax env on MJX takes 30-60 s on 2 CPU cores, so each env is compiled once per module,
-as one jitted reset + `lax.scan` rollout, and every Brax check reads that one rollout; the
-wrapper's corner cases use a tiny stand-in core instead.
+as one jitted reset + `lax.scan` rollout, and every Brax check reads that one rollout. The default
+suite rolls out hopper (it terminates, with reset noise) and reacher (it never terminates; its
+reward has a formula); ant, walker2d and halfcheetah are traced for their sizes, and rolled out
+only under `make test-all` (marker `slow`), as they exercise no other wrapper path. The wrapper's
+corner cases use a tiny stand-in core instead.
 """
 
 import dataclasses
@@ -16,6 +19,10 @@ import pytest
 import envs
 
 BRAX_ENVS = ("ant", "hopper", "walker2d", "halfcheetah", "reacher")
+ROLLOUT_ENVS = [
+    name if name in ("hopper", "reacher") else pytest.param(name, marks=pytest.mark.slow)
+    for name in BRAX_ENVS
+]
 NUM_ENVS = 4
 STEPS = 100
 EPISODE_LENGTH = 25  # short, so that the 100 steps cross several time limits
@@ -50,7 +57,7 @@ def _make_rollout(env: envs.Env):
     return jax.jit(rollout)
 
 
-@pytest.fixture(scope="module", params=BRAX_ENVS)
+@pytest.fixture(scope="module", params=ROLLOUT_ENVS)
 def mjx_run(request) -> types.SimpleNamespace:
     """100 uniform random steps of a batch of 4 on the default (MJX) backend, compiled once."""
     env = envs.make_env(request.param, episode_length=EPISODE_LENGTH, num_envs=NUM_ENVS)
@@ -66,12 +73,22 @@ def _ended(steps) -> np.ndarray:
     return (steps.terminated + steps.truncated + steps.nonfinite) > 0  # [T, N]
 
 
-def test_brax_env_builds_on_mjx_with_documented_sizes(mjx_run):
-    env, info = mjx_run.env, envs.ENV_INFO[mjx_run.env.name]
+@pytest.mark.parametrize("name", BRAX_ENVS)
+def test_brax_env_builds_on_mjx_with_documented_sizes(name):
+    """Every tuned env builds on MJX with the sizes ENV_INFO states (its reset is traced for the
+    observation size, not compiled: seconds per env)."""
+    env, info = (
+        envs.make_env(name, episode_length=EPISODE_LENGTH, num_envs=NUM_ENVS),
+        envs.ENV_INFO[name],
+    )
     assert (env.backend, env.num_envs, env.episode_length) == ("mjx", NUM_ENVS, EPISODE_LENGTH)
     assert env.observation_size == info["observation_size"]
     assert env.action_size == info["action_size"]
     assert isinstance(env.observation_size, int) and isinstance(env.action_size, int)
+
+
+def test_a_rollout_has_the_documented_shapes(mjx_run):
+    env = mjx_run.env
     assert mjx_run.first.obs.shape == (NUM_ENVS, env.observation_size)
     assert mjx_run.steps.obs.shape == (STEPS, NUM_ENVS, env.observation_size)
     assert mjx_run.steps.next_obs.dtype == np.float32 and mjx_run.steps.reward.dtype == np.float32
