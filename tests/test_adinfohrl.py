@@ -8,7 +8,6 @@ import functools
 import json
 import math
 
-import experiment_scripts
 import helpers
 import jax
 import jax.numpy as jnp
@@ -416,17 +415,3 @@ def test_train_runs_checkpoints_and_resumes_exactly(resume_runs):
         *resume_runs, {"eval/option_duration", "eval/option_usage", "eval/switches_per_1000"}
     )
     assert saved["algo"] == "adinfohrl" and saved["algo_section"]["option_window"] == 100
-
-
-def test_action_saturation_counts_the_living_steps_of_each_seed(resume_runs):
-    """experiments/action_saturation.py on the 600-step run: every component of a nonzero action
-    exceeds a threshold of 1e-9, none exceeds 1; one share per action dimension, per seed."""
-    script = experiment_scripts.load("action_saturation")
-    straight, _ = resume_runs
-    low = script.saturation(straight, episodes=3, step=-1, threshold=1e-9)
-    high = script.saturation(straight, episodes=3, step=-1, threshold=1.0)
-    assert low["checkpoint_step"] == 600 and [s["seed"] for s in low["seeds"]] == [0, 1]
-    for seed in low["seeds"]:
-        assert seed["saturated_share"] == 1.0 and len(seed["per_dimension"]) == 1
-        assert len(seed["episode_lengths"]) == 3 and min(seed["episode_lengths"]) >= 1
-    assert all(s["saturated_share"] == 0.0 for s in high["seeds"])

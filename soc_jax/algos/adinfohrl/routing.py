@@ -3,7 +3,7 @@
 The actor step trains, for every replayed sample, only the actor of the option assigned to it.
 Applying all K actors to every row and picking one wastes K - 1 of every K forward and backward
 passes: at K = 4 on hopper that was about a quarter of a transition's arithmetic
-(`experiments/adinfohrl_cost.py`). Here the rows are grouped by
+(docs/baselines.md, "Where AdInfoHRL's time goes"). Here the rows are grouped by
 option into tiles of `tile` rows, each group starting a fresh tile, and each tile goes through
 the one network its rows belong to, so the work is about B + K * tile rows, not K * B. The rows
 a group leaves empty in its last tile are padding, never read back, so no gradient reaches them:

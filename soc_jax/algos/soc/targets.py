@@ -159,9 +159,9 @@ def mean_action_values(agent: Any, params: Any, obs: jax.Array, mu: jax.Array) -
     return jnp.min(per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(mu)), axis=0)
 
 
-# Draws of `fixed_draw_option_values`, twice the 8 by which `experiments/usage_bias_check.py`
-# estimates acting's values; each costs one critic pass over the N x K (state, option) pairs of
-# an evaluation step.
+# Draws of `fixed_draw_option_values`, twice the 8 with which the usage-bias check of
+# docs/results.md estimated acting's values; each costs one critic pass over the N x K
+# (state, option) pairs of an evaluation step.
 GREEDY_DRAWS = 16
 
 
