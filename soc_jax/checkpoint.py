@@ -12,6 +12,12 @@ lacks, or holds and the state has not, is one error that names it. Format 1 (eve
 before names, its meta without `format`) stored the leaves as `leaf_00012`, numbered in the order
 `jax.tree.leaves` visits them; `positional_keys` migrates it onto the state's names.
 
+Each save also records a CRC-32 of every leaf's bytes, and of the meta, under `checksums` in the
+meta; a restore recomputes them and refuses a checkpoint whose data changed on disk, since a
+flipped bit inside a data file can decode into a different value without any error from orbax.
+Checkpoints written before checksums restore unchecked. A leaf sharded over several processes has
+no checksum: no one process holds all of its bytes.
+
 A state sharded over several devices (soc_jax/sharding.py) is saved as its global arrays, every
 process writing its own shards; a restore reads each leaf straight into the sharding of the
 template it is given, so one checkpoint restores onto any device count whose mesh fits the shapes.
@@ -20,11 +26,13 @@ template it is given, so one checkpoint restores onto any device count whose mes
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import pathlib
 import shutil
 import sys
+import zlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
@@ -39,6 +47,8 @@ CHECKPOINT_DIR = "checkpoints"
 UNRESTORABLE_DIR = "checkpoints_unrestorable"  # beside CHECKPOINT_DIR, out of orbax's sight
 FORMAT = 2  # 1: positional leaves; 2: leaves by key path
 FORMAT_KEY = "format"  # in each checkpoint's meta; format 1 did not write it
+CHECKSUMS_KEY = "checksums"  # in the meta: {"leaves": {storage key: crc32}, "meta": crc32}
+RESERVED_KEYS = (FORMAT_KEY, CHECKSUMS_KEY)
 
 Name = tuple[str, ...]  # a leaf's key path, one string per level
 
@@ -225,6 +235,42 @@ def _mismatch(where: pathlib.Path, written: int, what: str, names: list[str]) ->
     )
 
 
+def _crc(x: Any) -> int | None:
+    """CRC-32 of an array's bytes in C order, or None for one sharded across processes."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        return None
+    return zlib.crc32(np.ascontiguousarray(np.asarray(x)).data)
+
+
+def _meta_crc(meta: dict[str, Any]) -> int:
+    return zlib.crc32(json.dumps(meta, sort_keys=True).encode())
+
+
+def checksums(stored: dict[Name, Any], meta: dict[str, Any]) -> dict[str, Any]:
+    """The `checksums` meta entry of a save: the CRC-32 of every leaf and of the meta."""
+    leaves = {dotted(name): _crc(x) for name, x in stored.items()}
+    return {"leaves": {k: v for k, v in leaves.items() if v is not None}, "meta": _meta_crc(meta)}
+
+
+def _verify(
+    where: pathlib.Path, meta: dict[str, Any], sums: dict[str, Any], read: dict[Name, Any]
+) -> None:
+    """Raise CheckpointError where the meta or a leaf read back differs from what was saved."""
+    if _meta_crc(meta) != sums.get("meta"):
+        raise CheckpointError(f"checkpoint {where} is damaged: its meta differs from when saved")
+    bad = [
+        dotted(key)
+        for key, x in read.items()
+        if dotted(key) in sums["leaves"] and _crc(x) != sums["leaves"][dotted(key)]
+    ]
+    if bad:
+        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+        raise CheckpointError(
+            f"checkpoint {where} is damaged: field {bad[0]}{more} differs from the data saved "
+            "(checksum mismatch)"
+        )
+
+
 def _shape(x: Any) -> tuple[int, ...]:
     return tuple(x.shape)
 
@@ -350,16 +396,20 @@ class Checkpointer:
         bad = nonfinite_leaves(state)
         if bad:
             raise CheckpointError(f"refusing to checkpoint a non-finite state: {bad[:5]}")
-        if FORMAT_KEY in meta:
-            raise CheckpointError(f"meta key {FORMAT_KEY!r} is the checkpoint's own; rename it")
-        stored = to_storable(state)
+        for key in RESERVED_KEYS:
+            if key in meta:
+                raise CheckpointError(f"meta key {key!r} is the checkpoint's own; rename it")
+        flat = _storable(state)
+        meta = {**meta, FORMAT_KEY: FORMAT}
+        meta[CHECKSUMS_KEY] = checksums(flat, meta)
+        stored = _nest(flat)
         try:
             with _orbax_quiet():
                 self._manager.save(
                     step,
                     args=ocp.args.Composite(
                         state=ocp.args.StandardSave(stored),
-                        meta=ocp.args.JsonSave({**meta, FORMAT_KEY: FORMAT}),
+                        meta=ocp.args.JsonSave(meta),
                     ),
                     force=True,
                 )
@@ -445,6 +495,15 @@ class Checkpointer:
         if differ:
             raise _mismatch(where, written, "field", differ)
         restored = self._read(step, {keys[name]: placed[name] for name in wanted}, partial)
+        sums = meta.pop(CHECKSUMS_KEY, None)
+        if sums is not None:
+            # A leaf read into another dtype than it was saved in (orbax casts) has other bytes.
+            same = {
+                key: x
+                for key, x in restored.items()
+                if np.dtype(stored[key].dtype) == np.dtype(x.dtype)
+            }
+            _verify(where, meta, sums, same)
         return {name: restored[keys[name]] for name in wanted}, meta
 
     def _read_meta(self, step: int, where: pathlib.Path) -> dict[str, Any]:

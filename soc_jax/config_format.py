@@ -55,6 +55,7 @@ def from_dict(data: dict[str, Any]) -> Config:
         raise ConfigError(
             f"saved config has algo={algo!r}: expected one of {', '.join(CHOICES['algo'])}"
         )
+    current = data.get(FORMAT_KEY, 1) == CONFIG_FORMAT
     data = _migrated(data, algo)
     unknown = sorted(set(data) - {*FIELDS, SECTION_FIELD})
     own = data.pop(SECTION_FIELD)
@@ -62,6 +63,14 @@ def from_dict(data: dict[str, Any]) -> Config:
     if unknown:
         raise ConfigError(
             f"saved config has unknown keys {unknown} for algo={algo}: incompatible soc_jax version"
+        )
+    # The current format saves every key, so a missing one was deleted, not added since: filling
+    # it with today's default would change the run without a word. Older formats migrate above.
+    missing = sorted(set(FIELDS) - set(data)) + sorted(set(section_fields(algo)) - set(own))
+    if current and missing:
+        raise ConfigError(
+            f"saved config lacks keys {missing} for algo={algo}: put them back (command.txt "
+            "holds the command that started the run)"
         )
     cfg = Config(**data, algo_section=algos.section_class(algo)(**own))
     validate(cfg)

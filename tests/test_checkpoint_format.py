@@ -171,3 +171,54 @@ def test_a_checkpoint_of_a_newer_format_is_refused_in_one_line(tmp_path):
     with pytest.raises(checkpoint.CheckpointFormatError, match=r"format='two' .* one of 1, 2$"):
         ckpt.restore(state, 2)
     ckpt.close()
+
+
+def _flip_bit(path: pathlib.Path, bit: int) -> None:
+    data = bytearray(path.read_bytes())
+    data[bit // 8] ^= 1 << (bit % 8)
+    path.write_bytes(bytes(data))
+
+
+def test_a_flipped_bit_in_a_checkpoints_array_files_is_refused_never_restored_altered(tmp_path):
+    rng = np.random.default_rng(0)
+    state = {
+        "w": rng.normal(size=(64, 32)).astype(np.float32),
+        "k": rng.integers(0, 2**31 - 1, size=(100,), dtype=np.int32),
+    }
+    _saved(tmp_path / "saved", state).close()
+    data = sorted(p for p in (tmp_path / "saved" / "checkpoints" / "1" / "state").rglob("*"))
+    data = [p for p in data if p.is_file()]
+    sizes = np.array([p.stat().st_size for p in data])
+    refused = 0
+    for flip in range(40):
+        run = tmp_path / f"flip{flip}"
+        shutil.copytree(tmp_path / "saved", run)
+        # A bit drawn uniformly over every byte of the state's files, as a disk error would be.
+        bit = int(rng.integers(0, 8 * sizes.sum()))
+        index = int(np.searchsorted(np.cumsum(8 * sizes), bit, side="right"))
+        _flip_bit(run / data[index].relative_to(tmp_path / "saved"), bit - 8 * sizes[:index].sum())
+        ckpt = checkpoint.Checkpointer(run, None, create=False)
+        try:
+            restored, _, _ = ckpt.restore(state)
+        except checkpoint.CheckpointError as err:
+            assert "\n" not in str(err)
+            refused += 1
+        else:  # only a flip in bytes no restore reads may pass, and then nothing changed
+            for name in state:
+                np.testing.assert_array_equal(restored[name], state[name], err_msg=f"flip {flip}")
+        finally:
+            ckpt.close()
+    assert refused >= 30  # most of the bytes are the arrays' own
+
+
+def test_a_changed_meta_value_is_refused(tmp_path):
+    state = {"w": np.arange(4, dtype=np.float32)}
+    saver = checkpoint.Checkpointer(tmp_path, None)
+    saver.save(1, state, {"env_steps": 1000})
+    saver.close()
+    meta = _meta_file(tmp_path, 1)
+    meta.write_text(meta.read_text().replace("1000", "1008"))
+    ckpt = checkpoint.Checkpointer(tmp_path, None, create=False)
+    with pytest.raises(checkpoint.CheckpointError, match="is damaged: its meta differs"):
+        ckpt.restore(state)
+    ckpt.close()

@@ -93,6 +93,19 @@ def test_the_saved_form_carries_its_format_and_restores_equal():
             config_format.from_dict({**saved, key: value})
 
 
+def test_a_key_deleted_from_a_current_config_is_named_not_filled_with_a_default():
+    saved = json.loads(json.dumps(config_format.to_dict(helpers.tiny_config())))
+    del saved["eval_every"]
+    with pytest.raises(config.ConfigError, match=r"lacks keys \['eval_every'\] for algo=soc"):
+        config_format.from_dict(saved)
+    saved = json.loads(json.dumps(config_format.to_dict(helpers.tiny_config())))
+    section = saved[config_format.SECTION_FIELD]
+    key = sorted(section)[0]
+    del section[key]
+    with pytest.raises(config.ConfigError, match=rf"lacks keys \['{key}'\]"):
+        config_format.from_dict(saved)
+
+
 def test_a_newer_format_is_refused():
     saved = {**config_format.to_dict(helpers.tiny_config()), config_format.FORMAT_KEY: 4}
     with pytest.raises(config.ConfigError, match="config_format=4: expected 1 to 3"):
