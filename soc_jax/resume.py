@@ -4,8 +4,8 @@ is read back, and how checkpoints and metrics are picked up again."""
 from __future__ import annotations
 
 import dataclasses
+import os
 import pathlib
-import shutil
 import sys
 from typing import Any
 
@@ -82,8 +82,9 @@ def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
     """Whether to resume (False: train from step 0); called with the run directory locked.
 
     A run stopped before its first checkpoint has nothing to resume: both a fresh run into its
-    directory and `resume=` of it start it again from step 0 (its metrics lines and TensorBoard
-    events, written after no checkpoint, are dropped). A run with checkpoints is only resumed.
+    directory and `resume=` of it start it again from step 0. Its metrics lines and TensorBoard
+    events are moved aside (`metrics.jsonl.1`, ...), never deleted: they may be all that is left
+    of a run whose checkpoints were removed. A run with checkpoints is only resumed.
     """
     from soc_jax import checkpoint as ckpt_lib
     from soc_jax import metrics as metrics_lib
@@ -107,9 +108,23 @@ def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
             f"run_dir={run_dir} holds a run that stopped before its first checkpoint; starting "
             "this run from step 0 in its place"
         )
-    (run_dir / metrics_lib.METRICS_FILE).unlink(missing_ok=True)
-    shutil.rmtree(run_dir / metrics_lib.TB_DIR, ignore_errors=True)
+    moved = [
+        set_aside(run_dir / name)
+        for name in (metrics_lib.METRICS_FILE, metrics_lib.TB_DIR)
+        if (run_dir / name).exists()
+    ]
+    if moved:
+        warn("kept the earlier history as " + " and ".join(str(m) for m in moved))
     return False
+
+
+def set_aside(path: pathlib.Path) -> pathlib.Path:
+    """Rename `path` to the first free `path.1`, `path.2`, ...; returns the new path."""
+    n = 1
+    while (target := path.with_name(f"{path.name}.{n}")).exists():
+        n += 1
+    os.replace(path, target)
+    return target
 
 
 def restore_newest(checkpointer, state, run_dir: pathlib.Path):

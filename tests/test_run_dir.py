@@ -122,18 +122,26 @@ def _stopped_before_first_checkpoint(copy: pathlib.Path) -> pathlib.Path:
 
 def test_resume_of_a_run_without_a_checkpoint_starts_it_again_in_place(finished, copy, capsys):
     run = _stopped_before_first_checkpoint(copy)
+    history = (run / "metrics.jsonl").read_bytes()
     assert train.main([f"resume={run}", "total_steps=400"]) == 0
     err = capsys.readouterr().err
     assert "stopped before its first checkpoint; starting it again from step 0" in err
     assert helpers.run_lines(run) == _lines_up_to(finished, 400)  # no line of the first try
     _assert_same_checkpoint(finished, run, 400)
+    # The first try's history is moved aside, whole, and the message names where.
+    assert (run / "metrics.jsonl.1").read_bytes() == history
+    assert f"kept the earlier history as {run / 'metrics.jsonl.1'}" in err
 
 
 def test_a_fresh_run_into_a_run_without_a_checkpoint_takes_its_place(finished, copy, capsys):
     run = _stopped_before_first_checkpoint(copy)
+    (run / "metrics.jsonl.1").write_text("an older try\n")
+    history = (run / "metrics.jsonl").read_bytes()
     assert train.main([*BASE, "total_steps=400", f"run_dir={run}"]) == 0
     assert "starting this run from step 0 in its place" in capsys.readouterr().err
     assert helpers.run_lines(run) == _lines_up_to(finished, 400)
+    assert (run / "metrics.jsonl.1").read_text() == "an older try\n"  # nothing is overwritten
+    assert (run / "metrics.jsonl.2").read_bytes() == history
     assert json.loads((run / "config.json").read_text())["total_steps"] == 400
 
 
