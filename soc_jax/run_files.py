@@ -31,9 +31,23 @@ PACKAGES = (
 )
 
 
-def default_run_dir(cfg: Config) -> pathlib.Path:
+def default_run_dir(cfg: Config, claim: bool = True) -> pathlib.Path:
+    """`runs/<env>/<timestamp>`, created here when `claim`: two runs started in the same second
+    get `<timestamp>` and `<timestamp>-2`, since an exclusive mkdir lets only one of them have
+    each name."""
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return pathlib.Path("runs") / cfg.env / stamp
+    parent = pathlib.Path("runs") / cfg.env
+    if not claim:
+        return parent / stamp
+    parent.mkdir(parents=True, exist_ok=True)
+    n = 1
+    while True:
+        candidate = parent / (stamp if n == 1 else f"{stamp}-{n}")
+        try:
+            candidate.mkdir()
+            return candidate
+        except FileExistsError:
+            n += 1
 
 
 def next_commands(cfg: Config, run_dir: pathlib.Path) -> list[str]:

@@ -105,7 +105,11 @@ def train(cfg: Config, resuming: bool, argv: list[str]) -> pathlib.Path:
     """
     from soc_jax import hosts
 
-    run_dir = pathlib.Path(cfg.run_dir) if cfg.run_dir else run_files.default_run_dir(cfg)
+    run_dir = (
+        pathlib.Path(cfg.run_dir)
+        if cfg.run_dir
+        else run_files.default_run_dir(cfg, claim=hosts.is_primary())
+    )
     if not hosts.is_primary():
         return _train_as_secondary(cfg, argv, run_dir)
     hint = (

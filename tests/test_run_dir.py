@@ -7,6 +7,7 @@ env; a run that is changed is a copy of one finished run.
 from __future__ import annotations
 
 import contextlib
+import datetime
 import json
 import logging
 import os
@@ -21,7 +22,7 @@ import numpy as np
 import pytest
 import stub_algorithm
 
-from soc_jax import checkpoint, evaluate, rundir, train
+from soc_jax import checkpoint, evaluate, run_files, rundir, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BASE = stub_algorithm.BANDIT_RUN
@@ -108,6 +109,21 @@ def test_evaluate_into_a_held_run_is_refused_but_may_write_elsewhere(copy, tmp_p
         out = tmp_path / "elsewhere"
         assert evaluate.main([f"run_dir={copy}", "episodes=2", f"out={out}"]) == 0
     assert (out / evaluate.TRACE_FILE).is_file()
+
+
+def test_default_run_dirs_of_runs_started_in_the_same_second_differ(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    second = datetime.datetime(2026, 12, 24, 23, 45, 1)
+    monkeypatch.setattr(run_files.datetime, "datetime", type("Frozen", (), {"now": lambda: second}))
+    cfg = helpers.tiny_config()
+    claimed = [run_files.default_run_dir(cfg) for _ in range(3)]
+    stamp = pathlib.Path("runs") / cfg.env / "20261224-234501"
+    assert claimed == [
+        stamp,
+        stamp.with_name(f"{stamp.name}-2"),
+        stamp.with_name(f"{stamp.name}-3"),
+    ]
+    assert all(d.is_dir() for d in claimed)
 
 
 # --- No dead end before the first checkpoint. ---
