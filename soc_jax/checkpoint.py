@@ -252,12 +252,16 @@ def checksums(stored: dict[Name, Any], meta: dict[str, Any]) -> dict[str, Any]:
     return {"leaves": {k: v for k, v in leaves.items() if v is not None}, "meta": _meta_crc(meta)}
 
 
+def _verify_meta(where: pathlib.Path, meta: dict[str, Any], sums: dict[str, Any]) -> None:
+    if _meta_crc(meta) != sums.get("meta"):
+        raise CheckpointError(f"checkpoint {where} is damaged: its meta differs from when saved")
+
+
 def _verify(
     where: pathlib.Path, meta: dict[str, Any], sums: dict[str, Any], read: dict[Name, Any]
 ) -> None:
     """Raise CheckpointError where the meta or a leaf read back differs from what was saved."""
-    if _meta_crc(meta) != sums.get("meta"):
-        raise CheckpointError(f"checkpoint {where} is damaged: its meta differs from when saved")
+    _verify_meta(where, meta, sums)
     bad = [
         dotted(key)
         for key, x in read.items()
@@ -505,6 +509,15 @@ class Checkpointer:
             }
             _verify(where, meta, sums, same)
         return {name: restored[keys[name]] for name in wanted}, meta
+
+    def read_meta(self, step: int) -> dict[str, Any]:
+        """A checkpoint's meta alone, checked against its checksum, without reading a leaf."""
+        where = self.directory / str(step)
+        meta = self._read_meta(step, where)
+        sums = meta.pop(CHECKSUMS_KEY, None)
+        if sums is not None:
+            _verify_meta(where, meta, sums)
+        return meta
 
     def _read_meta(self, step: int, where: pathlib.Path) -> dict[str, Any]:
         try:

@@ -13,6 +13,7 @@ import fcntl
 import json
 import os
 import pathlib
+import sys
 
 from soc_jax import config_format, errors
 from soc_jax.config import Config
@@ -99,7 +100,7 @@ def read_config(run_dir: pathlib.Path, label: str) -> Config:
         if not run_dir.is_dir():
             raise RunDirError(f"{label}: no such directory")
         if not path.is_file():
-            raise RunDirError(f"{label}: not a run directory (no {CONFIG_FILE})")
+            return _config_from_checkpoint(run_dir, label)
         text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise RunDirError(f"{label}: cannot be read ({errors.reason(err)})") from None
@@ -110,3 +111,42 @@ def read_config(run_dir: pathlib.Path, label: str) -> Config:
             f"{label}: unreadable {CONFIG_FILE} ({errors.reason(err)}); restore it from a copy "
             f"(the command that started the run is in {COMMAND_FILE})"
         ) from None
+
+
+SAVED_CONFIG_KEY = "config"  # each checkpoint's meta holds the run's saved config too
+
+
+def _config_from_checkpoint(run_dir: pathlib.Path, label: str) -> Config:
+    """The config the newest checkpoint was saved with, where config.json is gone: otherwise a
+    run with checkpoints could be neither resumed (no config) nor started again (it has
+    checkpoints). A resume writes config.json again, as every resume does."""
+    from soc_jax import checkpoint
+
+    steps = checkpoint.complete_steps(run_dir)
+    if not steps:
+        raise RunDirError(f"{label}: not a run directory (no {CONFIG_FILE})")
+    ckpt = checkpoint.Checkpointer(run_dir, keep=None, create=False, alone=True)
+    try:
+        meta = ckpt.read_meta(steps[-1])
+    except checkpoint.CheckpointError as err:
+        raise RunDirError(f"{label}: {CONFIG_FILE} is missing, and {err}") from None
+    finally:
+        ckpt.close()
+    if SAVED_CONFIG_KEY not in meta:
+        raise RunDirError(
+            f"{label}: {CONFIG_FILE} is missing, and checkpoint {steps[-1]} was saved without a "
+            f"copy of it: put {CONFIG_FILE} back from a copy (the command that started the run "
+            f"is in {COMMAND_FILE})"
+        )
+    try:
+        cfg = config_format.from_dict(meta[SAVED_CONFIG_KEY])
+    except (ValueError, TypeError) as err:
+        raise RunDirError(
+            f"{label}: checkpoint {steps[-1]}'s config: {errors.reason(err)}"
+        ) from None
+    print(
+        f"warning: {label}: {CONFIG_FILE} is missing; using the copy saved in checkpoint "
+        f"{steps[-1]}",
+        file=sys.stderr,
+    )
+    return cfg

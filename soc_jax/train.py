@@ -335,6 +335,8 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
                     "metrics_lines": logger.lines,
                     "last_eval": last_eval,
                     "devices": programs.placement.devices,
+                    # config.json's content, so that a run whose config.json is lost resumes.
+                    rundir.SAVED_CONFIG_KEY: config_format.to_dict(cfg),
                 }
                 checkpointer.save(steps, state, meta)
             if stopping and not done:

@@ -322,3 +322,26 @@ def test_a_corrupt_config_is_named_by_train_and_evaluate(copy, capsys):
     assert train.main([f"resume={copy}"]) == train.EXIT_BAD_INPUT
     assert "unreadable config.json" in capsys.readouterr().err
     assert helpers.snapshot(copy) == before
+
+
+def test_a_deleted_config_is_read_back_from_the_newest_checkpoint_and_rewritten(
+    finished, copy, capsys
+):
+    saved = json.loads((copy / "config.json").read_text())
+    (copy / "config.json").unlink()
+    assert train.main([f"resume={copy}", "total_steps=1200"]) == 0
+    err = capsys.readouterr().err
+    assert "config.json is missing; using the copy saved in checkpoint 800" in err
+    rewritten = json.loads((copy / "config.json").read_text())
+    assert rewritten == {**saved, "total_steps": 1200, "run_dir": str(copy), "resume": str(copy)}
+    assert helpers.run_lines(copy)[: len(helpers.run_lines(finished))] == helpers.run_lines(
+        finished
+    )
+
+
+def test_a_deleted_config_without_a_saved_copy_names_the_way_out(copy, capsys):
+    (copy / "config.json").unlink()
+    shutil.rmtree(copy / "checkpoints")
+    assert train.main([f"resume={copy}"]) == train.EXIT_BAD_INPUT
+    (line,) = _error_lines(capsys.readouterr().err)
+    assert "not a run directory (no config.json)" in line
