@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import types
 import typing
 from typing import Any
@@ -50,8 +51,28 @@ def check_choice(key: str, value: Any, valid: tuple[str, ...]) -> None:
         raise ConfigError(f"{key}={value!r}: expected one of {', '.join(valid)}")
 
 
+INT_LIMIT = 2**31  # JAX indexes and counts in int32: a larger count overflows inside XLA
+TYPE_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+def check_type(key: str, value: Any, kind: type) -> None:
+    """A saved config.json can hold any JSON type; the command line parses by the field's type.
+    A float key takes an int; bool, which Python counts as an int, is only a bool."""
+    if kind not in TYPE_NAMES:
+        return
+    if kind is bool or isinstance(value, bool):
+        ok = kind is bool and isinstance(value, bool)
+    else:  # numpy's integers and floats count as Python's
+        ok = isinstance(value, {int: numbers.Integral, float: numbers.Real}.get(kind, kind))
+    if not ok:
+        raise ConfigError(f"{key}={value!r}: expected {TYPE_NAMES[kind]}")
+    if kind is int and key != "seed" and not -INT_LIMIT < value < INT_LIMIT:
+        raise ConfigError(f"{key}={value}: expected an integer below 2**31 (JAX counts in int32)")
+
+
 def check_value(key: str, value: Any, kind: type, check: str, valid: tuple[str, ...]) -> None:
     """One key's value by its field's check."""
+    check_type(key, value, kind)
     if kind is float and not math.isfinite(value):
         # NaN or inf would only surface much later as a non-finite loss that names no key.
         raise ConfigError(f"{key}={value}: expected a finite number")

@@ -106,6 +106,33 @@ def test_a_key_deleted_from_a_current_config_is_named_not_filled_with_a_default(
         config_format.from_dict(saved)
 
 
+def test_wrong_types_and_out_of_range_counts_in_a_saved_config_name_their_key():
+    from soc_jax.config_checks import field_types
+
+    saved = json.loads(json.dumps(config_format.to_dict(helpers.tiny_config())))
+    section = saved[config_format.SECTION_FIELD]
+    float_key = next(k for k, t in field_types(soc_config.SOCConfig).items() if t is float)
+    bool_key = next(k for k, t in field_types(config.Config).items() if t is bool)
+    cases = [
+        ({**saved, "eval_every": "1000"}, r"eval_every='1000': expected an integer$"),
+        ({**saved, bool_key: 1}, rf"{bool_key}=1: expected true or false$"),
+        ({**saved, "num_envs": True}, r"num_envs=True: expected an integer$"),
+        (
+            {**saved, "num_envs": 10**12},
+            r"num_envs=1000000000000: expected an integer below 2\*\*31",
+        ),
+        (
+            {**saved, config_format.SECTION_FIELD: {**section, float_key: [0.1]}},
+            rf"{float_key}=\[0.1\]: expected",
+        ),
+    ]
+    for data, message in cases:
+        with pytest.raises(config.ConfigError, match=message):
+            config_format.from_dict(data)
+    # A float key takes an integer, as JSON writes 1.0 back as 1 in some tools.
+    config_format.from_dict({**saved, config_format.SECTION_FIELD: {**section, float_key: 1}})
+
+
 def test_a_newer_format_is_refused():
     saved = {**config_format.to_dict(helpers.tiny_config()), config_format.FORMAT_KEY: 4}
     with pytest.raises(config.ConfigError, match="config_format=4: expected 1 to 3"):
