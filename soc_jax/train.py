@@ -162,10 +162,9 @@ def _train_as_secondary(cfg: Config, argv: list[str], run_dir: pathlib.Path) -> 
 
 
 def _train_locked(cfg: Config, resuming: bool, argv: list[str], run_dir: pathlib.Path) -> None:
-    # The stop flag is armed before anything compiles: a Ctrl-C during the minutes of the first
-    # compile is honoured at the first chunk boundary, with a checkpoint.
+    # Until the loop starts, a signal stops the run at once, even inside a compile (stopping.py).
     stop = stopping.StopFlag()
-    stop.install()
+    stop.install_immediate()
     try:
         _say(
             f"run directory: {run_dir}  ({cfg.env}/{cfg.backend}, "
@@ -213,6 +212,7 @@ def _train_with_stop(cfg, resuming, argv, run_dir: pathlib.Path, stop: stopping.
                 run_files.write_run_files(run_dir, cfg, argv)
             last_eval = meta.get("last_eval")
         programs = _compile(algo, state, cfg, placement)
+        stop.install()
         try:
             _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, stop)
         except ckpt_lib.CheckpointError as err:
