@@ -162,9 +162,16 @@ def _train_as_secondary(cfg: Config, argv: list[str], run_dir: pathlib.Path) -> 
 
 
 def _train_locked(cfg: Config, resuming: bool, argv: list[str], run_dir: pathlib.Path) -> None:
-    # Until the loop starts, a signal stops the run at once, even inside a compile (stopping.py).
+    from soc_jax import hosts
+
+    # Until the loop starts, a signal stops a one-process run at once, even inside a compile
+    # (stopping.py). The processes of a multi-process run agree on a stop at a chunk boundary
+    # instead: one of them ending alone would leave the others waiting for it.
     stop = stopping.StopFlag()
-    stop.install_immediate()
+    if hosts.count() == 1:
+        stop.install_immediate()
+    else:
+        stop.install()
     try:
         _say(
             f"run directory: {run_dir}  ({cfg.env}/{cfg.backend}, "
