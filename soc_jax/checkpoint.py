@@ -392,8 +392,11 @@ class Checkpointer:
         )
         self._manager = ocp.CheckpointManager(self.directory, options=options)
 
-    def steps(self) -> list[int]:
-        """Complete checkpoints only: orbax ignores unfinished temporary directories."""
+    def steps(self, fresh: bool = False) -> list[int]:
+        """Complete checkpoints only: orbax ignores unfinished temporary directories. `fresh`
+        lists the directory again, for a reader while a trainer saves and rotates."""
+        if fresh:
+            self._manager.reload()
         return sorted(self._manager.all_steps())
 
     def save(self, step: int, state: Any, meta: dict[str, Any]) -> None:

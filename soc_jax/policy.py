@@ -52,6 +52,9 @@ def read_config(run_dir: str | pathlib.Path) -> config_lib.Config:
         raise PolicyError(str(err)) from None
 
 
+ROTATION_RETRIES = 5  # listings of the checkpoints while a trainer keeps rotating them away
+
+
 def restore_acting_parts(
     run_dir: str | pathlib.Path,
     cfg: config_lib.Config,
@@ -76,17 +79,26 @@ def restore_acting_parts(
         if step is not None:
             parts, _, restored = checkpointer.restore_subset(layout, select, step)
             return parts, restored
-        # The newest checkpoint whose acting parts restore; newer ones that do not are named.
-        reasons = []
-        for candidate in reversed(checkpointer.steps()):
-            try:
-                parts, _, restored = checkpointer.restore_subset(layout, select, candidate)
-            except ckpt_lib.CheckpointError as err:
-                reasons.append(str(err))
-                continue
-            for reason in reasons:
-                print(f"warning: skipped: {reason}", file=sys.stderr)
-            return parts, restored
+        # The newest checkpoint whose acting parts restore; newer ones that do not are named. A
+        # training run may save and rotate meanwhile: a checkpoint that is gone when its read
+        # fails was rotated away, not damaged, and the steps are listed again.
+        reasons: list[str] = []
+        for _ in range(ROTATION_RETRIES):
+            rotated = False
+            for candidate in reversed(checkpointer.steps(fresh=True)):
+                try:
+                    parts, _, restored = checkpointer.restore_subset(layout, select, candidate)
+                except ckpt_lib.CheckpointError as err:
+                    if not (checkpointer.directory / str(candidate)).exists():
+                        rotated = True
+                        break
+                    reasons.append(str(err))
+                    continue
+                for reason in reasons:
+                    print(f"warning: skipped: {reason}", file=sys.stderr)
+                return parts, restored
+            if not rotated:
+                break
         raise ckpt_lib.CheckpointError(
             "; ".join(reasons) or f"no complete checkpoint in {checkpointer.directory}"
         )

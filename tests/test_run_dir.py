@@ -345,3 +345,22 @@ def test_a_deleted_config_without_a_saved_copy_names_the_way_out(copy, capsys):
     assert train.main([f"resume={copy}"]) == train.EXIT_BAD_INPUT
     (line,) = _error_lines(capsys.readouterr().err)
     assert "not a run directory (no config.json)" in line
+
+
+def test_evaluate_reads_past_a_checkpoint_rotated_away_while_it_reads(copy, monkeypatch, capsys):
+    real = checkpoint.Checkpointer.restore_subset
+    reads = []
+
+    def rotating(self, like, select, step=None):
+        reads.append(step)
+        if len(reads) == 1:  # as this read starts, a trainer saves 1200 and rotates 800 away
+            shutil.copytree(self.directory / str(step), self.directory / "1200")
+            shutil.rmtree(self.directory / str(step))
+        return real(self, like, select, step)
+
+    monkeypatch.setattr(checkpoint.Checkpointer, "restore_subset", rotating)
+    assert evaluate.main([f"run_dir={copy}", "episodes=2", f"out={copy.parent / 'eval'}"]) == 0
+    out, err = capsys.readouterr()
+    assert reads == [800, 1200]
+    assert "checkpoint of step 1,200 restored" in out
+    assert "skipped" not in err and "cannot be restored" not in err
