@@ -161,6 +161,9 @@ SHARED_KEYS = tuple(FIELDS)
 # Where the state lives and which processes hold it: read by the one host loop of every algorithm,
 # and free to change on a resume (docs/scaling.md).
 PLACEMENT_KEYS = ("devices", "shard", "coordinator_address", "num_processes", "process_id")
+# What `resume=` may change: where and how long a run trains, not what it trains. A saved config
+# that lacks one of them (written before the key existed) takes its default.
+RESUME_MAY_CHANGE = ("resume", "total_steps", "compile_cache", "wandb", *PLACEMENT_KEYS)
 CHOICES: dict[str, Collection[str]] = {
     k: f.metadata["choices"] for k, f in FIELDS.items() if f.metadata["choices"]
 }

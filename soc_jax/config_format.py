@@ -9,7 +9,7 @@ import dataclasses
 from typing import Any
 
 from soc_jax import algos
-from soc_jax.config import CHOICES, FIELDS, Config, section_fields
+from soc_jax.config import CHOICES, FIELDS, RESUME_MAY_CHANGE, Config, section_fields
 from soc_jax.config_checks import SECTION_FIELD, ConfigError, validate
 
 # The saved form's version, so that an old run's config.json is read with the meaning it was
@@ -64,9 +64,12 @@ def from_dict(data: dict[str, Any]) -> Config:
         raise ConfigError(
             f"saved config has unknown keys {unknown} for algo={algo}: incompatible soc_jax version"
         )
-    # The current format saves every key, so a missing one was deleted, not added since: filling
-    # it with today's default would change the run without a word. Older formats migrate above.
-    missing = sorted(set(FIELDS) - set(data)) + sorted(set(section_fields(algo)) - set(own))
+    # The current format saves every key, so a missing one that shapes training was deleted:
+    # filling it with today's default would change the run without a word. A key that resume
+    # may change anyway (wandb, devices, ...) may postdate the file and takes its default.
+    # Older formats migrate above.
+    missing = sorted(set(FIELDS) - set(data) - set(RESUME_MAY_CHANGE))
+    missing += sorted(set(section_fields(algo)) - set(own))
     if current and missing:
         raise ConfigError(
             f"saved config lacks keys {missing} for algo={algo}: put them back (command.txt "

@@ -21,7 +21,7 @@ class RunError(RuntimeError):
 
 # What a resume may change: the budget, how the machine compiles, where the metrics also go and
 # which devices and processes hold the state (never what is trained).
-RESUME_MAY_CHANGE = ("resume", "total_steps", "compile_cache", "wandb", *config_lib.PLACEMENT_KEYS)
+RESUME_MAY_CHANGE = config_lib.RESUME_MAY_CHANGE
 
 
 def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Config, bool]:
