@@ -55,3 +55,23 @@ def test_skips_are_counted_and_a_finite_update_ends_the_streak():
     assert (int(c.step), int(c.nonfinite_updates), int(c.consecutive_nonfinite)) == (4, 3, 1)
     c = nonfinite.count_skips(c, jnp.asarray(False), counts_as_step=False)
     assert (int(c.step), int(c.nonfinite_updates), int(c.consecutive_nonfinite)) == (4, 4, 2)
+
+
+def test_a_step_to_infinite_parameters_from_finite_gradients_is_skipped():
+    big = {"w": jnp.array([4.0, 0.25]), "b": jnp.array(-1.0)}
+    # At a rate of 1e38, GRADS step to about 1e38 (finite in float32); big's 4.0 to -4e38 (not).
+    for grads, rate, stepped in ((GRADS, 0.1, True), (GRADS, 1e38, True), (big, 1e38, False)):
+        tx = optax.sgd(rate)
+        opt = tx.init(PARAMS)
+        params, _, ok = nonfinite.apply_keeping_finite(tx, grads, opt, PARAMS)
+        assert bool(ok) is stepped
+        moved = optax.apply_updates(PARAMS, tx.update(grads, opt, PARAMS)[0])
+        expected = moved if stepped else PARAMS
+        for name in PARAMS:
+            np.testing.assert_array_equal(params[name], expected[name])
+    tx = optax.sgd(0.1)
+    nan = {**GRADS, "b": jnp.array(jnp.nan)}
+    params, _, ok = nonfinite.apply_keeping_finite(tx, nan, tx.init(PARAMS), PARAMS)
+    assert not bool(ok)
+    for name in PARAMS:
+        np.testing.assert_array_equal(params[name], PARAMS[name])

@@ -19,8 +19,11 @@ from soc_jax.types import Counters
 
 
 def all_finite(tree: Any) -> jax.Array:
-    """[] bool: no leaf of `tree` holds a NaN or an infinity."""
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+    """[] bool: no leaf of `tree` holds a NaN or an infinity (true of a tree without leaves)."""
+    leaves = jax.tree.leaves(tree)
+    if not leaves:
+        return jnp.asarray(True)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
 def select(pred: jax.Array, on_true: Any, on_false: Any) -> Any:
@@ -35,6 +38,18 @@ def apply_where(
     updates, new_opt_state = tx.update(grads, opt_state, params)
     stepped = (optax.apply_updates(params, updates), new_opt_state)
     return select(finite, stepped, (params, opt_state))
+
+
+def apply_keeping_finite(
+    tx: optax.GradientTransformation, grads: Any, opt_state: Any, params: Any
+) -> tuple[Any, Any, jax.Array]:
+    """(params, opt_state, ok []): one step of `tx`, skipped unless the gradients and the
+    parameters it gives are finite. A learning rate large enough turns finite gradients into
+    infinite parameters, which no check of the gradients sees."""
+    updates, new_opt_state = tx.update(grads, opt_state, params)
+    new_params = optax.apply_updates(params, updates)
+    ok = all_finite(grads) & all_finite(new_params) & all_finite(new_opt_state)
+    return *select(ok, (new_params, new_opt_state), (params, opt_state)), ok
 
 
 def apply_if_finite(

@@ -335,8 +335,8 @@ def assigner_init(
         (loss, _), g = jax.value_and_grad(losses.reconstruction_loss, has_aux=True)(
             params, agent.assigner, x[idx]
         )
-        updates, opt = agent.assigner_tx.update(g, opt, params)
-        return (optax.apply_updates(params, updates), opt), loss
+        params, opt, _ = nonfinite.apply_keeping_finite(agent.assigner_tx, g, opt, params)
+        return (params, opt), loss
 
     a = state.assigner
     (params, opt), rec = jax.lax.scan(
@@ -415,8 +415,7 @@ def assigner_step(
             weights,
             cfg.algo_section.dec_nu,
         )
-        ok = nonfinite.all_finite(g)
-        params, opt = nonfinite.apply_where(ok, agent.assigner_tx, g, opt, params)
+        params, opt, ok = nonfinite.apply_keeping_finite(agent.assigner_tx, g, opt, params)
         refit = (
             phase * cfg.algo_section.assigner_updates + i + 1
         ) % cfg.algo_section.kmeans_every == 0
