@@ -6,6 +6,7 @@ import json
 import math
 import os
 import pathlib
+import socket
 import sys
 import time
 from typing import Any
@@ -66,6 +67,68 @@ def truncate_lines(path: pathlib.Path, keep: int) -> None:
     files.write_atomic(path, b"".join(lines))
 
 
+class EventFile:
+    """A TensorBoard event file, written and flushed in the caller's thread.
+
+    tensorboardX's SummaryWriter writes from a thread of its own: on a full disk that thread dies
+    with a traceback, and the next writes block forever on its queue. Here a failed write is an
+    OSError that names the file, like any other write of the run. The records are tensorboardX's
+    own (`RecordWriter`, `summary.scalar`); a `purge_step` marks the events after it as replaced,
+    as SummaryWriter's does, for a resumed run.
+    """
+
+    def __init__(self, logdir: pathlib.Path, purge_step: int | None = None):
+        from tensorboardX.proto.event_pb2 import Event, SessionLog
+        from tensorboardX.record_writer import RecordWriter
+
+        logdir.mkdir(parents=True, exist_ok=True)
+        stem = f"events.out.tfevents.{int(time.time()):010d}.{socket.gethostname()}"
+        self.path = logdir / stem
+        n = 1
+        while self.path.exists():  # a resume within the same second
+            self.path, n = logdir / f"{stem}.{n}", n + 1
+        try:
+            self._records = RecordWriter(str(self.path))
+        except OSError as err:
+            raise named(err, self.path) from None
+        self._event, events = Event, [Event(file_version="brain.Event:2")]
+        if purge_step is not None:
+            events.append(Event(step=purge_step, session_log=SessionLog(status=SessionLog.START)))
+        self._write(events)
+
+    def scalars(self, step: int, tagged: dict[str, float]) -> None:
+        from tensorboardX import summary
+
+        self._write(
+            [self._event(step=step, summary=summary.scalar(t, v)) for t, v in tagged.items()]
+        )
+
+    def text(self, step: int, tag: str, text: str) -> None:
+        from tensorboardX import summary
+
+        self._write([self._event(step=step, summary=summary.text(tag, text))])
+
+    def close(self) -> None:
+        try:
+            self._records.close()
+        except OSError as err:
+            raise named(err, self.path) from None
+
+    def _write(self, events: list[Any]) -> None:
+        try:
+            for event in events:
+                event.wall_time = time.time()
+                self._records.write(event.SerializeToString())
+            self._records.flush()
+        except OSError as err:
+            raise named(err, self.path) from None
+
+
+def named(err: OSError, path: pathlib.Path) -> OSError:
+    """`err` naming the file it happened to (a write's OSError names none)."""
+    return OSError(err.errno, err.strerror, str(path))
+
+
 class RunLogger:
     """Appends to `<run_dir>/metrics.jsonl` and TensorBoard; each line is flushed when written.
 
@@ -73,33 +136,32 @@ class RunLogger:
     """
 
     def __init__(self, run_dir: pathlib.Path, purge_step: int | None = None, mirror=None):
-        from tensorboardX import SummaryWriter
-
         self.path = run_dir / METRICS_FILE
         self._file = self.path.open("a", encoding="utf-8")
-        self._tb = SummaryWriter(str(run_dir / TB_DIR), purge_step=purge_step)
+        self._tb = EventFile(run_dir / TB_DIR, purge_step=purge_step)
         self._mirror = mirror
         self.lines = count_lines(self.path)
 
     def write_config(self, config: dict[str, Any], step: int = 0) -> None:
         """The run's config in TensorBoard's text tab, as a table with one row per key."""
         rows = "\n".join(f"| {k} | {v!r} |" for k, v in config.items())
-        self._tb.add_text("config", "| key | value |\n| --- | --- |\n" + rows, step)
+        self._tb.text(step, "config", "| key | value |\n| --- | --- |\n" + rows)
 
     def write(self, step: int, record: dict[str, Any]) -> None:
         line = {"step": int(step), **{k: to_json_value(v) for k, v in record.items()}}
-        self._file.write(json.dumps(line) + "\n")
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        try:
+            self._file.write(json.dumps(line) + "\n")
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as err:
+            raise named(err, self.path) from None
         self.lines += 1
         tagged = scalars(record)
-        for tag, v in tagged.items():
-            self._tb.add_scalar(tag, v, step)
+        self._tb.scalars(int(step), tagged)
         if self._mirror is not None:
             self._mirror.log(int(step), tagged)
 
     def close(self) -> None:
-        self._tb.flush()
         self._tb.close()
         self._file.close()
         if self._mirror is not None:

@@ -364,3 +364,25 @@ def test_evaluate_reads_past_a_checkpoint_rotated_away_while_it_reads(copy, monk
     assert reads == [800, 1200]
     assert "checkpoint of step 1,200 restored" in out
     assert "skipped" not in err and "cannot be restored" not in err
+
+
+def test_a_full_disk_during_a_tensorboard_write_ends_with_one_error_line_naming_the_file(
+    tmp_path, monkeypatch, capsys
+):
+    from tensorboardX import record_writer
+
+    real_write, writes = record_writer.RecordWriter.write, []
+
+    def write_on_a_full_disk(self, data):
+        writes.append(data)
+        if len(writes) > 40:  # some chunks in: the disk is full now
+            raise OSError(28, "No space left on device")
+        return real_write(self, data)
+
+    monkeypatch.setattr(record_writer.RecordWriter, "write", write_on_a_full_disk)
+    run = tmp_path / "full"
+    assert train.main([*BASE, "total_steps=1200", f"run_dir={run}"]) == train.EXIT_WRITE_FAILED
+    (line,) = _error_lines(capsys.readouterr().err)
+    events = next((run / "tb").glob("events.out.tfevents.*"))
+    assert line.startswith(f"error: writing {events} failed (No space left on device)")
+    assert f"resume={run}" in line
