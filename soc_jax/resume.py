@@ -41,20 +41,22 @@ def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Con
         return cfg, False
     run_dir = pathlib.Path(cfg.resume)
     saved = rundir.read_config(run_dir, f"resume={cfg.resume}")
+    may_change = {k for k in overrides if k in RESUME_MAY_CHANGE or config_lib.is_learning_rate(k)}
     refused = sorted(
         k
         for k, v in overrides.items()
-        if k not in RESUME_MAY_CHANGE and config_lib.value_of(saved, k) != v
+        if k not in may_change and config_lib.value_of(saved, k) != v
     )
     if refused:
         raise RunError(
-            f"resume continues the saved config; only {', '.join(RESUME_MAY_CHANGE[1:])} may "
-            f"change, got "
+            f"resume continues the saved config; only {', '.join(RESUME_MAY_CHANGE[1:])} and "
+            f"the learning rates may change, got "
             f"{', '.join(f'{k}={overrides[k]!r}' for k in refused)} "
             f"(saved: {', '.join(f'{k}={config_lib.value_of(saved, k)!r}' for k in refused)})"
         )
-    changed = {k: overrides[k] for k in RESUME_MAY_CHANGE[1:] if k in overrides}
-    cfg = dataclasses.replace(saved, **changed, resume=str(run_dir), run_dir=str(run_dir))
+    changed = {k: overrides[k] for k in may_change - {"resume"}}
+    cfg = config_lib.replace(saved, **changed)
+    cfg = dataclasses.replace(cfg, resume=str(run_dir), run_dir=str(run_dir))
     # The saved chunk stays: the run resumes with the meaning it was started with.
     cfg, note = schedule.fit_schedule(cfg, chunk_fixed=True)
     notes.extend([note] if note else [])

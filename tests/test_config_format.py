@@ -137,3 +137,17 @@ def test_a_newer_format_is_refused():
     saved = {**config_format.to_dict(helpers.tiny_config()), config_format.FORMAT_KEY: 4}
     with pytest.raises(config.ConfigError, match="config_format=4: expected 1 to 3"):
         config_format.from_dict(saved)
+
+
+def test_resume_may_change_learning_rates_and_max_nonfinite_but_not_the_method(tmp_path):
+    from soc_jax import resume
+
+    saved = config_format.to_dict(helpers.tiny_config())
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    cfg, resuming = resume.resolve_config(
+        [f"resume={tmp_path}", "critic_lr=1e-5", "max_nonfinite=7"]
+    )
+    assert resuming and cfg.algo_section.critic_lr == 1e-5 and cfg.max_nonfinite == 7
+    assert cfg.algo_section.hidden_size == saved[config_format.SECTION_FIELD]["hidden_size"]
+    with pytest.raises(resume.RunError, match=r"the learning rates may change, got hidden_size=16"):
+        resume.resolve_config([f"resume={tmp_path}", "hidden_size=16"])

@@ -163,8 +163,8 @@ def test_resume_names_the_saved_algorithm_s_keys(bandit_runs, capsys):
     _, split = bandit_runs
     assert train.main([f"resume={split}", "xi=0.5"]) == train.EXIT_BAD_INPUT
     err = capsys.readouterr().err
-    assert "only total_steps, compile_cache, wandb, devices" in err
-    assert "process_id may change, got xi=0.5" in err
+    assert "only total_steps, compile_cache, wandb, max_nonfinite, devices" in err
+    assert "process_id and the learning rates may change, got xi=0.5" in err
 
 
 def test_evaluate_restores_and_reports_options(bandit_runs, tmp_path, capsys):
