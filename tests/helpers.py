@@ -254,3 +254,28 @@ def resumed_like_straight(
     assert [line["step"] for line in evals] == [200, 400, 600]
     assert figures <= set(evals[-1])
     return json.loads((straight / "config.json").read_text())
+
+
+def tensorboard_events(path: pathlib.Path) -> list:
+    """The Event records of a TensorBoard file (TFRecord framing: length, crc, data, crc)."""
+    import struct
+
+    from tensorboardX.proto.event_pb2 import Event
+
+    data, out, i = path.read_bytes(), [], 0
+    while i < len(data):
+        (n,) = struct.unpack("Q", data[i : i + 8])
+        out.append(Event.FromString(data[i + 12 : i + 12 + n]))
+        i += 12 + n + 4
+    return out
+
+
+def tensorboard_values(run_or_tb: pathlib.Path) -> dict:
+    """{tag: (step, scalar value or text)} of every event file under a TensorBoard folder."""
+    out = {}
+    for path in sorted(run_or_tb.glob("events.out.tfevents.*")):
+        for event in tensorboard_events(path):
+            for v in event.summary.value:
+                text = v.tensor.string_val[0].decode() if v.tensor.string_val else None
+                out[v.tag] = (event.step, v.simple_value if text is None else text)
+    return out

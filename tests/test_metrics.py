@@ -3,6 +3,7 @@
 import io
 import sys
 
+import helpers
 import numpy as np
 
 from soc_jax import metrics
@@ -29,27 +30,13 @@ def test_progress_keeps_an_explicit_stream(monkeypatch):
     assert stream.getvalue() == "kept\n"
 
 
-def _events(path):
-    """The Event records of a TensorBoard file (TFRecord framing: length, crc, data, crc)."""
-    import struct
-
-    from tensorboardX.proto.event_pb2 import Event
-
-    data, out, i = path.read_bytes(), [], 0
-    while i < len(data):
-        (n,) = struct.unpack("Q", data[i : i + 8])
-        out.append(Event.FromString(data[i + 12 : i + 12 + n]))
-        i += 12 + n + 4
-    return out
-
-
 def test_tensorboard_events_hold_the_scalars_the_config_and_a_resume_s_purge(tmp_path):
     logger = metrics.RunLogger(tmp_path, purge_step=400)
     logger.write_config({"env": "bandit"}, 400)
     logger.write(600, {"loss": 1.5, "alpha": np.array([0.25, 0.5]), "kind": "train"})
     logger.close()
     (path,) = (tmp_path / metrics.TB_DIR).iterdir()
-    events = _events(path)
+    events = helpers.tensorboard_events(path)
     assert events[0].file_version == "brain.Event:2"
     assert events[1].step == 400 and events[1].session_log.status == 1  # START: purge after 400
     assert "| env | 'bandit' |" in events[2].summary.value[0].tensor.string_val[0].decode()

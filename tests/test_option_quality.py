@@ -174,37 +174,25 @@ def test_evaluation_is_deterministic_given_the_state(setup):
 
 
 def test_per_option_metrics_and_the_config_reach_tensorboard(tmp_path):
-    from soc_jax.metrics import RunLogger
-
-    class Recorder:
-        def __init__(self):
-            self.scalars = {}
-
-        def add_scalar(self, tag, value, step):
-            self.scalars[tag] = (value, step)
-
-        def add_text(self, tag, text, step):
-            self.scalars[tag] = (text, step)
+    from soc_jax.metrics import TB_DIR, RunLogger
 
     logger = RunLogger(tmp_path)
-    logger._tb.close()
-    logger._tb = Recorder()
     usage = np.array([[0.25, 0.75], [1.0, 0.0]])  # [S = 2, K = 2]
     logger.write(7, {"eval/option_usage": usage, "eval/option_usage_min": usage.min(axis=1)})
-    assert logger._tb.scalars == {
-        "eval/option_usage/option0/seed0": (0.25, 7),
-        "eval/option_usage/option1/seed0": (0.75, 7),
-        "eval/option_usage/option0/seed1": (1.0, 7),
-        "eval/option_usage/option1/seed1": (0.0, 7),
-        "eval/option_usage_min/seed0": (0.25, 7),
-        "eval/option_usage_min/seed1": (0.0, 7),
-    }
     logger.write_config({"env": "hopper", "num_options": 4})
-    assert logger._tb.scalars["config"] == (
-        "| key | value |\n| --- | --- |\n| env | 'hopper' |\n| num_options | 4 |",
-        0,
-    )
-    logger._file.close()
+    logger.close()
+    assert helpers.tensorboard_values(tmp_path / TB_DIR) == {
+        "eval/option_usage/option0/seed0": (7, 0.25),
+        "eval/option_usage/option1/seed0": (7, 0.75),
+        "eval/option_usage/option0/seed1": (7, 1.0),
+        "eval/option_usage/option1/seed1": (7, 0.0),
+        "eval/option_usage_min/seed0": (7, 0.25),
+        "eval/option_usage_min/seed1": (7, 0.0),
+        "config/text_summary": (
+            0,
+            "| key | value |\n| --- | --- |\n| env | 'hopper' |\n| num_options | 4 |",
+        ),
+    }
 
 
 @pytest.fixture(scope="module")
