@@ -133,7 +133,7 @@ def test_resume_refuses_overrides_other_than_total_steps(straight_and_resumed, c
     before = helpers.snapshot(split)
     assert train.main([f"resume={split}", "num_options=3"]) == train.EXIT_BAD_INPUT
     err = capsys.readouterr().err
-    assert "only total_steps, compile_cache, wandb, devices, shard" in err
+    assert "only total_steps, compile_cache, wandb, max_nonfinite, devices, shard" in err
     assert "num_options=3" in err
     assert helpers.snapshot(split) == before
 
