@@ -158,23 +158,6 @@ FIELDS: dict[str, dataclasses.Field] = {
     f.name: f for f in dataclasses.fields(Config) if f.name != SECTION_FIELD
 }
 SHARED_KEYS = tuple(FIELDS)
-# Where the state lives and which processes hold it: read by the one host loop of every algorithm,
-# and free to change on a resume (docs/scaling.md).
-PLACEMENT_KEYS = ("devices", "shard", "coordinator_address", "num_processes", "process_id")
-# What `resume=` may change: where and how long a run trains, not what it trains. A saved config
-# that lacks one of them (written before the key existed) takes its default.
-RESUME_MAY_CHANGE = (
-    "resume", "total_steps", "compile_cache", "wandb", "max_nonfinite", *PLACEMENT_KEYS
-)  # fmt: skip
-
-
-def is_learning_rate(key: str) -> bool:
-    """A learning rate (`learning_rate`, `*_lr`): resume may change it too, to recover a run
-    that diverged. It keeps the state's shape, except between 0 (no optimiser state) and not 0,
-    which the checkpoint's restore then refuses by field."""
-    return key == "learning_rate" or key.endswith("_lr")
-
-
 CHOICES: dict[str, Collection[str]] = {
     k: f.metadata["choices"] for k, f in FIELDS.items() if f.metadata["choices"]
 }

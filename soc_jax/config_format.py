@@ -9,8 +9,25 @@ import dataclasses
 from typing import Any
 
 from soc_jax import algos
-from soc_jax.config import CHOICES, FIELDS, RESUME_MAY_CHANGE, Config, section_fields
+from soc_jax.config import CHOICES, FIELDS, Config, section_fields
 from soc_jax.config_checks import SECTION_FIELD, ConfigError, validate
+
+# Where the state lives and which processes hold it: read by the one host loop of every algorithm,
+# and free to change on a resume (docs/scaling.md).
+PLACEMENT_KEYS = ("devices", "shard", "coordinator_address", "num_processes", "process_id")
+# What `resume=` may change: where and how long a run trains, not what it trains. A saved config
+# that lacks one of them (written before the key existed) takes its default.
+RESUME_MAY_CHANGE = (
+    "resume", "total_steps", "compile_cache", "wandb", "max_nonfinite", *PLACEMENT_KEYS
+)  # fmt: skip
+
+
+def is_learning_rate(key: str) -> bool:
+    """A learning rate (`learning_rate`, `*_lr`): resume may change it too, to recover a run
+    that diverged. It keeps the state's shape, except between 0 (no optimiser state) and not 0,
+    which the checkpoint's restore then refuses by field."""
+    return key == "learning_rate" or key.endswith("_lr")
+
 
 # The saved form's version, so that an old run's config.json is read with the meaning it was
 # started with. Format 1 (no FORMAT_KEY) and 2 saved SOC's keys flat among the shared ones; a

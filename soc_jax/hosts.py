@@ -9,6 +9,8 @@ the identity and costs nothing.
 
 from __future__ import annotations
 
+import sys
+
 from soc_jax.config import Config, ConfigError
 
 
@@ -43,6 +45,12 @@ def is_primary() -> bool:
     import jax
 
     return jax.process_index() == 0
+
+
+def warn(text: str) -> None:
+    """A warning on stderr, once per run: from process 0 only."""
+    if is_primary():
+        print(f"warning: {text}", file=sys.stderr, flush=True)
 
 
 def from_primary(value: int) -> int:

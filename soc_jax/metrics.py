@@ -91,10 +91,11 @@ class EventFile:
             self._records = RecordWriter(str(self.path))
         except OSError as err:
             raise named(err, self.path) from None
-        self._event, events = Event, [Event(file_version="brain.Event:2")]
+        self._event = Event
+        self._write([Event(file_version="brain.Event:2")])
         if purge_step is not None:
-            events.append(Event(step=purge_step, session_log=SessionLog(status=SessionLog.START)))
-        self._write(events)
+            start = SessionLog(status=SessionLog.START)
+            self._write([Event(step=purge_step, session_log=start)])
 
     def scalars(self, step: int, tagged: dict[str, float]) -> None:
         from tensorboardX import summary

@@ -6,22 +6,17 @@ from __future__ import annotations
 import dataclasses
 import os
 import pathlib
-import sys
 from typing import Any
 
-from soc_jax import cli, rundir, schedule
+from soc_jax import cli, hosts, rundir, schedule
 from soc_jax import config as config_lib
 from soc_jax.config import Config, ConfigError
+from soc_jax.config_format import RESUME_MAY_CHANGE, is_learning_rate
 from soc_jax.rundir import CONFIG_FILE
 
 
 class RunError(RuntimeError):
     """A run that cannot start or continue; the message says why and what to do."""
-
-
-# What a resume may change: the budget, how the machine compiles, where the metrics also go and
-# which devices and processes hold the state (never what is trained).
-RESUME_MAY_CHANGE = config_lib.RESUME_MAY_CHANGE
 
 
 def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Config, bool]:
@@ -41,7 +36,7 @@ def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Con
         return cfg, False
     run_dir = pathlib.Path(cfg.resume)
     saved = rundir.read_config(run_dir, f"resume={cfg.resume}")
-    may_change = {k for k in overrides if k in RESUME_MAY_CHANGE or config_lib.is_learning_rate(k)}
+    may_change = {k for k in overrides if k in RESUME_MAY_CHANGE or is_learning_rate(k)}
     refused = sorted(
         k
         for k, v in overrides.items()
@@ -69,13 +64,6 @@ def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Con
     return cfg, True
 
 
-def warn(text: str) -> None:
-    from soc_jax import hosts
-
-    if hosts.is_primary():
-        print(f"warning: {text}", file=sys.stderr, flush=True)
-
-
 def resume_command(run_dir: pathlib.Path | str) -> str:
     return cli.command("soc_jax.train", f"resume={run_dir}")
 
@@ -101,12 +89,12 @@ def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
     if steps or not has_run:
         return resuming
     if resuming:
-        warn(
+        hosts.warn(
             f"resume={run_dir}: the run stopped before its first checkpoint; starting it again "
             "from step 0 with its saved config"
         )
     else:
-        warn(
+        hosts.warn(
             f"run_dir={run_dir} holds a run that stopped before its first checkpoint; starting "
             "this run from step 0 in its place"
         )
@@ -116,7 +104,7 @@ def start_in_place(run_dir: pathlib.Path, resuming: bool) -> bool:
         if (run_dir / name).exists()
     ]
     if moved:
-        warn("kept the earlier history as " + " and ".join(str(m) for m in moved))
+        hosts.warn("kept the earlier history as " + " and ".join(str(m) for m in moved))
     return False
 
 
@@ -142,7 +130,7 @@ def restore_newest(checkpointer, state, run_dir: pathlib.Path):
         ) from None
     for bad_step, reason in skipped:
         moved = checkpointer.set_aside(bad_step)
-        warn(f"skipped: {reason}; moved it to {moved}; resuming from checkpoint {step}")
+        hosts.warn(f"skipped: {reason}; moved it to {moved}; resuming from checkpoint {step}")
     return state, meta, step
 
 
@@ -153,12 +141,12 @@ def reconcile_metrics(run_dir: pathlib.Path, meta: dict[str, Any], step: int) ->
     path = run_dir / metrics_lib.METRICS_FILE
     recorded, present = meta["metrics_lines"], metrics_lib.count_lines(path)
     if not path.exists():
-        warn(
+        hosts.warn(
             f"{path} is missing: the metrics of the first {step:,} steps are gone; resuming "
             f"writes a new {metrics_lib.METRICS_FILE} from step {step:,} on"
         )
     elif present < recorded:
-        warn(
+        hosts.warn(
             f"{path} has {present} lines where checkpoint {step} recorded {recorded}; keeping "
             f"those {present} and appending from step {step:,} on"
         )

@@ -13,9 +13,8 @@ import fcntl
 import json
 import os
 import pathlib
-import sys
 
-from soc_jax import config_format, errors
+from soc_jax import config_format, errors, hosts
 from soc_jax.config import Config
 
 LOCK_FILE = ".lock"
@@ -144,9 +143,5 @@ def _config_from_checkpoint(run_dir: pathlib.Path, label: str) -> Config:
         raise RunDirError(
             f"{label}: checkpoint {steps[-1]}'s config: {errors.reason(err)}"
         ) from None
-    print(
-        f"warning: {label}: {CONFIG_FILE} is missing; using the copy saved in checkpoint "
-        f"{steps[-1]}",
-        file=sys.stderr,
-    )
+    hosts.warn(f"{label}: {CONFIG_FILE} is missing; using the copy saved in checkpoint {steps[-1]}")
     return cfg

@@ -20,6 +20,7 @@ from soc_jax import (
     config_help,
     console,
     errors,
+    hosts,
     resume,
     run_files,
     rundir,
@@ -263,7 +264,7 @@ def _compile(algo, state, cfg: Config, placement) -> Programs:
 def _say_nothing_to_train(cfg: Config, run_dir: pathlib.Path, done: int) -> None:
     """A resume whose total_steps is already reached: nothing is written, config.json kept."""
     if cfg.total_steps < done:
-        resume.warn(
+        hosts.warn(
             f"total_steps={cfg.total_steps:,} is below the {done:,} steps the run has trained: "
             f"nothing to train, and {CONFIG_FILE} is left as it is; give total_steps above "
             f"{done:,} to train on"
