@@ -16,6 +16,12 @@ and prints the table of docs/results.md: per row the return over the last three 
 (mean ± std over seeds, and Welch's t against `full`), the final evaluation's option duration
 (median over seeds) and smallest usage (mean and smallest over seeds), XLA's GFLOP per update,
 and the steady env steps/s (two rows sharing the cores run slower than one alone).
+
+A group found not to matter is deleted from soc_jax, and its row from GROUPS; `table` keeps the
+rows and verdicts that the JSON already holds for it. The JSON's rows were trained at commit
+14869c8 (`full` at 3b16601, which trains it bitwise alike), whose lasting set still had the
+double estimator (b): rows trained from a later checkout measure its smaller lasting set and
+belong in another runs dir.
 """
 
 from __future__ import annotations
@@ -46,7 +52,6 @@ GROUPS: dict[str, tuple[str, dict[str, Any]]] = {
         {"termination_option": "assigned", "termination_advantage": "raw",
          "termination_entropy": 0.0},
     ),
-    "no-b": ("(b) double estimator", {"option_value_estimator": "single"}),
     "no-c": (
         "(c) per-option duration target",
         {"target_option_duration": 0.0, "option_duration_scope": "all"},
@@ -151,8 +156,11 @@ def row_figures(run_dir: pathlib.Path) -> dict[str, Any]:
     }
 
 
-def summarize(figures: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Rows of one env (row name -> `row_figures`) against its `full` row."""
+def summarize(
+    figures: dict[str, dict[str, Any]], groups: dict[str, tuple[str, dict[str, Any]]]
+) -> dict[str, Any]:
+    """Rows of one env (row name -> `row_figures`) against its `full` row; `groups` names each
+    row's group and overrides, as GROUPS does."""
     full = figures["full"]["return_last3_per_seed"]
     out = {}
     for row, f in figures.items():
@@ -161,8 +169,8 @@ def summarize(figures: dict[str, dict[str, Any]]) -> dict[str, Any]:
         usage = f["usage_min_per_seed"]
         out[row] = {
             **f,
-            "group": GROUPS[row][0],
-            "overrides": GROUPS[row][1],
+            "group": groups[row][0],
+            "overrides": groups[row][1],
             "return_last3": statistics.fmean(mine),
             "return_last3_std": statistics.pstdev(mine),
             "welch_t_vs_full": None if row == "full" else screen_table.welch_t(mine, full),
@@ -185,10 +193,11 @@ def holds(row: dict[str, Any]) -> bool:
 
 
 def verdicts(table: dict[str, dict[str, Any]]) -> dict[str, str]:
-    """Per group: `drop` where the rule holds on every env of ENVS, `keep` where it fails on
-    one, `open` until each env has the row."""
+    """Per group (of GROUPS or of the table): `drop` where the rule holds on every env of ENVS,
+    `keep` where it fails on one, `open` until each env has the row."""
     out = {}
-    for row in GROUPS:
+    rows_seen = {row for env_rows in table.values() for row in env_rows}
+    for row in sorted(set(GROUPS) | rows_seen):
         if row == "full":
             continue
         rows = [table.get(env, {}).get(row) for env in ENVS]
@@ -211,19 +220,19 @@ def table(runs_dir: pathlib.Path, out: pathlib.Path, flops: bool = True) -> dict
     for env in sorted(dirs | set(previous)):
         kept = previous.get(env, {})
         figures = {row: {k: r[k] for k in FIGURE_KEYS} for row, r in kept.items()}
-        figures.update(
-            {
-                row: row_figures(runs_dir / f"{env}-{row}")
-                for row in GROUPS
-                if finished(runs_dir / f"{env}-{row}")
-            }
-        )
+        trained = [row for row in GROUPS if finished(runs_dir / f"{env}-{row}")]
+        figures.update({row: row_figures(runs_dir / f"{env}-{row}") for row in trained})
         if "full" not in figures:
             continue
-        rows = summarize(figures)
+        groups = {**{row: (r["group"], r["overrides"]) for row, r in kept.items()}, **GROUPS}
+        rows = summarize(figures, groups)
         for row, r in rows.items():
+            # The FLOPs of the code that trained the row: this checkout's for a run dir read
+            # now, the recorded count for a kept row.
             known = kept.get(row, {}).get("gflop_per_update")
-            r["gflop_per_update"] = gflop_per_update(env, row) if flops else known
+            r["gflop_per_update"] = (
+                gflop_per_update(env, row) if flops and row in trained else known
+            )
         result["envs"][env] = rows
     result["verdicts"] = verdicts(result["envs"])
     files.write_json_atomic(out, result)

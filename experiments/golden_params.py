@@ -6,6 +6,11 @@ checkpoints bit for bit.
     git worktree add /tmp/base 3b16601
     .venv/bin/python experiments/golden_params.py --baseline /tmp/base
 
+A baseline older than a deleted key trains with what now runs in its place:
+
+    .venv/bin/python experiments/golden_params.py --baseline /tmp/base \
+        --baseline-args option_value_estimator=single
+
 Prints one line per set: the number of leaves, how many differ and the largest difference.
 Exit status 1 if any leaf differs. Each tree trains with its own code (PYTHONPATH), in a
 subprocess, so their modules never mix.
@@ -39,9 +44,11 @@ RUN = [
 SETS = ("lasting", "paper")
 
 
-def train(tree: pathlib.Path, option_defaults: str, run_dir: pathlib.Path) -> None:
+def train(
+    tree: pathlib.Path, option_defaults: str, run_dir: pathlib.Path, extra: list[str]
+) -> None:
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    argv = [*RUN, f"option_defaults={option_defaults}", f"run_dir={run_dir}"]
+    argv = [*RUN, f"option_defaults={option_defaults}", *extra, f"run_dir={run_dir}"]
     done = subprocess.run(
         [sys.executable, "-m", "soc_jax.train", *argv],
         cwd=tree,
@@ -114,6 +121,13 @@ def main() -> int:
     parser.add_argument("--candidate", type=pathlib.Path, default=REPO, help="default: this one")
     parser.add_argument("--sets", nargs="+", default=list(SETS), choices=SETS)
     parser.add_argument(
+        "--baseline-args",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="overrides for the baseline's runs only (a key the candidate no longer has)",
+    )
+    parser.add_argument(
         "--work", type=pathlib.Path, help="keep the runs here; a run already there is reused"
     )
     args = parser.parse_args()
@@ -122,10 +136,14 @@ def main() -> int:
         work = args.work or pathlib.Path(tmp)
         for option_defaults in args.sets:
             leaves = []
-            for side, tree in (("baseline", args.baseline), ("candidate", args.candidate)):
+            sides = (
+                ("baseline", args.baseline, args.baseline_args),
+                ("candidate", args.candidate, []),
+            )
+            for side, tree, extra in sides:
                 run_dir = work / f"{side}-{option_defaults}"
                 if not (run_dir / "checkpoints").is_dir():
-                    train(tree.resolve(), option_defaults, run_dir)
+                    train(tree.resolve(), option_defaults, run_dir, extra)
                 leaves.append(final_leaves(run_dir))
             count, differ, largest = compare(*leaves)
             failed |= bool(differ)

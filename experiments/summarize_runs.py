@@ -49,7 +49,6 @@ CONFIG_KEYS = (
     "target_entropy_scale",
     "warmup_actions",
     "termination_option",
-    "option_value_estimator",
     "target_option_duration",
 )
 COLUMNS = (  # (row key, heading, width) of the printed table

@@ -31,7 +31,8 @@ def is_learning_rate(key: str) -> bool:
 
 # The saved form's version, so that an old run's config.json is read with the meaning it was
 # started with. Format 1 (no FORMAT_KEY) and 2 saved SOC's keys flat among the shared ones; a
-# section's `migrate(own, version)` brings its keys of an older format to the current one.
+# section's `migrate(own, version)` brings its keys of any format to the current ones, and
+# drops or refuses the keys it has removed since.
 FORMAT_KEY = "config_format"
 CONFIG_FORMAT = 3
 
@@ -57,7 +58,7 @@ def _migrated(data: dict[str, Any], algo: str) -> dict[str, Any]:
     if SECTION_FIELD not in data:  # SOC's keys saved flat (formats 1 and 2)
         data[SECTION_FIELD] = {k: data.pop(k) for k in list(data) if k not in FIELDS}
     migrate = getattr(algos.section_class(algo), "migrate", None)
-    if migrate is not None and version < CONFIG_FORMAT:
+    if migrate is not None:  # the section's keys of any format, removed ones included
         try:
             data[SECTION_FIELD] = migrate(data[SECTION_FIELD], version)
         except ValueError as err:

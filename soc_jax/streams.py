@@ -22,8 +22,6 @@ TAGS: dict[str, int] = {
     # off the key of its pre-training.
     "recent_usage": 0x5EC7,
     "assigner_steps": 1,
-    # SOC (algos/soc/targets.py): the second, independent action draw of the double estimator.
-    "second_value_draw": 1,
 }
 FIXED_KEYS: dict[str, int] = {
     # SOC's evaluation: the noise draws of `targets.fixed_draw_option_values`, the same at every

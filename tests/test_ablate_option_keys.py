@@ -28,7 +28,7 @@ def test_each_row_sets_its_group_back_to_the_papers_values_and_nothing_else():
         own = set(overrides) - ({"termination_advantage"} if row == "no-e" else set())
         assert not own & seen, row
         seen |= own
-    # The five groups cover the twelve keys once each.
+    # The groups cover the lasting keys once each.
     assert seen == set(lasting)
 
 
@@ -59,7 +59,7 @@ def test_table_verdicts_by_hand(tmp_path):
         _run_dir(tmp_path, f"{env}-full", flat, [20.0, 12.0, 15.0], [0.2, 0.15, 0.1])
         # Same return: kept options, but walker2d's last a median of 9 steps.
         duration = [9.0, 8.0, 30.0] if env == "walker2d" else [11.0, 12.0, 13.0]
-        _run_dir(tmp_path, f"{env}-no-b", flat, duration, [0.2, 0.2, 0.2])
+        _run_dir(tmp_path, f"{env}-no-a", flat, duration, [0.2, 0.2, 0.2])
         # Every seed 150 lower: t = -150 / sqrt(2 * 10000 / 3) = -1.84 < -1.
         lower = [[-50.0, 50.0, 150.0]] * 3
         _run_dir(tmp_path, f"{env}-no-d", lower, [20.0, 20.0, 20.0], [0.2, 0.2, 0.2])
@@ -70,15 +70,14 @@ def test_table_verdicts_by_hand(tmp_path):
     result = ablate.table(tmp_path, out, flops=False)
     assert json.loads(out.read_text()) == result
     hopper = result["envs"]["hopper"]
-    assert set(hopper) == {"full", "no-b", "no-c", "no-d"}
+    assert set(hopper) == {"full", "no-a", "no-c", "no-d"}
     assert math.isclose(hopper["no-d"]["welch_t_vs_full"], -150 / math.sqrt(2 * 10_000 / 3))
     assert hopper["full"]["return_last3"] == 200.0 and hopper["full"]["welch_t_vs_full"] is None
-    assert result["envs"]["walker2d"]["no-b"]["duration_median"] == 9.0
+    assert result["envs"]["walker2d"]["no-a"]["duration_median"] == 9.0
     assert math.isclose(hopper["no-c"]["usage_min_mean"], 0.11)
     assert hopper["no-c"]["usage_min_smallest"] == 0.1
     assert result["verdicts"] == {
-        "no-a": "open",
-        "no-b": "keep",  # walker2d's options got short
+        "no-a": "keep",  # walker2d's options got short
         "no-c": "drop",
         "no-d": "keep",  # the return fell
         "no-e": "open",
@@ -90,6 +89,15 @@ def test_table_verdicts_by_hand(tmp_path):
     again = ablate.table(tmp_path, out, flops=False)
     assert again["envs"]["hopper"]["no-d"] == hopper["no-d"]
     assert again["verdicts"] == result["verdicts"]
+    # A group deleted from soc_jax (and from GROUPS) keeps its recorded rows and verdict.
+    recorded = json.loads(out.read_text())
+    for env in ablate.ENVS:
+        gone = {**recorded["envs"][env]["no-c"], "group": "(z) a deleted group"}
+        recorded["envs"][env]["no-z"] = {**gone, "overrides": {"gone_key": 1}}
+    out.write_text(json.dumps(recorded))
+    with_gone = ablate.table(tmp_path, out, flops=False)
+    assert with_gone["envs"]["hopper"]["no-z"]["group"] == "(z) a deleted group"
+    assert with_gone["verdicts"] == {**result["verdicts"], "no-z": "drop"}
     table = ablate.markdown(result)
     assert "| hopper | no-d: (d) learned pi_Omega temperature | 50 ± 82 (-50/50/150) | -1.84" in (
         table

@@ -17,8 +17,9 @@ import tolerances
 from soc_jax import algorithm, checkpoint, config_format, train
 from soc_jax import config as config_lib
 
-# A two-seed SOC bandit run (the shipped option keys) stopped at its checkpoint of step 16, saved
-# by the positional layout before names existed (its versions.json names the commit).
+# A two-seed SOC bandit run (the shipped option keys, with the one option-value estimator that
+# remains) stopped at its checkpoint of step 16, saved by the positional layout before names
+# existed (its versions.json names the commit).
 FORMAT_1_RUN = pathlib.Path(__file__).resolve().parent / "data" / "format1_soc_bandit"
 
 

@@ -21,7 +21,8 @@ GONE_KEYS = {
 
 
 def _format1() -> dict:
-    return json.loads(FORMAT1.read_text())
+    """The file with the option-value estimator that remains (the run trained `double`)."""
+    return {**json.loads(FORMAT1.read_text()), "option_value_estimator": "single"}
 
 
 def test_a_format1_config_loads_with_every_remaining_key_as_saved():
@@ -29,7 +30,7 @@ def test_a_format1_config_loads_with_every_remaining_key_as_saved():
     assert config_format.FORMAT_KEY not in saved
     assert {k: saved[k] for k in GONE_KEYS} == GONE_KEYS  # what the migration drops is there
     cfg = config_format.from_dict(saved)
-    remaining = {k: v for k, v in saved.items() if k not in GONE_KEYS}
+    remaining = {k: v for k, v in saved.items() if k not in {*GONE_KEYS, *soc_config.GONE_KEYS}}
     assert set(remaining) == set(config.algo_fields("soc"))  # no key left to its default
     assert {k: config.value_of(cfg, k) for k in remaining} == remaining
     assert (
@@ -70,8 +71,31 @@ def test_the_refusal_of_termination_option_all_names_the_choices_left():
     )
 
 
+def test_the_removed_estimator_is_dropped_at_its_remaining_value_in_any_format_else_refused():
+    assert soc_config.GONE_KEYS == {"option_value_estimator": ("single", "e6d2d50")}
+    current = json.loads(json.dumps(config_format.to_dict(helpers.tiny_config())))
+    section = current[config_format.SECTION_FIELD]
+    assert "option_value_estimator" not in section
+
+    def with_estimator(value):
+        return {
+            **current,
+            config_format.SECTION_FIELD: {**section, "option_value_estimator": value},
+        }
+
+    assert config_format.from_dict(with_estimator("single")) == config_format.from_dict(current)
+    refusal = (
+        "saved config has option_value_estimator='double', which was removed from soc_jax (commit "
+        "e6d2d50 is the last that trains it); the key is gone and every run now does 'single'"
+    )
+    for data in (json.loads(FORMAT1.read_text()), with_estimator("double")):
+        with pytest.raises(config.ConfigError) as refused:
+            config_format.from_dict(data)
+        assert str(refused.value) == refusal
+
+
 def test_a_format2_config_is_the_flat_form_of_format3():
-    flat = {k: v for k, v in _format1().items() if k not in GONE_KEYS}
+    flat = {k: v for k, v in _format1().items() if k not in {*GONE_KEYS, *soc_config.GONE_KEYS}}
     cfg = config_format.from_dict({config_format.FORMAT_KEY: 2, **flat})
     assert cfg == config_format.from_dict(_format1())
     saved = config_format.to_dict(cfg)

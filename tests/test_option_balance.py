@@ -51,7 +51,7 @@ def test_greedy_choice_and_pi_omega_read_the_bias():
     bias = jnp.array([0.0, 0.3])  # in units of T = 0.5: +0.15 of value for option 1
     np.testing.assert_array_equal(options.greedy_options(q, 0.5, bias), [0, 1])
     np.testing.assert_array_equal(options.greedy_options(q), [0, 0])
-    pi, v = targets.option_distribution(q, q, 0.5, bias)
+    pi, v = targets.option_distribution(q, 0.5, bias)
     expected = jax.nn.softmax(q / 0.5 + bias, axis=-1)
     np.testing.assert_allclose(pi, expected, rtol=1e-6)
     np.testing.assert_allclose(v, jnp.sum(expected * q, -1), rtol=1e-6)

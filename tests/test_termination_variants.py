@@ -1,5 +1,5 @@
-"""The termination-signal variants: whose beta is trained, how Q_Omega is estimated, and the
-deliberation cost learned for a target option duration."""
+"""The termination-signal variants: whose beta is trained, the bias of the one-draw Q_Omega, and
+the deliberation cost learned for a target option duration."""
 
 import helpers
 import jax
@@ -19,7 +19,7 @@ TABLE = lambda p, s: p  # noqa: E731  beta itself is the parameter: termination_
 
 def _random_option_values(key):
     q_next = 3.0 * jax.random.normal(key, (B, K))
-    pi_next, v_next = targets.option_distribution(q_next, q_next, 0.7)
+    pi_next, v_next = targets.option_distribution(q_next, 0.7)
     return q_next, pi_next, v_next
 
 
@@ -100,7 +100,7 @@ def test_uniform_weights_raise_an_unlikely_worse_options_beta():
     # there: pi_2 = e^-8 / (2 + e^-8), about 1.7e-4. With uniform weights its gradient is still
     # its advantage / (K B), as for every other option.
     q_next = jnp.tile(jnp.array([[1.0, 1.0, -3.0]]), (B, 1))
-    pi_next, v_next = targets.option_distribution(q_next, q_next, 0.5)
+    pi_next, v_next = targets.option_distribution(q_next, 0.5)
     terminal = jnp.zeros(B)
     beta = jnp.full((B, K), 0.5)
 
@@ -139,15 +139,15 @@ def test_termination_metrics_skip_terminal_tuples():
     np.testing.assert_allclose(m["termination/advantage"], 1.0, rtol=1e-6)
 
 
-# --- option_value_estimator: the single estimator's optimism and the double one's absence. ---
+# --- The one-draw estimate of V_Omega and its optimism. ---
 
 
-# States of the statistical checks of the estimators; one size, so that their eager ops share
-# their compiled shapes.
+# States of the statistical check of the estimate; one size, so that its eager ops share their
+# compiled shapes.
 NOISY_STATES = 200_000
 
 
-def _noisy_table_estimates(estimator, sigma, temperature, n, key):
+def _noisy_table_estimates(sigma, temperature, n, key):
     """V_Omega estimates on a table whose true option values are all 0, with per-draw noise sigma.
 
     The policy is N(0, s^2) with s small, so a = tanh(s eps) ~ s eps; the critic returns
@@ -164,83 +164,39 @@ def _noisy_table_estimates(estimator, sigma, temperature, n, key):
 
     no_alpha = jnp.full((K,), -80.0)  # alpha = e^-80: the entropy term vanishes
     _, _, v = targets.option_values(
-        policy_apply,
-        critic_apply,
-        None,
-        None,
-        no_alpha,
-        jnp.zeros((n, 1)),
-        key,
-        temperature,
-        estimator,
+        policy_apply, critic_apply, None, None, no_alpha, jnp.zeros((n, 1)), key, temperature
     )
     return v
 
 
 @pytest.mark.parametrize("sigma,temperature", [(0.1, 1.0), (0.2, 2.0)])
-def test_single_estimator_bias_matches_theory_and_double_is_unbiased(sigma, temperature):
+def test_the_one_draw_value_is_biased_upward_as_theory_says(sigma, temperature):
+    """E V_Omega = E sum_w softmax(sigma eps / T)_w sigma eps_w ~ (1 - 1/K) sigma^2 / T to first
+    order in sigma / T, where every true option value is 0."""
     n = NOISY_STATES
-    v_single = _noisy_table_estimates(targets.single_draw, sigma, temperature, n, jax.random.key(2))
-    v_double = _noisy_table_estimates(targets.double_draw, sigma, temperature, n, jax.random.key(3))
+    v = _noisy_table_estimates(sigma, temperature, n, jax.random.key(2))
     theory = (1.0 - 1.0 / K) * sigma**2 / temperature
-    stderr = float(jnp.std(v_double)) / np.sqrt(n)
-    np.testing.assert_allclose(float(jnp.mean(v_single)), theory, rtol=0.1)
-    assert abs(float(jnp.mean(v_double))) < 4 * stderr < 0.2 * theory
+    np.testing.assert_allclose(float(jnp.mean(v)), theory, rtol=0.1)
 
 
-def _table_option_values(mu, log_std, estimator, key, n=B):
-    """option_values on a table of n states: the policy's (mu, log_std) [K] at every state, and
-    a critic whose value of option w's action a is a (one action dimension), alpha = e^-80."""
+def test_option_values_of_a_deterministic_policy():
+    """With std e^-30 every draw is the mean action: Q_Omega = tanh(mu) = (0, 0.4621, -0.7616)
+    at T = 0.5, pi_Omega = softmax(Q_Omega / T) = (0.2675, 0.6741, 0.0583) and V_Omega = 0.2671."""
+    mu, log_std = jnp.array([0.0, 0.5, -1.0]), jnp.full(K, -30.0)
 
     def policy_apply(_, obs):
         shape = obs.shape[:-1] + (K, 1)
         return jnp.broadcast_to(mu[:, None], shape), jnp.broadcast_to(log_std[:, None], shape)
 
-    def critic_apply(_, obs, actions):
+    def critic_apply(_, obs, actions):  # option w's value of its action a is a
         q = jnp.broadcast_to(actions, actions.shape[:-1] + (K,))
         return jnp.stack([q, q])
 
-    args = (policy_apply, critic_apply, None, None, jnp.full((K,), -80.0), jnp.zeros((n, 1)))
-    return targets.option_values(*args, key, 0.5, estimator)
-
-
-def test_both_estimators_give_the_values_of_a_deterministic_policy():
-    """With std e^-30 every draw is the mean action: Q_Omega = tanh(mu) = (0, 0.4621, -0.7616)
-    at T = 0.5, pi_Omega = softmax(Q_Omega / T) = (0.2675, 0.6741, 0.0583) and V_Omega = 0.2671,
-    whichever estimator."""
-    mu, log_std = jnp.array([0.0, 0.5, -1.0]), jnp.full(K, -30.0)
-    for estimator in (targets.single_draw, targets.double_draw):
-        q, pi, v = _table_option_values(mu, log_std, estimator, jax.random.key(4))
-        np.testing.assert_allclose(q, np.tile([0.0, 0.46211716, -0.76159416], (B, 1)), atol=1e-6)
-        np.testing.assert_allclose(pi, np.tile([0.26753, 0.67415, 0.05832], (B, 1)), atol=1e-4)
-        np.testing.assert_allclose(v, np.full(B, 0.26712), atol=1e-4)
-
-
-def test_double_estimator_weights_from_one_draw_values_from_another():
-    """With noisy actions (std 1) `double` keeps `single`'s softmax weights (the same first draw)
-    and takes its values from a second, independent draw of the same policy. Over 200k states:
-    single's weight of an option rises with that option's value, double's is uncorrelated with
-    it; double's mean value of option w is E tanh(mu_w + Z), Z ~ N(0, 1) (quadrature), which is
-    not the mean action's tanh(mu_w); V_Omega is pi_Omega's mean of the values it returns."""
-    n = NOISY_STATES
-    mu, log_std = jnp.array([0.0, 0.5, -1.0]), jnp.zeros(K)
-    key = jax.random.key(4)
-    q_single, pi_single, _ = _table_option_values(mu, log_std, targets.single_draw, key, n)
-    q_double, pi_double, v_double = _table_option_values(mu, log_std, targets.double_draw, key, n)
-    np.testing.assert_array_equal(pi_double, pi_single)
-    np.testing.assert_allclose(v_double, jnp.sum(pi_double * q_double, -1), rtol=1e-5)
-
-    def correlation(pi, q):  # per option, across the states
-        return np.array([np.corrcoef(pi[:, w], q[:, w])[0, 1] for w in range(K)])
-
-    assert np.all(correlation(pi_single, q_single) > 0.5)
-    # Independent draws: each sample correlation is within 4 of its standard errors, 1/sqrt(n).
-    assert np.all(np.abs(correlation(pi_double, q_double)) < 4 / np.sqrt(n))
-    x, w = np.polynomial.hermite_e.hermegauss(40)  # weights of exp(-x^2 / 2), summing to sqrt(2 pi)
-    mean_value = w @ np.tanh(np.asarray(mu)[None] + x[:, None]) / np.sqrt(2 * np.pi)
-    assert np.all(np.abs(mean_value - np.tanh(mu))[1:] > 0.15)  # (0, 0.30, -0.55) against tanh
-    se = np.std(q_double, axis=0) / np.sqrt(n)
-    np.testing.assert_array_less(np.abs(np.mean(q_double, axis=0) - mean_value), 4 * se)
+    args = (policy_apply, critic_apply, None, None, jnp.full((K,), -80.0), jnp.zeros((B, 1)))
+    q, pi, v = targets.option_values(*args, jax.random.key(4), 0.5)
+    np.testing.assert_allclose(q, np.tile([0.0, 0.46211716, -0.76159416], (B, 1)), atol=1e-6)
+    np.testing.assert_allclose(pi, np.tile([0.26753, 0.67415, 0.05832], (B, 1)), atol=1e-4)
+    np.testing.assert_allclose(v, np.full(B, 0.26712), atol=1e-4)
 
 
 # --- termination_advantage=adjusted: the advantage on the values pi_Omega chooses by. ---
@@ -252,7 +208,7 @@ def test_adjusted_advantage_removes_a_lead_that_the_bias_cancels():
     1 always), the adjusted ones 0 for both."""
     q = jnp.array([[1.5, 0.0]])
     bias, t = jnp.array([-1.5, 1.5]), 0.5
-    pi, v = targets.option_distribution(q, q, t, bias)
+    pi, v = targets.option_distribution(q, t, bias)
     np.testing.assert_allclose(pi, [[0.5, 0.5]], rtol=1e-6)
     np.testing.assert_allclose(q - v[:, None], [[0.75, -0.75]], rtol=1e-6)
     q_adj, v_adj = targets.chosen_by_values(q, v, pi, bias, t)
@@ -260,20 +216,16 @@ def test_adjusted_advantage_removes_a_lead_that_the_bias_cancels():
 
 
 def test_adjusted_advantage_keeps_the_pi_weighted_sum_of_the_raw_one():
-    """With the double estimator V_Omega is not sum_w pi_w Q_w of the same draw; the adjusted
-    advantages' pi-weighted sum still equals the raw ones', so the bias keeps whatever centring
-    the raw advantage had, and the adjusted values differ from the raw ones."""
-    k1, k2, k3 = jax.random.split(jax.random.key(4), 3)
-    q_weights, q_values = jax.random.normal(k1, (B, K)), jax.random.normal(k2, (B, K))
-    bias = jax.random.normal(k3, (K,))
-    pi, v = targets.option_distribution(q_weights, q_values, 0.7, bias)
-    q_adj, v_adj = targets.chosen_by_values(q_values, v, pi, bias, 0.7)
-    np.testing.assert_allclose(
-        jnp.sum(pi * (q_adj - v_adj[:, None]), -1),
-        jnp.sum(pi * (q_values - v[:, None]), -1),
-        atol=1e-5,
-    )
-    assert not np.allclose(q_adj - v_adj[:, None], q_values - v[:, None], atol=1e-3)
+    """The adjusted advantages' pi-weighted sum equals the raw ones' (0, as V_Omega is pi_Omega's
+    mean of Q_Omega), so the bias keeps the raw advantage's centring, while the adjusted values
+    differ from the raw ones."""
+    k1, k2 = jax.random.split(jax.random.key(4))
+    q, bias = jax.random.normal(k1, (B, K)), jax.random.normal(k2, (K,))
+    pi, v = targets.option_distribution(q, 0.7, bias)
+    q_adj, v_adj = targets.chosen_by_values(q, v, pi, bias, 0.7)
+    np.testing.assert_allclose(jnp.sum(pi * (q_adj - v_adj[:, None]), -1), 0.0, atol=1e-5)
+    np.testing.assert_allclose(jnp.sum(pi * (q - v[:, None]), -1), 0.0, atol=1e-5)
+    assert not np.allclose(q_adj - v_adj[:, None], q - v[:, None], atol=1e-3)
 
 
 @pytest.fixture(scope="module")
@@ -523,8 +475,7 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
     [
         ("termination_option=some", "termination_option='some'.*assigned, uniform"),
         ("termination_option=all", "termination_option='all'.*assigned, uniform"),
-        ("option_value_estimator=learned", "option_value_estimator='learned'.*single, double$"),
-        ("option_value_estimator=triple", "option_value_estimator='triple'.*single, double"),
+        ("option_value_estimator=double", "unknown key 'option_value_estimator'"),
         ("target_option_duration=0.5", "target_option_duration=0.5"),
         ("target_option_duration=-3", "target_option_duration=-3"),
         ("option_duration_scope=some", "option_duration_scope='some'.*all, each"),

@@ -166,10 +166,8 @@ def test_option_defaults_pick_a_set_that_given_keys_win_over(capsys):
             config.parse_overrides([f"env={env}", f"option_defaults={name}"])
     other = next(n for n in soc_config.OPTION_DEFAULTS if n != soc_config.DEFAULT_OPTION_DEFAULTS)
     assert train.main([f"option_defaults={other}", "--help"]) == 0
-    line = _help_line(capsys.readouterr().out, "option_value_estimator")
-    default = soc_config.OPTION_DEFAULTS[soc_config.DEFAULT_OPTION_DEFAULTS][
-        "option_value_estimator"
-    ]
+    line = _help_line(capsys.readouterr().out, "termination_option")
+    default = soc_config.OPTION_DEFAULTS[soc_config.DEFAULT_OPTION_DEFAULTS]["termination_option"]
     assert line.endswith(f"[option_defaults={other}; default {default!r}]")
     with pytest.raises(config.ConfigError, match="option_defaults='long': expected one of paper"):
         config.parse_overrides(["option_defaults=long"], check=False)

@@ -20,7 +20,6 @@ from soc_jax.algos import section_key as _key
 OPTION_DEFAULTS: dict[str, dict[str, Any]] = {
     "paper": {
         "termination_option": "assigned",
-        "option_value_estimator": "single",
         "target_option_duration": 0.0,
         "option_duration_scope": "all",
         "target_option_entropy": 0.0,
@@ -34,7 +33,6 @@ OPTION_DEFAULTS: dict[str, dict[str, Any]] = {
     },
     "lasting": {
         "termination_option": "uniform",
-        "option_value_estimator": "double",
         "target_option_duration": 10.0,
         "option_duration_scope": "each",
         "target_option_entropy": 0.25,
@@ -58,7 +56,6 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "critic_heads": ("assigned", "all"),
     "termination_reg_mode": ("absolute", "relative"),
     "termination_option": ("assigned", "uniform"),
-    "option_value_estimator": ("single", "double"),
     "vat_mode": ("gaussian", "adversarial"),
     "greedy_option_values": ("mean_action", "soft"),
     "assigner_input": ("state_action", "state"),
@@ -198,12 +195,6 @@ class SOCConfig:
         _option_default("termination_option"),
         "whose beta(s') the termination loss trains: the tuple's assigned option, or all "
         "options weighted equally",
-        "choice",
-    )
-    option_value_estimator: str = _key(
-        _option_default("option_value_estimator"),
-        "Q_Omega(s, w): one sampled action per option, two independent draws (softmax weights "
-        "from one, values from the other)",
         "choice",
     )
     target_option_duration: float = _key(
@@ -363,29 +354,36 @@ _FORMAT1_GONE_VALUES = {
 }
 # The last commit that trains the option variants format 2 removed.
 REMOVED_VARIANTS_COMMIT = "8ee887b"
+# Keys removed since, in any format: the one value every run now does, and the last commit
+# that trains another (docs/decisions.md, "Ablation of the option keys").
+GONE_KEYS: dict[str, tuple[Any, str]] = {
+    "option_value_estimator": ("single", "e6d2d50"),
+}
 
 
 def migrated(own: dict[str, Any], version: int) -> dict[str, Any]:
     """SOC's saved keys of config format `version` as the current format reads them (a copy).
 
-    Format 1 may hold the option variants that format 2 removed: dropped where they named what
-    every run now does, refused (ValueError) where they trained something else. A config
+    Format 1 may hold the option variants that format 2 removed, and any format the keys
+    removed since (GONE_KEYS): dropped where they named what every run now does, refused
+    (ValueError) where they trained something else, naming the last commit that trains it. A config
     written before `option_defaults` existed meant BEFORE_OPTION_DEFAULTS_KEY's values by the
     option keys it leaves out.
     """
     own = dict(own)
     if version == 1:
         for key, kept in _FORMAT1_GONE_KEYS.items():
-            value = own.pop(key, kept)
-            if value != kept:
-                raise ValueError(
-                    _removed(key, value, f"the key is gone and every run now does {kept!r}")
-                )
+            _drop_gone_key(own, key, kept, REMOVED_VARIANTS_COMMIT)
         for key, gone in _FORMAT1_GONE_VALUES.items():
             if own.get(key) in gone:
-                raise ValueError(
-                    _removed(key, own[key], f"expected one of {', '.join(CHOICES[key])}")
+                now = (
+                    f"expected one of {', '.join(CHOICES[key])}"
+                    if key in CHOICES
+                    else f"the key is gone and every run now does {GONE_KEYS[key][0]!r}"
                 )
+                raise ValueError(_removed(key, own[key], now, REMOVED_VARIANTS_COMMIT))
+    for key, (kept, commit) in GONE_KEYS.items():
+        _drop_gone_key(own, key, kept, commit)
     if "option_defaults" not in own:
         own = {
             "option_defaults": BEFORE_OPTION_DEFAULTS_KEY,
@@ -395,8 +393,16 @@ def migrated(own: dict[str, Any], version: int) -> dict[str, Any]:
     return own
 
 
-def _removed(key: str, value: Any, now: str) -> str:
+def _drop_gone_key(own: dict[str, Any], key: str, kept: Any, commit: str) -> None:
+    """Drops a removed key that names what every run now does; refuses any other value."""
+    value = own.pop(key, kept)
+    if value != kept:
+        now = f"the key is gone and every run now does {kept!r}"
+        raise ValueError(_removed(key, value, now, commit))
+
+
+def _removed(key: str, value: Any, now: str, commit: str) -> str:
     return (
-        f"saved config has {key}={value!r}, which was removed from soc_jax (commit "
-        f"{REMOVED_VARIANTS_COMMIT} is the last that trains it); {now}"
+        f"saved config has {key}={value!r}, which was removed from soc_jax (commit {commit} is "
+        f"the last that trains it); {now}"
     )

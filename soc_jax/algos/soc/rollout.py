@@ -294,14 +294,7 @@ def eval_trace(
 def _online_option_values(
     agent: Agent, params: Params, x: jax.Array, key: jax.Array, cfg: Config
 ) -> jax.Array:
-    """Q_Omega(s, .) [N, K] from the online networks: what the agent acts on. Sampling an option
-    from a softmax needs no unbiased V_Omega, so acting uses one draw even with `double`."""
+    """Q_Omega(s, .) [N, K] from the online networks: what the agent acts on."""
     return targets.agent_option_values(
-        agent,
-        params,
-        params.critic,
-        x,
-        key,
-        cfg.algo_section.option_temperature,
-        targets.single_draw,
+        agent, params, params.critic, x, key, cfg.algo_section.option_temperature
     )[0]

@@ -66,39 +66,14 @@ def soft_values(
 
 
 def option_distribution(
-    weight_q: jax.Array,
-    value_q: jax.Array,
-    option_temperature: float,
-    bias: jax.Array | None = None,
+    q_omega: jax.Array, option_temperature: float, bias: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array]:
-    """pi_Omega = softmax(weight_q / T + b) and V_Omega = sum_w pi_Omega value_q. [B, K], [B].
-    b is the usage-balance bias (None: off); V_Omega is then the value of the biased policy
-    that acting follows.
-
-    With weight_q = value_q this is paper eqs 11-12. Two independent estimates break the
-    correlation of the single one's softmax weights with their own noise, which removes its
-    optimism only where the option values are equal (`double_draw`).
-    """
-    chex.assert_rank(weight_q, 2)
-    chex.assert_equal_shape([weight_q, value_q])
-    pi_omega = jax.nn.softmax(options.option_logits(weight_q, option_temperature, bias), axis=-1)
-    return pi_omega, jnp.sum(pi_omega * value_q, axis=-1)
-
-
-def single_draw(draw: Callable[[jax.Array], jax.Array], key: jax.Array):
-    """`option_value_estimator=single`: one action per option gives both the softmax weights and
-    the values; V_Omega is then biased upward by about (1 - 1/K) sigma^2 / T for per-option
-    noise sigma. (weight_q, value_q) [B, K]."""
-    q = draw(key)
-    return q, q
-
-
-def double_draw(draw: Callable[[jax.Array], jax.Array], key: jax.Array):
-    """`option_value_estimator=double`: the first draw (`single`'s, same key) gives only the
-    softmax weights, a second, independent one the values. Unbiased where the option values are
-    equal; elsewhere it is biased too (at q = [0, 1], T = 0.5, sigma = 0.2 by -0.0125, against
-    +0.0052 for `single_draw`). (weight_q, value_q) [B, K]."""
-    return draw(key), draw(streams.derive(key, "second_value_draw"))
+    """pi_Omega = softmax(Q_Omega / T + b) and V_Omega = sum_w pi_Omega Q_Omega (paper eqs
+    11-12). [B, K], [B]. b is the usage-balance bias (None: off); V_Omega is then the value of
+    the biased policy that acting follows."""
+    chex.assert_rank(q_omega, 2)
+    pi_omega = jax.nn.softmax(options.option_logits(q_omega, option_temperature, bias), axis=-1)
+    return pi_omega, jnp.sum(pi_omega * q_omega, axis=-1)
 
 
 def option_values(
@@ -110,21 +85,20 @@ def option_values(
     obs: jax.Array,
     key: jax.Array,
     option_temperature: float,
-    estimator: Callable = single_draw,
     bias: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Q_Omega(s, w), pi_Omega(w | s) and V_Omega(s) from sampled actions (paper eqs 10-12).
-
-    `estimator` (`single_draw` or `double_draw`) says which draws of one action per option give
-    the softmax weights and which the values.
+    """Q_Omega(s, w), pi_Omega(w | s) and V_Omega(s) from one sampled action per option (paper
+    eqs 10-12). The draw that gives the softmax weights also gives the values, so V_Omega is
+    biased upward by about (1 - 1/K) sigma^2 / T for per-option noise sigma; a second,
+    independent draw for the values did not pay for its cost (docs/decisions.md).
 
     Returns:
-        q_omega [B, K] (the values), pi_omega [B, K], v_omega [B].
+        q_omega [B, K], pi_omega [B, K], v_omega [B].
     """
     args = (policy_apply, critic_apply, policy_params, critic_params, log_alpha, obs)
-    weight_q, value_q = estimator(lambda k: sampled_option_values(*args, k), key)
-    pi_omega, v_omega = option_distribution(weight_q, value_q, option_temperature, bias)
-    return value_q, pi_omega, v_omega
+    q_omega = sampled_option_values(*args, key)
+    pi_omega, v_omega = option_distribution(q_omega, option_temperature, bias)
+    return q_omega, pi_omega, v_omega
 
 
 def agent_option_values(
@@ -134,10 +108,9 @@ def agent_option_values(
     obs: jax.Array,
     key: jax.Array,
     option_temperature: float,
-    estimator: Callable,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(Q_Omega, pi_Omega, V_Omega) of an `Agent` by `estimator` (`option_values`), on
-    `critic_params` (online or target). At K = 1 one draw is exact for V_Omega = Q_Omega."""
+    """(Q_Omega, pi_Omega, V_Omega) of an `Agent` (`option_values`), on `critic_params` (online
+    or target). At K = 1 one draw is exact for V_Omega = Q_Omega."""
     return option_values(
         agent.policy.apply,
         agent.critic.apply,
@@ -147,7 +120,6 @@ def agent_option_values(
         obs,
         key,
         option_temperature,
-        estimator,
         params.option_bias,
     )
 

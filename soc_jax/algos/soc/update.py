@@ -153,13 +153,7 @@ def update_step(
 
     # Targets: computed once, shared by the critic and termination losses.
     q_next, pi_next, v_next = targets.agent_option_values(
-        agent,
-        p,
-        state.target_critic,
-        next_obs,
-        k_next,
-        temperature,
-        agent.variants.option_value_draws,
+        agent, p, state.target_critic, next_obs, k_next, temperature
     )
     grad = jax.value_and_grad
     deliberation = state.deliberation

@@ -69,7 +69,6 @@ def _mean_action_values(agent, params, obs, mu, log_std):
     return targets.mean_action_values(agent, params, obs, mu)
 
 
-ESTIMATORS = {"single": targets.single_draw, "double": targets.double_draw}
 GREEDY_VALUES = {"mean_action": _mean_action_values, "soft": targets.fixed_draw_option_values}
 TERMINATION_TARGETS = {"assigned": assigned_termination, "uniform": uniform_termination}
 TERMINATION_VALUES = {"raw": raw_termination_values, "adjusted": targets.chosen_by_values}
@@ -80,8 +79,6 @@ HEAD_MASKS = {"assigned": assigned_head, "all": every_head}
 class Variants:
     # option_assignment=dec, K > 1: the DEC assigner is trained and picks w_t of each tuple.
     trains_by_cluster: bool
-    # option_value_estimator: (draw, key) -> (softmax weights' Q_Omega, values' Q_Omega).
-    option_value_draws: Callable
     # greedy_option_values: (agent, params, obs, mu, log_std) -> evaluation's Q_Omega [B, K].
     greedy_values: Callable
     # termination_option: (option [B], pi_next [B, K]) -> (option | None, weights | None).
@@ -112,7 +109,6 @@ def from_section(section: Any, has_options: bool) -> Variants:
         acting_bias_step = sinkhorn_bias if sinkhorn else dual_bias
     return Variants(
         trains_by_cluster=section.option_assignment == "dec" and has_options,
-        option_value_draws=ESTIMATORS[section.option_value_estimator],
         greedy_values=GREEDY_VALUES[section.greedy_option_values],
         termination_targets=TERMINATION_TARGETS[section.termination_option],
         termination_values=TERMINATION_VALUES[section.termination_advantage],
