@@ -402,15 +402,18 @@ def soc_run_state(run_dir: pathlib.Path, cfg: config_lib.Config) -> str:
         # The option keys by value, not by the set's name: a run that gave them one by one is
         # the same run.
         match_keys += soc_options.OPTION_DEFAULTS[cfg.algo_section.option_defaults]
-    value = functools.partial(config_lib.value_of, cfg)
-    wrong = [k for k in match_keys if saved.get(k) != value(k)]
+    expected = {k: config_lib.value_of(cfg, k) for k in match_keys}
+    if cfg.algo == "soc":  # a variant no run trains now cannot resume
+        expected |= {k: soc_options.GONE_KEYS[k][0] for k in removed_variants(saved)}
+    wrong = [k for k in expected if saved.get(k) != expected[k]]
     if saved.get("total_steps", 0) > cfg.total_steps:
         wrong.append("total_steps")  # a longer run's curve is not this budget's
+        expected["total_steps"] = cfg.total_steps
     if wrong:
         raise CompareError(
             f"{run_dir} holds a run with "
             f"{', '.join(f'{k}={saved.get(k)!r}' for k in wrong)}, not "
-            f"{', '.join(f'{k}={value(k)!r}' for k in wrong)}: rerun with its settings, "
+            f"{', '.join(f'{k}={expected[k]!r}' for k in wrong)}: rerun with its settings, "
             "pass --force to retrain it, or choose another --runs-dir"
         )
     if saved["total_steps"] == cfg.total_steps and _finished(run_dir, cfg.total_steps):
@@ -659,15 +662,24 @@ def option_set(algo: str) -> str | None:
     return SOC_VARIANTS.get(algo)
 
 
+def removed_variants(saved: dict[str, Any]) -> dict[str, Any]:
+    """The keys of a flat SOC config that name a variant since removed, with their values."""
+    return {
+        k: saved[k] for k, (kept, _) in soc_options.GONE_KEYS.items() if saved.get(k, kept) != kept
+    }
+
+
 def other_option_keys(entry: dict[str, Any], algo: str) -> dict[str, Any]:
     """The option keys, with their recorded values, where a SOC column's recorded run differs
-    from the column's set: such a cell was trained under another default, not this column's."""
+    from the column's set (or trained a variant since removed): such a cell was trained under
+    another default, not this column's."""
     name = option_set(algo)
     if name is None or "settings" not in entry:
         return {}
     saved = config_format.flat(entry["settings"])
     wanted = soc_options.OPTION_DEFAULTS[name]
-    return {k: saved.get(k) for k, v in wanted.items() if saved.get(k) != v}
+    other = {k: saved.get(k) for k, v in wanted.items() if saved.get(k) != v}
+    return {**other, **removed_variants(saved)}
 
 
 def unit_done(results: dict[str, Any], unit: Unit) -> bool:

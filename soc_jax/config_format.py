@@ -31,7 +31,7 @@ def is_learning_rate(key: str) -> bool:
 
 # The saved form's version, so that an old run's config.json is read with the meaning it was
 # started with. Format 1 (no FORMAT_KEY) and 2 saved SOC's keys flat among the shared ones; a
-# section's `migrate(own, version)` brings its keys of any format to the current ones, and
+# section's `migrate(own, version, strict)` brings its keys of any format to the current ones, and
 # drops or refuses the keys it has removed since.
 FORMAT_KEY = "config_format"
 CONFIG_FORMAT = 3
@@ -46,8 +46,9 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     }
 
 
-def _migrated(data: dict[str, Any], algo: str) -> dict[str, Any]:
-    """A saved config of any format as the current one reads it (a copy, without FORMAT_KEY)."""
+def _migrated(data: dict[str, Any], algo: str, strict: bool = True) -> dict[str, Any]:
+    """A saved config of any format as the current one reads it (a copy, without FORMAT_KEY);
+    not `strict`, the keys of a variant since removed are kept as saved."""
     data = dict(data)
     version = data.pop(FORMAT_KEY, 1)
     if version not in range(1, CONFIG_FORMAT + 1):
@@ -60,7 +61,7 @@ def _migrated(data: dict[str, Any], algo: str) -> dict[str, Any]:
     migrate = getattr(algos.section_class(algo), "migrate", None)
     if migrate is not None:  # the section's keys of any format, removed ones included
         try:
-            data[SECTION_FIELD] = migrate(data[SECTION_FIELD], version)
+            data[SECTION_FIELD] = migrate(data[SECTION_FIELD], version, strict)
         except ValueError as err:
             raise ConfigError(str(err)) from None
     return data
@@ -99,7 +100,9 @@ def from_dict(data: dict[str, Any]) -> Config:
 
 
 def flat(data: dict[str, Any]) -> dict[str, Any]:
-    """A saved config of any format as one dict of its command-line keys, migrated."""
-    data = _migrated(data, data.get("algo", algos.DEFAULT_ALGO))
+    """A saved config of any format as one dict of its command-line keys, migrated, to read
+    what a run trained: a variant since removed is kept as saved, not refused (`from_dict`
+    refuses it, as no run can train it now)."""
+    data = _migrated(data, data.get("algo", algos.DEFAULT_ALGO), strict=False)
     own = data.pop(SECTION_FIELD)
     return {**data, **own}

@@ -290,6 +290,31 @@ def test_soc_columns_are_matched_by_their_option_keys_values_not_by_their_set_s_
         compare.soc_run_state(run_dir, by_set["lasting"])
 
 
+def test_a_run_or_cell_of_a_removed_variant_is_named_not_resumed_or_extended(tmp_path, capsys):
+    cfg = compare.soc_config("bandit", "num_seeds=2", "total_steps=400", "eval_every=200")
+    run_dir = tmp_path / "bandit-soc"
+    (run_dir / "checkpoints" / "200").mkdir(parents=True)
+    saved = config_format.to_dict(cfg)
+    saved[config_format.SECTION_FIELD]["option_value_estimator"] = "double"
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(
+        compare.CompareError,
+        match="holds a run with option_value_estimator='double', not "
+        "option_value_estimator='single'",
+    ):
+        compare.soc_run_state(run_dir, cfg)
+    # A recorded cell of it is trained again, not given more seeds.
+    assert compare.main(_argv(tmp_path, "--algos", "soc"), specs=_specs(FakeRunner())) == 0
+    path = tmp_path / "results" / "hopper.json"
+    data = json.loads(path.read_text())
+    data["algos"]["soc"]["settings"]["option_value_estimator"] = "double"
+    path.write_text(json.dumps(data))
+    again = FakeRunner()
+    assert compare.main(_argv(tmp_path, "--algos", "soc"), specs=_specs(again)) == 0
+    assert again.calls == [("hopper", "soc", (0, 1, 2))]
+    assert "the recorded cell has option_value_estimator='double'" in capsys.readouterr().out
+
+
 def test_settings_come_from_soc_config_and_ppo_changes_are_the_documented_scaling():
     cfg = compare.soc_config("hopper")
     sac = compare.sac_settings("hopper")

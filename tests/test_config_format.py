@@ -92,6 +92,9 @@ def test_the_removed_estimator_is_dropped_at_its_remaining_value_in_any_format_e
         with pytest.raises(config.ConfigError) as refused:
             config_format.from_dict(data)
         assert str(refused.value) == refusal
+        # Read, not trained: the flat form keeps what the run trained.
+        assert config_format.flat(data)["option_value_estimator"] == "double"
+    assert "option_value_estimator" not in config_format.flat(with_estimator("single"))
 
 
 def test_a_format2_config_is_the_flat_form_of_format3():

@@ -286,8 +286,8 @@ class SOCConfig:
         ]
 
     @staticmethod
-    def migrate(own: dict[str, Any], version: int) -> dict[str, Any]:
-        return migrated(own, version)
+    def migrate(own: dict[str, Any], version: int, strict: bool = True) -> dict[str, Any]:
+        return migrated(own, version, strict)
 
     def steps_per_update(self, num_envs: int) -> int:
         """Env transitions per seed between update rounds: one env-batch step."""
@@ -361,21 +361,22 @@ GONE_KEYS: dict[str, tuple[Any, str]] = {
 }
 
 
-def migrated(own: dict[str, Any], version: int) -> dict[str, Any]:
+def migrated(own: dict[str, Any], version: int, strict: bool = True) -> dict[str, Any]:
     """SOC's saved keys of config format `version` as the current format reads them (a copy).
 
     Format 1 may hold the option variants that format 2 removed, and any format the keys
     removed since (GONE_KEYS): dropped where they named what every run now does, refused
-    (ValueError) where they trained something else, naming the last commit that trains it. A config
-    written before `option_defaults` existed meant BEFORE_OPTION_DEFAULTS_KEY's values by the
-    option keys it leaves out.
+    (ValueError) where they trained something else, naming the last commit that trains it; not
+    `strict`, such a key is kept as saved, to read what the run trained. A config written
+    before `option_defaults` existed meant BEFORE_OPTION_DEFAULTS_KEY's values by the option
+    keys it leaves out.
     """
     own = dict(own)
     if version == 1:
         for key, kept in _FORMAT1_GONE_KEYS.items():
-            _drop_gone_key(own, key, kept, REMOVED_VARIANTS_COMMIT)
+            _drop_gone_key(own, key, kept, REMOVED_VARIANTS_COMMIT, strict)
         for key, gone in _FORMAT1_GONE_VALUES.items():
-            if own.get(key) in gone:
+            if strict and own.get(key) in gone:
                 now = (
                     f"expected one of {', '.join(CHOICES[key])}"
                     if key in CHOICES
@@ -383,7 +384,7 @@ def migrated(own: dict[str, Any], version: int) -> dict[str, Any]:
                 )
                 raise ValueError(_removed(key, own[key], now, REMOVED_VARIANTS_COMMIT))
     for key, (kept, commit) in GONE_KEYS.items():
-        _drop_gone_key(own, key, kept, commit)
+        _drop_gone_key(own, key, kept, commit, strict)
     if "option_defaults" not in own:
         own = {
             "option_defaults": BEFORE_OPTION_DEFAULTS_KEY,
@@ -393,12 +394,14 @@ def migrated(own: dict[str, Any], version: int) -> dict[str, Any]:
     return own
 
 
-def _drop_gone_key(own: dict[str, Any], key: str, kept: Any, commit: str) -> None:
-    """Drops a removed key that names what every run now does; refuses any other value."""
-    value = own.pop(key, kept)
-    if value != kept:
+def _drop_gone_key(own: dict[str, Any], key: str, kept: Any, commit: str, strict: bool) -> None:
+    """Drops a removed key that names what every run now does; refuses any other value, or
+    keeps it where not `strict`."""
+    if own.get(key, kept) == kept:
+        own.pop(key, None)
+    elif strict:
         now = f"the key is gone and every run now does {kept!r}"
-        raise ValueError(_removed(key, value, now, commit))
+        raise ValueError(_removed(key, own[key], now, commit))
 
 
 def _removed(key: str, value: Any, now: str, commit: str) -> str:
