@@ -92,6 +92,7 @@ import os
 import pathlib
 import platform
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -432,6 +433,11 @@ def run_child(command: list[str]) -> int:
             continue  # the child got the same SIGINT (same process group); wait for its checkpoint
 
 
+# The trainer's exit codes after a stop by SIGINT or SIGTERM: 128 + the signal once checkpointed,
+# minus the signal where it ended the process before its loop (it resumes all the same).
+STOPPED_BY_SIGNAL = (128 + signal.SIGINT, 128 + signal.SIGTERM, -signal.SIGINT, -signal.SIGTERM)
+
+
 def run_soc(unit: Unit, opts: Options) -> dict[str, Any]:
     """Train (or resume, or just read) the seed-vmapped CLI run of `unit.algo` on `unit.env`:
     SOC or an option-critic baseline."""
@@ -454,6 +460,8 @@ def run_soc(unit: Unit, opts: Options) -> dict[str, Any]:
     start = time.time()
     if state in commands:
         code = run_child(commands[state])
+        if code in STOPPED_BY_SIGNAL:
+            raise Stopped(f"{unit.algo} on {unit.env} stopped by a signal; it resumes on rerun")
         if code:
             raise CompareError(
                 f"{unit.algo} on {unit.env} exited with code {code} (see its output above)"

@@ -35,6 +35,16 @@ EXIT_INTERRUPTED = 130  # the shell's code for SIGINT
 EXIT_WRITE_FAILED = 4
 
 
+class StoppedBySignal(Exception):
+    """A SIGINT or SIGTERM stop, checkpointed: the run is resumable but not finished, so the
+    process exits 128 + the signal's number (130, 143), as a shell reports a signal's end, and
+    a scheduler or a retry loop does not take it for a finished run."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
 class NonFiniteError(resume.RunError):
     """Too many consecutive non-finite updates."""
 
@@ -290,13 +300,12 @@ def _logger(cfg: Config, run_dir: pathlib.Path, start_steps: int):
     return metrics_lib.RunLogger(run_dir, purge_step=purge_step, mirror=mirror)
 
 
-def _stop_signal(stop: stopping.StopFlag) -> str | None:
-    """The stop signal any process of the run got (None: none did), the same on all of them,
-    so that all stop at this chunk boundary."""
+def _stop_signal(stop: stopping.StopFlag) -> int:
+    """The stop signal any process of the run got (0: none did), the same on all of them, so
+    that all stop at this chunk boundary."""
     from soc_jax import hosts
 
-    signum = hosts.largest(stop.signum)
-    return signal.Signals(signum).name if signum else None
+    return hosts.largest(stop.signum)
 
 
 def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, stop) -> None:
@@ -349,10 +358,10 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
                 checkpointer.save(steps, state, meta)
             if stopping and not done:
                 progress.message(
-                    f"stopped by {stopping} at {steps:,} steps; checkpoint "
+                    f"stopped by {signal.Signals(stopping).name} at {steps:,} steps; checkpoint "
                     f"saved. Resume with: {resume.resume_command(run_dir)}"
                 )
-                break
+                raise StoppedBySignal(stopping)
         else:
             progress.message(f"done: {steps:,} steps; run directory: {run_dir}")
             for line in run_files.next_commands(cfg, run_dir):
@@ -394,6 +403,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with contextlib.redirect_stdout(quiet) if quiet else contextlib.nullcontext():
             train(cfg, resuming, argv)
+    except StoppedBySignal as stopped:
+        return 128 + stopped.signum
     except KeyboardInterrupt:  # a second Ctrl-C: out at once, the newest checkpoint kept
         print(
             f"\nerror: interrupted; resume from the newest checkpoint with "

@@ -222,7 +222,8 @@ def test_sigterm_finishes_the_chunk_checkpoints_and_resumes(tmp_path):
     _wait_for(lambda: _trained_steps(run) >= 400, proc)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
+    # Stopped, not finished: 128 + SIGTERM, after the checkpoint.
+    assert proc.returncode == 128 + signal.SIGTERM == 143, err
     # The interpreter's own path: the command works without activating the virtualenv.
     assert f"Resume with: {shlex.join([sys.executable, '-m', 'soc_jax.train'])} resume=" in out
     stopped = checkpoint.Checkpointer(run, 3, create=False)

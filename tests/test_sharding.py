@@ -173,10 +173,10 @@ def _processes(args: list[str]) -> list[subprocess.Popen]:
     ]
 
 
-def _finish(procs: list[subprocess.Popen]) -> list[tuple[str, str]]:
+def _finish(procs: list[subprocess.Popen], code: int = 0) -> list[tuple[str, str]]:
     outputs = [p.communicate(timeout=TIMEOUT) for p in procs]
     for p, (_, err) in zip(procs, outputs, strict=True):
-        assert p.returncode == 0, err[-3000:]
+        assert p.returncode == code, err[-3000:]
     return outputs
 
 
@@ -188,7 +188,7 @@ def test_two_processes_stop_together_and_resume_to_the_one_process_run(runs, tmp
         if line.startswith("compiling the training chunk"):
             break
     first[1].send_signal(signal.SIGTERM)
-    (out0, _), (out1, _) = _finish(first)
+    (out0, _), (out1, _) = _finish(first, code=128 + signal.SIGTERM)  # both: stopped, unfinished
     assert "stopped by SIGTERM at 8 steps" in out0
     assert "steps/s" not in out1 and "run directory" not in out1  # process 0 alone speaks
     assert checkpoint.complete_steps(run) == [8]
