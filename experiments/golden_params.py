@@ -31,6 +31,8 @@ import warnings
 import numpy as np
 import orbax.checkpoint as ocp
 
+from soc_jax import checkpoint
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 # Two chunks that both learn: the warm-up ends inside the first, the assigner starts at 400.
 RUN = [
@@ -81,7 +83,10 @@ def final_leaves(run_dir: pathlib.Path) -> dict[str, np.ndarray]:
             flat[prefix] = np.asarray(node)
 
     walk(stored, "")
-    return flat
+    # Leaves added after the oldest checkpoint format (counters, not trained values) are not
+    # compared: a baseline from before them does not store them.
+    added = {".".join(name) for names in checkpoint.ADDED_AFTER.values() for name in names}
+    return {name: x for name, x in flat.items() if name not in added}
 
 
 def compare(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> tuple[int, list[str], float]:

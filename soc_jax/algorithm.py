@@ -92,11 +92,17 @@ def cond_with_zeros(pred: jax.Array, fn: Callable, state: Any, *args):
     return jax.lax.cond(pred, fn, lambda s, *_: (s, zeros), state, *args)
 
 
+# A chunk metric whose name starts so is a run of consecutive non-finite steps of one part (this
+# name alone: the updates'; `_<part>` after it: another optimiser's, e.g. SOC's assigner). The
+# host loop stops when one of them reaches max_nonfinite.
+NONFINITE_STREAK = "counters/consecutive_nonfinite"
+
+
 def counter_metrics(c: Counters) -> Metrics:
-    """The counters a chunk reports; the host loop stops on `counters/consecutive_nonfinite`."""
+    """The counters a chunk reports; the host loop stops on the NONFINITE_STREAK ones."""
     return {
         "counters/nonfinite_updates": c.nonfinite_updates,
-        "counters/consecutive_nonfinite": c.consecutive_nonfinite,
+        NONFINITE_STREAK: c.consecutive_nonfinite,
         "counters/nonfinite_env_resets": c.nonfinite_env_resets,
         "counters/env_steps": c.env_steps,
     }

@@ -26,6 +26,7 @@ template it is given, so one checkpoint restores onto any device count whose mes
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import os
@@ -45,7 +46,7 @@ from soc_jax import errors
 
 CHECKPOINT_DIR = "checkpoints"
 UNRESTORABLE_DIR = "checkpoints_unrestorable"  # beside CHECKPOINT_DIR, out of orbax's sight
-FORMAT = 2  # 1: positional leaves; 2: leaves by key path
+FORMAT = 3  # 1: positional leaves; 2: leaves by key path; 3: with SOC's assigner skip count
 FORMAT_KEY = "format"  # in each checkpoint's meta; format 1 did not write it
 CHECKSUMS_KEY = "checksums"  # in the meta: {"leaves": {storage key: crc32}, "meta": crc32}
 RESERVED_KEYS = (FORMAT_KEY, CHECKSUMS_KEY)
@@ -136,24 +137,39 @@ def to_storable(state: Any) -> dict[str, Any]:
     return _nest(_storable(state))
 
 
+# The leaves each format came before, by name: not stored in its checkpoints, they restore with
+# the template's (freshly initialised) value. Format 3 added SOC's count of assigner steps
+# skipped in a row.
+ADDED_AFTER: dict[int, frozenset[Name]] = {
+    1: frozenset({("assigner", "consecutive_skips")}),
+    2: frozenset({("assigner", "consecutive_skips")}),
+}
+
+
 def positional_keys(like: Any) -> dict[Name, Name]:
     """The migration from format 1: {name: where format 1 stored it} for each non-empty leaf
-    of `like`. Format 1 numbered every leaf, empty ones included, in `jax.tree.leaves` order."""
-    return {
-        name: (f"leaf_{i:05d}",)
-        for i, (name, x) in enumerate(zip(leaf_names(like), jax.tree.leaves(like), strict=True))
-        if np.size(x) > 0
-    }
+    of `like` that format 1 had. Format 1 numbered every leaf, empty ones included, in
+    `jax.tree.leaves` order."""
+    had = [
+        (name, x)
+        for name, x in zip(leaf_names(like), jax.tree.leaves(like), strict=True)
+        if name not in ADDED_AFTER[1]
+    ]
+    return {name: (f"leaf_{i:05d}",) for i, (name, x) in enumerate(had) if np.size(x) > 0}
 
 
-def _named_keys(like: Any) -> dict[Name, Name]:
-    return {name: name for name in _storable_shapes(like)}
+def _named_keys(like: Any, written: int = FORMAT) -> dict[Name, Name]:
+    added = ADDED_AFTER.get(written, frozenset())
+    return {name: name for name in _storable_shapes(like) if name not in added}
 
 
 # format -> {name: storage key} of each non-empty leaf of a template, in that format. A change
-# that adds a state field bumps FORMAT and gives the older format an entry that leaves the field
-# out: not stored then, it restores with the template's (freshly initialised) value.
-STORAGE_KEYS: dict[int, Callable[[Any], dict[Name, Name]]] = {1: positional_keys, 2: _named_keys}
+# that adds a state field bumps FORMAT and names the field in ADDED_AFTER for the older formats.
+STORAGE_KEYS: dict[int, Callable[[Any], dict[Name, Name]]] = {
+    1: positional_keys,
+    2: functools.partial(_named_keys, written=2),
+    3: _named_keys,
+}
 
 
 def _storable_shapes(like: Any) -> dict[Name, jax.ShapeDtypeStruct]:

@@ -99,6 +99,27 @@ def _evaluate(programs: Programs, state, cfg: Config, steps: int) -> dict[str, A
     return programs.evaluation_metrics(sums)
 
 
+def _stop_if_not_finite(metrics: dict[str, Any], limit: int) -> None:
+    """NonFiniteError where a part's run of consecutive non-finite steps (the updates', or
+    another optimiser's: algorithm.NONFINITE_STREAK) reached `limit`."""
+    import numpy as np
+
+    from soc_jax.algorithm import NONFINITE_STREAK
+
+    for name, streak in metrics.items():
+        if not name.startswith(NONFINITE_STREAK) or int(np.max(streak)) < limit:
+            continue
+        part = name[len(NONFINITE_STREAK) + 1 :]
+        what = (
+            f"updates were not finite (failing losses: {', '.join(_failed_losses(metrics)) or '?'})"
+            if not part
+            else f"{part} steps were not finite (skipped)"
+        )
+        raise NonFiniteError(
+            f"{limit} consecutive {what}; stopped without checkpointing the bad state"
+        )
+
+
 def _failed_losses(metrics: dict[str, Any]) -> list[str]:
     import numpy as np
 
@@ -334,12 +355,7 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
             if before == start_steps:
                 record["perf/compile_seconds"] = programs.compile_seconds
             logger.write(steps, {"kind": "train", **record})
-            if int(metrics["counters/consecutive_nonfinite"].max()) >= cfg.max_nonfinite:
-                raise NonFiniteError(
-                    f"{cfg.max_nonfinite} consecutive updates were not finite "
-                    f"(failing losses: {', '.join(_failed_losses(metrics)) or '?'}); "
-                    "stopped without checkpointing the bad state"
-                )
+            _stop_if_not_finite(metrics, cfg.max_nonfinite)
             if _crossed(before, steps, cfg.eval_every) or steps >= cfg.total_steps:
                 evaluation = _evaluate(programs, state, cfg, steps)
                 logger.write(steps, {"kind": "eval", **evaluation})

@@ -55,6 +55,12 @@ def test_a_format_1_run_resumes_bitwise_like_an_uninterrupted_run(tmp_path):
         else:
             np.testing.assert_array_equal(a, b)  # keys, counters, buffer positions, options
     lines_old, lines_fresh = helpers.run_lines(old), helpers.run_lines(fresh)
+    # The lines the data's commit wrote (steps 0-16) lack the metrics added since.
+    added = {"counters/consecutive_nonfinite_assigner"}
+    for i, line in enumerate(lines_fresh):
+        if line["step"] <= 16 and line["kind"] == "train":
+            assert set(line) - set(lines_old[i]) == added
+            lines_fresh[i] = {k: v for k, v in line.items() if k not in added}
     assert [sorted(x) for x in lines_old] == [sorted(x) for x in lines_fresh]
     for x, y in zip(lines_old, lines_fresh, strict=True):
         for key, value in x.items():
@@ -131,6 +137,35 @@ def test_leaves_are_stored_and_restored_by_field_name(tmp_path):
     ckpt.close()
 
 
+def test_a_field_added_after_a_format_restores_from_that_format_with_the_template_s_value(
+    tmp_path, monkeypatch
+):
+    # Format 2 came before SOC's assigner skip count: its checkpoints lack the leaf.
+    assert ("assigner", "consecutive_skips") in checkpoint.ADDED_AFTER[2]
+    old = {"assigner": {"updates": np.array([7], np.int32)}, "w": np.arange(2, dtype=np.float32)}
+    monkeypatch.setattr(checkpoint, "FORMAT", 2)
+    _saved(tmp_path, old).close()
+    monkeypatch.undo()
+    like = {
+        "assigner": {
+            "consecutive_skips": np.array([5], np.int32),
+            "updates": np.zeros(1, np.int32),
+        },
+        "w": np.zeros(2, np.float32),
+    }
+    ckpt = checkpoint.Checkpointer(tmp_path, None, create=False)
+    restored, meta, _ = ckpt.restore(like)
+    ckpt.close()
+    assert meta[checkpoint.FORMAT_KEY] == 2
+    np.testing.assert_array_equal(restored["assigner"]["updates"], [7])
+    np.testing.assert_array_equal(restored["assigner"]["consecutive_skips"], [5])  # template's
+    np.testing.assert_array_equal(restored["w"], [0.0, 1.0])
+    # The current format stores it.
+    fresh = _saved(tmp_path / "new", like)
+    assert fresh.restore(jax.tree.map(np.zeros_like, like))[0]["assigner"]["consecutive_skips"] == 5
+    fresh.close()
+
+
 def test_a_field_the_checkpoint_lacks_or_holds_extra_is_named(tmp_path):
     xy = _XY(x=np.zeros(3, np.float32), y=np.zeros(2, np.int32))
     ckpt = _saved(tmp_path, {"s": xy})
@@ -169,7 +204,7 @@ def test_a_checkpoint_of_a_newer_format_is_refused_in_one_line(tmp_path):
     with pytest.raises(checkpoint.CheckpointFormatError):
         ckpt.restore_newest(state)
     meta.write_text(json.dumps({checkpoint.FORMAT_KEY: "two"}))
-    with pytest.raises(checkpoint.CheckpointFormatError, match=r"format='two' .* one of 1, 2$"):
+    with pytest.raises(checkpoint.CheckpointFormatError, match=r"format='two' .* one of 1, 2, 3$"):
         ckpt.restore(state, 2)
     ckpt.close()
 

@@ -75,3 +75,22 @@ def test_a_step_to_infinite_parameters_from_finite_gradients_is_skipped():
     assert not bool(ok)
     for name in PARAMS:
         np.testing.assert_array_equal(params[name], PARAMS[name])
+
+
+def test_the_host_loop_stops_on_any_part_s_streak_and_names_the_part():
+    from soc_jax import train
+
+    metrics = {
+        "counters/consecutive_nonfinite": np.array([0, 2]),
+        "counters/consecutive_nonfinite_assigner": np.array([3, 12]),
+        "nonfinite/policy": np.array([0.0, 0.0]),
+    }
+    train._stop_if_not_finite(metrics, 13)  # no seed's streak has reached 13
+    with pytest.raises(train.NonFiniteError) as stopped:
+        train._stop_if_not_finite(metrics, 12)
+    assert str(stopped.value).startswith("12 consecutive assigner steps were not finite (skipped)")
+    updates = {**metrics, "nonfinite/policy": np.array([0.0, 2.0])}
+    with pytest.raises(
+        train.NonFiniteError, match="updates were not finite .failing losses: policy"
+    ):
+        train._stop_if_not_finite(updates, 2)

@@ -11,6 +11,7 @@ import helpers
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 import tolerances
 
@@ -317,11 +318,38 @@ def test_assigner_init_and_step(setup, state0):
     assert int(stepped.assigner.updates) == cfg.algo_section.assigner_updates
     assert bool(stepped.assigner.ready)
     assert float(m_step["assigner/nonfinite"]) == 0.0
+    assert int(ready.assigner.consecutive_skips) == int(stepped.assigner.consecutive_skips) == 0
     _assert_all_finite((stepped.assigner.params, m_step))
     moved = jax.tree.map(
         lambda a, b: not np.array_equal(a, b), stepped.assigner.params, ready.assigner.params
     )
     assert all(jax.tree.leaves(moved))  # every assigner leaf, centres included, was trained
+
+
+def test_assigner_steps_to_non_finite_parameters_are_skipped_and_counted_in_a_row(setup, state0):
+    """At an infinite learning rate every DEC step would give non-finite parameters: each is
+    skipped, the networks and optimiser stay as they were, and the count of steps skipped in a
+    row grows by `assigner_updates` a phase (the host loop stops at max_nonfinite)."""
+    cfg = setup.cfg
+    agent = dataclasses.replace(setup.agent, assigner_tx=optax.adam(float("inf")))
+    data = helpers.random_bandit_batch(jax.random.key(4), 40, cfg.num_options)
+    state = state0.replace(buffer=buffer_lib.add(state0.buffer, data))
+    step = jax.jit(functools.partial(update.assigner_step, agent=agent, cfg=cfg))
+    once, m_once = step(state, jax.random.key(1), jnp.int32(1))
+    twice, _ = step(once, jax.random.key(2), jnp.int32(2))
+    n = cfg.algo_section.assigner_updates
+    assert float(m_once["assigner/nonfinite"]) == 1.0
+    assert (int(once.assigner.consecutive_skips), int(twice.assigner.consecutive_skips)) == (
+        n,
+        2 * n,
+    )
+
+    # The networks and the optimiser as they were; the centres move only by the k-means refit.
+    def networks(params):
+        return {k: v for k, v in params["params"].items() if k != "centres"}
+
+    chex.assert_trees_all_equal(networks(twice.assigner.params), networks(state.assigner.params))
+    chex.assert_trees_all_equal(twice.assigner.opt, state.assigner.opt)
 
 
 def test_bandit_critic_learns_the_reward():

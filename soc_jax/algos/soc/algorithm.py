@@ -11,7 +11,13 @@ import jax.numpy as jnp
 
 from soc_jax import buffer as buffer_lib
 from soc_jax import evaluation_trace, normalization, step_sums, streams
-from soc_jax.algorithm import Algorithm, cond_with_zeros, counter_metrics, over_seeds
+from soc_jax.algorithm import (
+    NONFINITE_STREAK,
+    Algorithm,
+    cond_with_zeros,
+    counter_metrics,
+    over_seeds,
+)
 from soc_jax.algos.soc import clustering, rollout
 from soc_jax.algos.soc.acting import soc_acting
 from soc_jax.algos.soc.networks import Agent, init_params, make_agent
@@ -55,6 +61,7 @@ def init_state(key: jax.Array, agent: Agent, env: Any, cfg: Config) -> SOCState:
             opt=agent.assigner_tx.init(assigner_params),
             updates=zero,
             ready=jnp.zeros((), jnp.bool_),
+            consecutive_skips=jnp.zeros((), jnp.int32),
         ),
         buffer=buffer_lib.init_buffer(example, cfg.algo_section.buffer_size),
         stats=normalization.init_stats(o + a),
@@ -159,7 +166,11 @@ def _chunk(state: SOCState, t0: jax.Array, agent: Agent, env: Any, cfg: Config):
     state, metrics = jax.lax.scan(
         functools.partial(train_iteration, agent=agent, env=env, cfg=cfg), state, ts
     )
-    return state, {**summarize_chunk(metrics, agent.num_options), **counter_metrics(state.counters)}
+    return state, {
+        **summarize_chunk(metrics, agent.num_options),
+        **counter_metrics(state.counters),
+        f"{NONFINITE_STREAK}_assigner": state.assigner.consecutive_skips,
+    }
 
 
 SILHOUETTE_POINTS = 512  # visited (s, a) pairs the silhouette is computed on: O(M^2) distances

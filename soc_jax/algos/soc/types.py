@@ -37,6 +37,9 @@ class AssignerState:
     opt: optax.OptState
     updates: jax.Array  # [] int32, assigner minibatch updates so far
     ready: jax.Array  # [] bool, pre-trained and centres seeded by k-means
+    # [] int32, the latest minibatch steps skipped in a row as non-finite: the host loop stops
+    # at max_nonfinite, as it does for the updates (Counters.consecutive_nonfinite).
+    consecutive_skips: jax.Array
 
 
 @flax.struct.dataclass

@@ -15,7 +15,7 @@ from soc_jax import normalization, options
 from soc_jax.algos import nonfinite
 from soc_jax.algos.soc import clustering, losses, option_assignment, policy_over_options, targets
 from soc_jax.algos.soc.networks import Agent, Assigner
-from soc_jax.algos.soc.types import AssignerState, DeliberationState, Params, SOCState
+from soc_jax.algos.soc.types import DeliberationState, Params, SOCState
 from soc_jax.config import Config
 from soc_jax.networks import gaussian_sym_kl
 from soc_jax.types import Metrics, Transition
@@ -287,6 +287,11 @@ def update_step(
 # --- The DEC assigner: pre-training, k-means seeding, and its minibatch steps on the window. ---
 
 
+def _skips_after(skips: jax.Array, ok: jax.Array) -> jax.Array:
+    """The assigner's run of skipped minibatch steps after one more step (`ok`: not skipped)."""
+    return jnp.where(ok, 0, skips + 1)
+
+
 def _window_inputs(state: SOCState, cfg: Config) -> tuple[jax.Array, Transition]:
     data = buffer_lib.newest(state.buffer, cfg.algo_section.assigner_window)
     return assigner_inputs(state, data.obs, data.action, cfg), data
@@ -324,23 +329,23 @@ def assigner_init(
     k_batches, k_means = jax.random.split(key)
 
     def pretrain(carry, k_batch):
-        params, opt = carry
+        params, opt, skips = carry
         idx = jax.random.randint(k_batch, (cfg.algo_section.assigner_batch,), 0, x.shape[0])
         (loss, _), g = jax.value_and_grad(losses.reconstruction_loss, has_aux=True)(
             params, agent.assigner, x[idx]
         )
-        params, opt, _ = nonfinite.apply_keeping_finite(agent.assigner_tx, g, opt, params)
-        return (params, opt), loss
+        params, opt, ok = nonfinite.apply_keeping_finite(agent.assigner_tx, g, opt, params)
+        return (params, opt, _skips_after(skips, ok)), loss
 
     a = state.assigner
-    (params, opt), rec = jax.lax.scan(
+    (params, opt, skips), rec = jax.lax.scan(
         pretrain,
-        (a.params, a.opt),
+        (a.params, a.opt, a.consecutive_skips),
         jax.random.split(k_batches, cfg.algo_section.assigner_pretrain_steps),
     )
     params = _refit_centres(params, agent, x, k_means, cfg)
-    assigner = AssignerState(
-        params=params, opt=opt, updates=a.updates, ready=jnp.ones((), jnp.bool_)
+    assigner = a.replace(
+        params=params, opt=opt, ready=jnp.ones((), jnp.bool_), consecutive_skips=skips
     )
     rec_last = rec[-1] if cfg.algo_section.assigner_pretrain_steps else jnp.zeros(())
     return state.replace(assigner=assigner), {"assigner/pretrain_reconstruction": rec_last}
@@ -389,7 +394,7 @@ def assigner_step(
     )
 
     def one_update(carry, inputs):
-        params, opt = carry
+        params, opt, skips = carry
         i, k_step = inputs
         k_idx, k_pair, k_noise = jax.random.split(k_step, 3)
         idx = jax.random.randint(k_idx, (cfg.algo_section.assigner_batch,), 0, x.shape[0])
@@ -416,15 +421,21 @@ def assigner_step(
         params = jax.lax.cond(
             refit, lambda q: _refit_centres(q, agent, x, None, cfg), lambda q: q, params
         )
-        return (params, opt), {**metrics, "assigner/nonfinite": (~ok).astype(jnp.float32)}
+        skipped = {"assigner/nonfinite": (~ok).astype(jnp.float32)}
+        return (params, opt, _skips_after(skips, ok)), {**metrics, **skipped}
 
     a = state.assigner
     steps = (
         jnp.arange(cfg.algo_section.assigner_updates),
         jax.random.split(key, cfg.algo_section.assigner_updates),
     )
-    (params, opt), metrics = jax.lax.scan(one_update, (a.params, a.opt), steps)
+    (params, opt, skips), metrics = jax.lax.scan(
+        one_update, (a.params, a.opt, a.consecutive_skips), steps
+    )
     assigner = a.replace(
-        params=params, opt=opt, updates=a.updates + cfg.algo_section.assigner_updates
+        params=params,
+        opt=opt,
+        updates=a.updates + cfg.algo_section.assigner_updates,
+        consecutive_skips=skips,
     )
     return state.replace(assigner=assigner), jax.tree.map(jnp.mean, metrics)
