@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
-import sys
 import warnings
 from typing import Any
 
@@ -16,20 +15,11 @@ import jax
 # own pipelines are unmaintained (the MJX pipeline that the suite uses by default is MuJoCo's).
 warnings.filterwarnings("ignore", message="Brax System, piplines and environments are not actively")
 with contextlib.redirect_stdout(io.StringIO()):
-    import mujoco
     from brax import envs as brax_envs
 
-# Brax's halfcheetah asset sets `settotalmass`, which MuJoCo 4 deprecates with a WARNING line at
-# every load of the model. The asset is Brax's to change; any other MuJoCo warning still shows.
-DEPRECATED_IN_BRAX_ASSETS = ("compiler attribute 'settotalmass' is deprecated",)
+from envs import mujoco_warnings  # noqa: E402
 
-
-def _mujoco_warning(text: str) -> None:
-    if not text.startswith(DEPRECATED_IN_BRAX_ASSETS):
-        print(f"WARNING: {text}", file=sys.stderr, flush=True)
-
-
-mujoco.set_mju_user_warning(_mujoco_warning)
+mujoco_warnings.install()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

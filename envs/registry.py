@@ -5,7 +5,7 @@ from __future__ import annotations
 import numbers
 from typing import Any
 
-from envs import brax_core, names, probe
+from envs import names, probe
 from envs.wrapper import Env
 
 # Defaults of the Brax env constructors (brax 0.14.2), the same on every backend. `dt` is seconds
@@ -40,6 +40,7 @@ ENV_INFO: dict[str, dict[str, Any]] = {
         for name, info in _BRAX_INFO.items()
     },
     **{name: {**info, "backends": (), "bullet": None} for name, info in probe.PROBE_INFO.items()},
+    **{name: {"backends": names.ENV_BACKENDS[name], "bullet": None} for name in names.DMC_ENVS},
 }
 ENV_NAMES = names.ENV_NAMES
 
@@ -54,12 +55,13 @@ def make_env(
     """Builds `num_envs` parallel copies of env `name` with episodes of at most `episode_length`.
 
     Args:
-        name: one of `ENV_NAMES`, in any case (`Hopper` is `hopper`).
-        backend: Brax physics pipeline, one of `ENV_INFO[name]["backends"]`; probe envs ignore it.
+        name: one of `ENV_NAMES`, in any case (`Hopper` is `hopper`), or Playground's name of a
+            DM Control task (`CheetahRun` is `dmc/cheetah_run`).
+        backend: physics pipeline, one of `ENV_INFO[name]["backends"]`; probe envs ignore it.
         episode_length: the time limit in steps; reaching it truncates (never terminates).
         num_envs: batch size, static.
         **kwargs: passed to the env's constructor (e.g. `terminate_when_unhealthy` for Brax
-            envs, `length` for the chain).
+            envs, `length` for the chain, Playground config keys for `dmc/` tasks).
 
     Returns:
         An `Env`; its `reset(key)` and `step(state, action, key)` return `EnvState`s.
@@ -75,7 +77,13 @@ def make_env(
         )
     _check_count("episode_length", episode_length)
     _check_count("num_envs", num_envs)
-    if backends:
+    if name in names.DMC_ENVS:
+        from envs import playground_core
+
+        core = playground_core.make_playground_core(name, **kwargs)
+    elif backends:
+        from envs import brax_core
+
         core = brax_core.make_brax_core(name, backend, **kwargs)
     else:
         core, backend = probe.make_probe_core(name, **kwargs), "jax"

@@ -141,6 +141,10 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
                "checkpoint_every": 1_000},
     "chain": {**_PROBE, "chunk_steps": 400, "total_steps": 4_000, "episode_length": 20,
               "checkpoint_every": 2_000},
+    # DM Control: 1000 control steps an episode (Tassa et al. 2018); pendulum repeats each action
+    # 4 times (envs/playground_core.py), so 250 of its agent steps span the same 1000.
+    **{name: _LOCOMOTION for name in env_names.DMC_ENVS},
+    "dmc/pendulum_swingup": {**_LOCOMOTION, "episode_length": 250},
 }  # fmt: skip
 
 

@@ -45,7 +45,7 @@ def check_choice(key: str, value: Any, valid: tuple[str, ...]) -> None:
         except env_names.UnknownEnvError as err:
             raise ConfigError(str(err)) from None
         if name != value:
-            raise ConfigError(f"env={value!r}: expected its lower-case name {value.lower()!r}")
+            raise ConfigError(f"env={value!r}: expected the suite's spelling {name!r}")
         return
     if value not in valid:
         raise ConfigError(f"{key}={value!r}: expected one of {', '.join(valid)}")
@@ -102,10 +102,14 @@ def check_fields(cfg: Any, choices: dict[str, tuple[str, ...]]) -> None:
 def validate(cfg: Config) -> None:
     """Raise ConfigError naming the first bad key of the run config `cfg` and what it expects."""
     check_fields(cfg, {})
+    missing = env_names.playground_missing(cfg.env)
+    if missing:
+        raise ConfigError(missing)
     backends = env_names.ENV_BACKENDS.get(cfg.env, ())
     if backends and cfg.backend not in backends:
         raise ConfigError(
-            f"backend={cfg.backend!r}: env={cfg.env} has no {cfg.backend} physics in Brax; "
+            f"backend={cfg.backend!r}: env={cfg.env} has no {cfg.backend} physics in "
+            f"{'Brax' if cfg.env in env_names.BRAX_ENVS else 'MuJoCo Playground'}; "
             f"expected {' or '.join(backends)}"
             + (f" (leave backend out for {backends[0]})" if len(backends) > 1 else "")
         )

@@ -200,6 +200,11 @@ def render_run(args: dict[str, Any]) -> tuple[list[pathlib.Path], float, int]:
     cfg = pi.cfg
     if cfg.env in envs.PROBE_ENVS:
         raise RenderError(f"env={cfg.env} is a probe env with no physics to draw")
+    if cfg.env in envs.names.DMC_ENVS:
+        raise RenderError(
+            f"env={cfg.env}: render draws Brax envs only; a DM Control task's episode is not "
+            "drawn yet (evaluate reports its return and options)"
+        )
     env = envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length, num_envs=1)
     key = jax.random.fold_in(jax.random.key(cfg.seed + args["seed"]), pi.step)
     physics, chosen, total = episode(pi, env, min(args["steps"], cfg.episode_length), key)

@@ -20,7 +20,7 @@ def _help_env_names() -> list[str]:
         assert train.main(["--help"]) == 0
     lines = out.getvalue().splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("  env "))
-    entry = " ".join(line.strip() for line in lines[start : start + 8])
+    entry = " ".join(line.strip() for line in lines[start : start + 20])
     return re.search(r"\{([^}]*)\}", entry).group(1).split(" | ")
 
 
@@ -31,8 +31,9 @@ def test_help_lists_every_env_of_the_suite():
     assert HELP_ENVS == list(envs.ENV_NAMES)
 
 
-@pytest.mark.parametrize("name", HELP_ENVS)
-def test_every_listed_env_builds_on_its_default_backend(name, capfd):
+# The DM Control tasks need the playground extra: tests/test_playground.py builds them.
+@pytest.mark.parametrize("name", [n for n in HELP_ENVS if n not in envs.names.DMC_ENVS])
+def test_every_listed_brax_or_probe_env_builds_on_its_default_backend(name, capfd):
     cfg, _ = config.parse_overrides([f"env={name}"])
     env = envs.make_env(name, backend=cfg.backend, num_envs=1)
     assert env.observation_size >= 1 and env.action_size >= 1

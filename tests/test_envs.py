@@ -257,8 +257,10 @@ def test_bad_arguments_raise_value_error(kwargs, bad):
 
 def test_env_names_and_info_agree():
     assert envs.ENV_NAMES[:5] == envs.TUNED_ENVS and set(envs.TUNED_ENVS) == set(BRAX_ENVS)
-    assert envs.ENV_NAMES[-2:] == envs.PROBE_ENVS == ("bandit", "chain")
-    assert set(envs.ENV_NAMES) == set(envs.BRAX_ENVS) | set(envs.PROBE_ENVS)
+    dmc = tuple(envs.names.DMC_ENVS)  # MuJoCo Playground's (tests/test_playground.py)
+    assert envs.ENV_NAMES[-len(dmc) - 2 :] == (*envs.PROBE_ENVS, *dmc)
+    assert envs.PROBE_ENVS == ("bandit", "chain")
+    assert set(envs.ENV_NAMES) == set(envs.BRAX_ENVS) | set(envs.PROBE_ENVS) | set(dmc)
     assert list(envs.ENV_INFO) == list(envs.ENV_NAMES)
     for name in envs.BRAX_ENVS:
         every = ("mjx", "generalized", "positional", "spring")
@@ -284,8 +286,11 @@ def test_env_names_match_case_insensitively(given, expected):
     "given, hint",
     [
         ("hoper", "did you mean 'hopper'?"),
-        ("humanoid_standup", "did you mean 'humanoidstandup' or 'humanoid'?"),
-        ("walker", "did you mean 'walker2d'?"),
+        (
+            "humanoid_standup",
+            "did you mean 'humanoidstandup' or 'dmc/humanoid_stand' or 'humanoid'?",
+        ),
+        ("walker", "did you mean 'walker2d' or 'dmc/walker_run'?"),
     ],
 )
 def test_unknown_env_names_the_close_matches(given, hint):

@@ -198,7 +198,7 @@ def test_any_brax_env_by_name_in_any_case():
     )
     assert set(config.ENV_PRESETS) == {*envs.TUNED_ENVS, *envs.PROBE_ENVS}
     assert config.CHOICES["env"] == envs.ENV_NAMES
-    with pytest.raises(config.ConfigError, match="expected its lower-case name 'ant'"):
+    with pytest.raises(config.ConfigError, match="expected the suite's spelling 'ant'"):
         config.validate(config.Config(env="Ant"))  # a saved config holds the canonical name
 
 
