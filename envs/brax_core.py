@@ -18,12 +18,13 @@ with contextlib.redirect_stdout(io.StringIO()):
     from brax import envs as brax_envs
 
 from envs import mujoco_warnings  # noqa: E402
+from envs.wrapper import WrappedEnvSizes  # noqa: E402
 
 mujoco_warnings.install()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class BraxCore:
+class BraxCore(WrappedEnvSizes):
     """One Brax env with its reward and termination, and none of Brax's training wrappers."""
 
     env: brax_envs.Env
@@ -37,15 +38,6 @@ class BraxCore:
         """One control step (`n_frames` physics steps); returns (state, obs, reward, done)."""
         state = self.env.step(inner, action)
         return state, state.obs, state.reward, state.done
-
-    @property
-    def observation_size(self) -> int:
-        # Brax's own property runs an eager reset, which is slow on MJX; a trace is enough.
-        return int(jax.eval_shape(self.env.reset, jax.random.key(0)).obs.shape[-1])
-
-    @property
-    def action_size(self) -> int:
-        return int(self.env.action_size)
 
 
 def make_brax_core(name: str, backend: str, **kwargs: Any) -> BraxCore:

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from envs import names
+from envs.wrapper import WrappedEnvSizes
 
 # Control steps per agent step. Playground's SAC and PPO settings
 # (`config/dm_control_suite_params.py`, playground 0.2.0) repeat no action except pendulum's, 4;
@@ -25,7 +26,7 @@ ACTION_REPEAT = {"dmc/pendulum_swingup": 4}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class PlaygroundCore:
+class PlaygroundCore(WrappedEnvSizes):
     """One Playground env, stepped `action_repeat` control steps per action."""
 
     env: Any  # a mujoco_playground MjxEnv
@@ -49,14 +50,6 @@ class PlaygroundCore:
             one, (inner, zero, zero), None, length=self.action_repeat
         )
         return state, state.obs, reward, done
-
-    @property
-    def observation_size(self) -> int:
-        return int(jax.eval_shape(self.env.reset, jax.random.key(0)).obs.shape[-1])
-
-    @property
-    def action_size(self) -> int:
-        return int(self.env.action_size)
 
 
 def make_playground_core(name: str, **kwargs: Any) -> PlaygroundCore:

@@ -29,6 +29,22 @@ class Core(Protocol):
         ...
 
 
+class WrappedEnvSizes:
+    """`observation_size` and `action_size` of a core that holds a physics env as `self.env`
+    (Brax's, Playground's). The obs size comes from a traced reset: their own properties run an
+    eager reset, which is slow on MJX."""
+
+    env: Any
+
+    @property
+    def observation_size(self) -> int:
+        return int(jax.eval_shape(self.env.reset, jax.random.key(0)).obs.shape[-1])
+
+    @property
+    def action_size(self) -> int:
+        return int(self.env.action_size)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)  # identity hash, so an Env is a valid static arg
 class Env:
     """A batch of `num_envs` copies of `core` with episodes of at most `episode_length` steps.
