@@ -1,10 +1,11 @@
 """One writer per run directory, and reading the config a run directory holds.
 
-A trainer, or an evaluator that writes inside a run, holds an OS lock (`flock`) on
-`<run_dir>/.lock` from before its first write until it exits. The kernel drops the lock when the
-process ends, however it ends, so a killed run never blocks the next one. The lock file itself
-stays: deleting it would let a second process lock a new file of the same name while a third
-still holds the old one.
+A trainer, or an evaluator that writes inside a run, holds an OS lock (`flock`) on the run
+directory itself from before its first write until it exits, and names itself in
+`<run_dir>/.lock` for the next process's message. The kernel drops the lock when the process
+ends, however it ends, so a killed run never blocks the next one. The lock is the directory's,
+not the file's: a lock on `.lock` would let a second writer in once someone deleted the file
+(it would lock a new file of the same name while the first still held the old one).
 """
 
 from __future__ import annotations
@@ -50,17 +51,16 @@ class RunLock:
         try:
             if self.create:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.run_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(self.run_dir, os.O_RDONLY | os.O_DIRECTORY)
         except OSError as err:
             raise self._unwritable(err) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process"
             os.close(fd)
             raise RunDirError(
-                f"run_dir={self.run_dir} is in use by {holder}; only one trainer or evaluator "
-                f"may write a run directory: {self.busy_hint}"
+                f"run_dir={self.run_dir} is in use by {self._holder_named()}; only one trainer "
+                f"or evaluator may write a run directory: {self.busy_hint}"
             ) from None
         except OSError as err:
             os.close(fd)
@@ -69,8 +69,7 @@ class RunLock:
             ) from None
         self._fd = fd
         try:
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"process {os.getpid()} ({self.holder})\n".encode(), 0)
+            (self.run_dir / LOCK_FILE).write_text(f"process {os.getpid()} ({self.holder})\n")
             probe = self.run_dir / f".write_test.{os.getpid()}"
             probe.write_text("ok")
             probe.unlink()
@@ -78,6 +77,13 @@ class RunLock:
             self.release()
             raise self._unwritable(err) from None
         return self
+
+    def _holder_named(self) -> str:
+        try:
+            text = (self.run_dir / LOCK_FILE).read_text(encoding="utf-8", errors="replace")
+        except OSError:  # deleted by hand: the directory's lock still holds
+            text = ""
+        return text.strip()[:200] or "another process"
 
     def __exit__(self, *_exc) -> None:
         self.release()

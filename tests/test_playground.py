@@ -148,3 +148,41 @@ def test_soc_trains_a_few_chunks_on_a_dmc_task(tmp_path):
     assert [line["step"] for line in evals] == [64]
     returns = evals[0]["eval/episode_return"]
     assert all(0.0 < r <= 16.0 for r in returns)  # 16 steps of rewards in [0, 1]
+
+
+# The other algorithms, each for two short chunks on the same task (their own small keys).
+OTHER_ALGOS = {
+    "option_critic": ["algo=option_critic", "hidden_size=8"],
+    "ppoc": ["algo=ppoc", "hidden_size=8", "rollout_length=8", "num_minibatches=1"],
+    "adinfohrl": [
+        "algo=adinfohrl",
+        "hidden_size=8",
+        "hidden_size_2=8",
+        "buffer_size=400",
+        "option_window=100",
+        "option_period=3",
+        "random_steps=16",
+        "learning_starts=16",
+    ],
+}
+
+
+@needs_playground
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", list(OTHER_ALGOS))
+def test_every_other_algorithm_trains_on_a_dmc_task(algo, tmp_path):
+    run = tmp_path / algo
+    argv = [
+        *OTHER_ALGOS[algo],
+        "env=dmc/cartpole_balance",
+        "num_envs=2",
+        "num_options=2",
+        "episode_length=16",
+        "total_steps=64",
+        "eval_every=64",
+        "eval_episodes=1",
+        f"run_dir={run}",
+    ]
+    assert train.main(argv) == 0
+    evals = [line for line in helpers.run_lines(run) if line["kind"] == "eval"]
+    assert evals and all(0.0 < r <= 16.0 for r in evals[-1]["eval/episode_return"])

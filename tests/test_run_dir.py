@@ -100,6 +100,34 @@ def test_a_killed_holder_does_not_block_the_next_run(tmp_path):
         pass
 
 
+def test_deleting_the_lock_file_by_hand_lets_no_second_writer_in(tmp_path):
+    run = tmp_path / "held"
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import pathlib, sys, time; from soc_jax import rundir; "
+            f"lock = rundir.RunLock(pathlib.Path({str(run)!r}), 'first', '', create=True); "
+            "lock.__enter__(); print('locked', flush=True); time.sleep(600)",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        (run / rundir.LOCK_FILE).unlink()  # the lock is the directory's, not the file's
+        with pytest.raises(rundir.RunDirError, match=r"is in use by another process; only one"):
+            with rundir.RunLock(run, "second", hint=""):
+                pass
+        assert not (run / rundir.LOCK_FILE).exists()  # the refused writer wrote nothing
+    finally:
+        holder.kill()
+        holder.wait()
+    with rundir.RunLock(run, "next", hint=""):
+        assert "next" in (run / rundir.LOCK_FILE).read_text()
+
+
 def test_evaluate_into_a_held_run_is_refused_but_may_write_elsewhere(copy, tmp_path, capsys):
     with rundir.RunLock(copy, "soc_jax.train", hint=""):
         assert evaluate.main([f"run_dir={copy}", "episodes=2"]) == 2
