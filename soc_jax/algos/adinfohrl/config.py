@@ -87,10 +87,12 @@ class AdInfoHRLConfig:
         return None
 
     @staticmethod
-    def migrate(own: dict[str, Any], version: int) -> dict[str, Any]:
-        """The keys of a config saved in format `version` < 3: one saved before
-        `output_init_scale` existed trained with LeCun-normal kernels (0), not today's default."""
-        return {"output_init_scale": 0.0, **own}
+    def migrate(own: dict[str, Any], version: int, strict: bool = True) -> dict[str, Any]:
+        """The keys of a config saved in format `version`: one of format 1 or 2 saved before
+        `output_init_scale` existed trained with LeCun-normal kernels (0), not today's default.
+        No key of this section has been removed, so `strict` changes nothing."""
+        del strict
+        return {"output_init_scale": 0.0, **own} if version < 3 else own
 
     def steps_per_update(self, num_envs: int) -> int:
         """Env transitions per seed between rounds of updates: every env-batch step."""
