@@ -276,12 +276,15 @@ def _verify_meta(where: pathlib.Path, meta: dict[str, Any], sums: dict[str, Any]
 def _verify(
     where: pathlib.Path, meta: dict[str, Any], sums: dict[str, Any], read: dict[Name, Any]
 ) -> None:
-    """Raise CheckpointError where the meta or a leaf read back differs from what was saved."""
+    """Raise CheckpointError where the meta or a leaf read back differs from what was saved. A
+    leaf read across several processes has no whole copy on any one of them, and goes unchecked,
+    as it was unsummed when such a run saved it."""
     _verify_meta(where, meta, sums)
+    read_sums = {dotted(key): _crc(x) for key, x in read.items()}
     bad = [
-        dotted(key)
-        for key, x in read.items()
-        if dotted(key) in sums["leaves"] and _crc(x) != sums["leaves"][dotted(key)]
+        name
+        for name, crc in read_sums.items()
+        if crc is not None and name in sums["leaves"] and crc != sums["leaves"][name]
     ]
     if bad:
         more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""

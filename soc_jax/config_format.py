@@ -13,8 +13,11 @@ from soc_jax.config import CHOICES, FIELDS, Config, section_fields
 from soc_jax.config_checks import SECTION_FIELD, ConfigError, validate
 
 # Where the state lives and which processes hold it: read by the one host loop of every algorithm,
-# and free to change on a resume (docs/scaling.md).
-PLACEMENT_KEYS = ("devices", "shard", "coordinator_address", "num_processes", "process_id")
+# and free to change on a resume (docs/scaling.md). The process keys describe one invocation, not
+# the run (process_id differs by process): a resume takes them from its own command line, never
+# from the saved config, so that a 2-process run resumes in one process unless told otherwise.
+PROCESS_KEYS = ("coordinator_address", "num_processes", "process_id")
+PLACEMENT_KEYS = ("devices", "shard", *PROCESS_KEYS)
 # What `resume=` may change: where and how long a run trains, not what it trains. A saved config
 # that lacks one of them (written before the key existed) takes its default.
 RESUME_MAY_CHANGE = (

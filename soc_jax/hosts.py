@@ -9,8 +9,11 @@ the identity and costs nothing.
 
 from __future__ import annotations
 
+import socket
 import sys
+import time
 
+from soc_jax import errors
 from soc_jax.config import Config, ConfigError
 
 
@@ -20,6 +23,8 @@ def initialize(cfg: Config) -> None:
     """
     if cfg.num_processes == 1:
         return
+    if cfg.coordinator_address and cfg.process_id > 0:
+        _wait_for_coordinator(cfg.coordinator_address, COORDINATOR_WAIT_S)
     import jax
 
     try:
@@ -33,6 +38,29 @@ def initialize(cfg: Config) -> None:
             f"num_processes={cfg.num_processes}: {err} (give coordinator_address=HOST:PORT and "
             "process_id=I, or run under SLURM / Open MPI)"
         ) from None
+
+
+# Seconds a process other than 0 waits for the coordinator (process 0) to answer. JAX's own
+# wait ends in an abort with a C++ stack trace, after 5 minutes; this one ends in one line.
+COORDINATOR_WAIT_S = 60
+
+
+def _wait_for_coordinator(address: str, seconds: float) -> None:
+    host, _, port = address.rpartition(":")
+    if not port.isdigit():
+        raise ConfigError(f"coordinator_address={address!r}: expected HOST:PORT")
+    deadline = time.monotonic() + seconds
+    while True:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=2):
+                return
+        except OSError as err:
+            if time.monotonic() >= deadline:
+                raise ConfigError(
+                    f"coordinator_address={address}: nothing answered there for {seconds:.0f} s "
+                    f"({errors.reason(err)}); start process 0 first, at that address"
+                ) from None
+            time.sleep(0.5)
 
 
 def count() -> int:

@@ -11,7 +11,7 @@ from typing import Any
 from soc_jax import cli, hosts, rundir, schedule
 from soc_jax import config as config_lib
 from soc_jax.config import Config, ConfigError
-from soc_jax.config_format import RESUME_MAY_CHANGE, is_learning_rate
+from soc_jax.config_format import PROCESS_KEYS, RESUME_MAY_CHANGE, is_learning_rate
 from soc_jax.rundir import CONFIG_FILE
 
 
@@ -50,7 +50,8 @@ def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Con
             f"(saved: {', '.join(f'{k}={config_lib.value_of(saved, k)!r}' for k in refused)})"
         )
     changed = {k: overrides[k] for k in may_change - {"resume"}}
-    cfg = config_lib.replace(saved, **changed)
+    invocation = {k: config_lib.value_of(config_lib.Config(), k) for k in PROCESS_KEYS}
+    cfg = config_lib.replace(saved, **{**invocation, **changed})
     cfg = dataclasses.replace(cfg, resume=str(run_dir), run_dir=str(run_dir))
     # The saved chunk stays: the run resumes with the meaning it was started with.
     cfg, note = schedule.fit_schedule(cfg, chunk_fixed=True)

@@ -178,3 +178,21 @@ def test_resume_may_change_learning_rates_and_max_nonfinite_but_not_the_method(t
     assert cfg.algo_section.hidden_size == saved[config_format.SECTION_FIELD]["hidden_size"]
     with pytest.raises(resume.RunError, match=r"the learning rates may change, got hidden_size=16"):
         resume.resolve_config([f"resume={tmp_path}", "hidden_size=16"])
+
+
+def test_a_resume_takes_the_process_keys_from_its_own_command_line_not_the_saved_ones(tmp_path):
+    from soc_jax import resume
+
+    two = config.replace(
+        helpers.tiny_config(),
+        num_processes=2,
+        coordinator_address="10.0.0.1:1234",
+        process_id=0,
+        run_dir=str(tmp_path),
+    )
+    (tmp_path / "config.json").write_text(json.dumps(config_format.to_dict(two)))
+    cfg, _ = resume.resolve_config([f"resume={tmp_path}"])
+    assert (cfg.num_processes, cfg.coordinator_address, cfg.process_id) == (1, "", -1)
+    given = ["num_processes=2", "coordinator_address=10.0.0.2:99", "process_id=1"]
+    cfg, _ = resume.resolve_config([f"resume={tmp_path}", *given])
+    assert (cfg.num_processes, cfg.coordinator_address, cfg.process_id) == (2, "10.0.0.2:99", 1)

@@ -19,6 +19,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 
 import helpers
 import numpy as np
@@ -180,6 +181,24 @@ def _finish(procs: list[subprocess.Popen], code: int = 0) -> list[tuple[str, str
     return outputs
 
 
+def test_a_coordinator_that_does_not_answer_ends_in_one_line(tmp_path):
+    """Process 1 of a run whose process 0 never started: one error line after the wait, not
+    JAX's abort with a C++ stack trace after 5 minutes (the wait is cut to 2 s here)."""
+    run = tmp_path / "alone"
+    code = (
+        "import sys; from soc_jax import hosts, train; hosts.COORDINATOR_WAIT_S = 2; "
+        f"sys.exit(train.main(['env=bandit', 'num_processes=2', 'process_id=1', "
+        f"'coordinator_address=127.0.0.1:{_free_port()}', 'run_dir={run}']))"
+    )
+    start = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == train.EXIT_BAD_INPUT, done.stderr[-2000:]
+    assert done.stderr.count("\n") == 1 and "nothing answered there for 2 s" in done.stderr
+    assert time.monotonic() - start < 60 and not run.exists()
+
+
 def test_two_processes_stop_together_and_resume_to_the_one_process_run(runs, tmp_path):
     run = tmp_path / "hosts"
     first = _processes(["total_steps=24", f"run_dir={run}"])
@@ -193,10 +212,25 @@ def test_two_processes_stop_together_and_resume_to_the_one_process_run(runs, tmp
     assert "steps/s" not in out1 and "run directory" not in out1  # process 0 alone speaks
     assert checkpoint.complete_steps(run) == [8]
     assert [line["step"] for line in helpers.run_lines(run)] == [8]
+    alone = tmp_path / "alone"
+    shutil.copytree(run, alone)
 
     _finish(_processes([f"resume={run}", "total_steps=24"]))
     _close(helpers.run_lines(run), helpers.run_lines(runs["one"]))
     assert [p.name for p in (run / "tb").iterdir()]  # TensorBoard, written by process 0
+    # The same stopped run resumed by one process (its four devices): the process keys are the
+    # resume's own, so nothing waits for a second process.
+    _ok(_train(f"resume={alone}", "total_steps=24", devices=4))
+    _close(helpers.run_lines(alone), helpers.run_lines(runs["one"]))
+
+
+def test_a_one_process_run_resumes_over_two_processes(runs, tmp_path):
+    run = tmp_path / "grown"
+    _ok(_train("total_steps=8", f"run_dir={run}", devices=4))
+    _finish(_processes([f"resume={run}", "total_steps=24"]))
+    # The 8-step run evaluated at its end, where the 24-step one does not.
+    lines = [x for x in helpers.run_lines(run) if (x["kind"], x["step"]) != ("eval", 8)]
+    _close(lines, helpers.run_lines(runs["one"]))
 
 
 @pytest.mark.parametrize(
