@@ -196,7 +196,7 @@ def test_any_brax_env_by_name_in_any_case():
         and generic.algo_section.updates_per_step == 8
         and generic.num_envs == 8
     )
-    assert set(config.ENV_PRESETS) == {*envs.TUNED_ENVS, *envs.PROBE_ENVS}
+    assert set(config.ENV_PRESETS) == {*envs.TUNED_ENVS, *envs.PROBE_ENVS, *envs.names.DMC_ENVS}
     assert config.CHOICES["env"] == envs.ENV_NAMES
     with pytest.raises(config.ConfigError, match="expected the suite's spelling 'ant'"):
         config.validate(config.Config(env="Ant"))  # a saved config holds the canonical name
