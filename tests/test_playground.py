@@ -121,6 +121,7 @@ def test_a_step_is_playground_s_own_steps_of_the_same_state(name, repeat):
 
 
 @needs_playground
+@pytest.mark.slow  # 170 s here, mostly compiling MJX's cartpole and SOC's chunk
 def test_soc_trains_a_few_chunks_on_a_dmc_task(tmp_path):
     run = tmp_path / "run"
     argv = [
