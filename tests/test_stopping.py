@@ -16,13 +16,15 @@ SCRIPT = textwrap.dedent(
     import os, signal, sys, time
     from soc_jax import stopping
 
+    # What the process started with: Python's handler, or SIG_IGN under a shell's background job.
+    before = {{s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}}
     stop = stopping.StopFlag()
     stop.{mode}()
     os.kill(os.getpid(), signal.{sig})
     time.sleep(0.5)  # a pending Python handler runs here; the default action never returns
     print("requested", stop.requested, flush=True)
     stop.restore()
-    print("restored", signal.getsignal(signal.SIGINT) is signal.default_int_handler, flush=True)
+    print("restored", all(signal.getsignal(s) is h for s, h in before.items()), flush=True)
     """
 )
 

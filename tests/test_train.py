@@ -160,8 +160,9 @@ def test_option_defaults_pick_a_set_that_given_keys_win_over(capsys):
     cfg, _ = config.parse_overrides(["termination_option=assigned", "option_defaults=lasting"])
     values = {k: config.value_of(cfg, k) for k in lasting}
     assert values == {**lasting, "termination_option": "assigned"}
-    # Each set makes a valid run on every env with a preset (the probes' small buffers too).
-    for env in config.ENV_PRESETS:
+    # Each set makes a valid run on every env with a preset (the probes' small buffers too); the
+    # DM Control presets are the locomotion one, and validate only with the playground extra.
+    for env in set(config.ENV_PRESETS) - set(envs.names.DMC_ENVS):
         for name in soc_config.OPTION_DEFAULTS:
             config.parse_overrides([f"env={env}", f"option_defaults={name}"])
     other = next(n for n in soc_config.OPTION_DEFAULTS if n != soc_config.DEFAULT_OPTION_DEFAULTS)
