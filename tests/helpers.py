@@ -132,6 +132,18 @@ def override(argv: list[str], *pairs: str) -> list[str]:
 
 # An untrained inverted pendulum on Brax's cheapest pipeline, 4 control steps: seconds to build.
 # The shared keys and network width of the render and policy tests; each adds its algorithm's.
+# Small keys of the other option baselines, for runs of a few chunks on a probe or a small task.
+SMALL_BASELINES = {
+    "option_critic": ["algo=option_critic", "hidden_size=8"],
+    "adinfohrl": [
+        "algo=adinfohrl",
+        "hidden_size=8",
+        "hidden_size_2=8",
+        "buffer_size=400",
+        "option_window=100",
+        "option_period=3",
+    ],
+}
 TINY_BRAX = [
     "env=inverted_pendulum",
     "backend=spring",

@@ -120,32 +120,39 @@ def test_a_step_is_playground_s_own_steps_of_the_same_state(name, repeat):
     assert 0.0 < total <= repeat  # DM Control rewards lie in [0, 1] per control step
 
 
-@needs_playground
-@pytest.mark.slow  # 170 s here, mostly compiling MJX's cartpole and SOC's chunk
-def test_soc_trains_a_few_chunks_on_a_dmc_task(tmp_path):
-    run = tmp_path / "run"
+def _cartpole_evals(run, *keys: str) -> list[dict]:
+    """The eval lines of a 64-step run of `keys` on dmc/cartpole_balance (16-step episodes)."""
     argv = [
+        *keys,
         "env=dmc/cartpole_balance",
         "num_envs=2",
-        "chunk_steps=32",
+        "num_options=2",
+        "episode_length=16",
         "total_steps=64",
         "eval_every=64",
         "eval_episodes=1",
-        "episode_length=16",
+        f"run_dir={run}",
+    ]
+    assert train.main(argv) == 0
+    return [line for line in helpers.run_lines(run) if line["kind"] == "eval"]
+
+
+@needs_playground
+@pytest.mark.slow  # 170 s here, mostly compiling MJX's cartpole and SOC's chunk
+def test_soc_trains_a_few_chunks_on_a_dmc_task(tmp_path):
+    evals = _cartpole_evals(
+        tmp_path / "run",
+        "chunk_steps=32",
         "learning_starts=16",
         "batch_size=8",
         "hidden_size=8",
         "buffer_size=128",
-        "num_options=2",
         "assigner_window=32",
         "assigner_batch=8",
         "assigner_hidden=8",
         "option_usage_window=64",
         "option_usage_sample=16",
-        f"run_dir={run}",
-    ]
-    assert train.main(argv) == 0
-    evals = [line for line in helpers.run_lines(run) if line["kind"] == "eval"]
+    )
     assert [line["step"] for line in evals] == [64]
     returns = evals[0]["eval/episode_return"]
     assert all(0.0 < r <= 16.0 for r in returns)  # 16 steps of rewards in [0, 1]
@@ -153,18 +160,9 @@ def test_soc_trains_a_few_chunks_on_a_dmc_task(tmp_path):
 
 # The other algorithms, each for two short chunks on the same task (their own small keys).
 OTHER_ALGOS = {
-    "option_critic": ["algo=option_critic", "hidden_size=8"],
+    **helpers.SMALL_BASELINES,
     "ppoc": ["algo=ppoc", "hidden_size=8", "rollout_length=8", "num_minibatches=1"],
-    "adinfohrl": [
-        "algo=adinfohrl",
-        "hidden_size=8",
-        "hidden_size_2=8",
-        "buffer_size=400",
-        "option_window=100",
-        "option_period=3",
-        "random_steps=16",
-        "learning_starts=16",
-    ],
+    "adinfohrl": [*helpers.SMALL_BASELINES["adinfohrl"], "random_steps=16", "learning_starts=16"],
 }
 
 
@@ -172,18 +170,5 @@ OTHER_ALGOS = {
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", list(OTHER_ALGOS))
 def test_every_other_algorithm_trains_on_a_dmc_task(algo, tmp_path):
-    run = tmp_path / algo
-    argv = [
-        *OTHER_ALGOS[algo],
-        "env=dmc/cartpole_balance",
-        "num_envs=2",
-        "num_options=2",
-        "episode_length=16",
-        "total_steps=64",
-        "eval_every=64",
-        "eval_episodes=1",
-        f"run_dir={run}",
-    ]
-    assert train.main(argv) == 0
-    evals = [line for line in helpers.run_lines(run) if line["kind"] == "eval"]
+    evals = _cartpole_evals(tmp_path / algo, *OTHER_ALGOS[algo])
     assert evals and all(0.0 < r <= 16.0 for r in evals[-1]["eval/episode_return"])

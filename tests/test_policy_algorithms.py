@@ -45,17 +45,7 @@ PPOC_BRAX = [
     "num_minibatches=1",
 ]
 # Untrained (step-0) runs of the other baselines on the 5-state chain (20-step episodes).
-CHAIN = {
-    "option_critic": ["algo=option_critic", "hidden_size=8"],
-    "adinfohrl": [
-        "algo=adinfohrl",
-        "hidden_size=8",
-        "hidden_size_2=8",
-        "buffer_size=400",
-        "option_window=100",
-        "option_period=3",
-    ],
-}
+CHAIN = helpers.SMALL_BASELINES
 COMMON_CHAIN = ["env=chain", "num_options=3", "num_envs=4", "eval_termination=threshold"]
 RENDER_STEPS = 4
 

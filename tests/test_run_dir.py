@@ -78,14 +78,14 @@ def test_a_second_trainer_or_resume_on_a_held_run_dir_is_refused_naming_the_hold
     assert helpers.snapshot(copy) == before
 
 
-def test_a_killed_holder_does_not_block_the_next_run(tmp_path):
-    run = tmp_path / "killed"
+def _lock_holder(run: pathlib.Path, name: str) -> subprocess.Popen:
+    """A child process that holds run's lock as `name` until killed (returns once it holds it)."""
     holder = subprocess.Popen(
         [
             sys.executable,
             "-c",
             "import pathlib, sys, time; from soc_jax import rundir; "
-            f"lock = rundir.RunLock(pathlib.Path({str(run)!r}), 'doomed', '', create=True); "
+            f"lock = rundir.RunLock(pathlib.Path({str(run)!r}), {name!r}, '', create=True); "
             "lock.__enter__(); print('locked', flush=True); time.sleep(600)",
         ],
         cwd=ROOT,  # `-c` imports from the working directory: this checkout's soc_jax
@@ -93,6 +93,12 @@ def test_a_killed_holder_does_not_block_the_next_run(tmp_path):
         text=True,
     )
     assert holder.stdout.readline().strip() == "locked"
+    return holder
+
+
+def test_a_killed_holder_does_not_block_the_next_run(tmp_path):
+    run = tmp_path / "killed"
+    holder = _lock_holder(run, "doomed")
     holder.send_signal(signal.SIGKILL)
     holder.wait()
     assert "doomed" in (run / rundir.LOCK_FILE).read_text()  # the dead holder's lock file stays
@@ -102,20 +108,8 @@ def test_a_killed_holder_does_not_block_the_next_run(tmp_path):
 
 def test_deleting_the_lock_file_by_hand_lets_no_second_writer_in(tmp_path):
     run = tmp_path / "held"
-    holder = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            "import pathlib, sys, time; from soc_jax import rundir; "
-            f"lock = rundir.RunLock(pathlib.Path({str(run)!r}), 'first', '', create=True); "
-            "lock.__enter__(); print('locked', flush=True); time.sleep(600)",
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
+    holder = _lock_holder(run, "first")
     try:
-        assert holder.stdout.readline().strip() == "locked"
         (run / rundir.LOCK_FILE).unlink()  # the lock is the directory's, not the file's
         with pytest.raises(rundir.RunDirError, match=r"is in use by another process; only one"):
             with rundir.RunLock(run, "second", hint=""):
