@@ -50,7 +50,7 @@ def resolve_config(argv: list[str], notes: list[str] | None = None) -> tuple[Con
             f"(saved: {', '.join(f'{k}={config_lib.value_of(saved, k)!r}' for k in refused)})"
         )
     changed = {k: overrides[k] for k in may_change - {"resume"}}
-    invocation = {k: config_lib.value_of(config_lib.Config(), k) for k in PROCESS_KEYS}
+    invocation = {k: config_lib.FIELDS[k].default for k in PROCESS_KEYS}
     cfg = config_lib.replace(saved, **{**invocation, **changed})
     cfg = dataclasses.replace(cfg, resume=str(run_dir), run_dir=str(run_dir))
     # The saved chunk stays: the run resumes with the meaning it was started with.
