@@ -6,7 +6,7 @@ last >= 10 steps, the least-used option still runs >= 10 % of the steps on every
 return is not worse than the full set's (Welch t > -1 over the last three evaluations).
 
     python experiments/ablate_option_keys.py run --env hopper         # trains the rows in turn
-    python experiments/ablate_option_keys.py run --env walker2d --rows full no-b
+    python experiments/ablate_option_keys.py run --env walker2d --rows full no-a
     python experiments/ablate_option_keys.py table                     # JSON + markdown table
 
 `run` trains each row through the training CLI into `<runs-dir>/<env>-<row>`, resumes a row
@@ -55,10 +55,6 @@ GROUPS: dict[str, tuple[str, dict[str, Any]]] = {
     "no-c": (
         "(c) per-option duration target",
         {"target_option_duration": 0.0, "option_duration_scope": "all"},
-    ),
-    "no-d": (
-        "(d) learned pi_Omega temperature",
-        {"target_option_entropy": 0.0, "greedy_option_values": "mean_action"},
     ),
     "no-e": (
         "(e) usage balance",

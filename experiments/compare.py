@@ -405,7 +405,7 @@ def soc_run_state(run_dir: pathlib.Path, cfg: config_lib.Config) -> str:
         match_keys += soc_options.OPTION_DEFAULTS[cfg.algo_section.option_defaults]
     expected = {k: config_lib.value_of(cfg, k) for k in match_keys}
     if cfg.algo == "soc":  # a variant no run trains now cannot resume
-        expected |= {k: soc_options.GONE_KEYS[k][0] for k in removed_variants(saved)}
+        expected |= {k: soc_options.GONE_KEYS[k][0] for k in soc_options.removed_variants(saved)}
     wrong = [k for k in expected if saved.get(k) != expected[k]]
     if saved.get("total_steps", 0) > cfg.total_steps:
         wrong.append("total_steps")  # a longer run's curve is not this budget's
@@ -670,13 +670,6 @@ def option_set(algo: str) -> str | None:
     return SOC_VARIANTS.get(algo)
 
 
-def removed_variants(saved: dict[str, Any]) -> dict[str, Any]:
-    """The keys of a flat SOC config that name a variant since removed, with their values."""
-    return {
-        k: saved[k] for k, (kept, _) in soc_options.GONE_KEYS.items() if saved.get(k, kept) != kept
-    }
-
-
 def other_option_keys(entry: dict[str, Any], algo: str) -> dict[str, Any]:
     """The option keys, with their recorded values, where a SOC column's recorded run differs
     from the column's set (or trained a variant since removed): such a cell was trained under
@@ -687,7 +680,7 @@ def other_option_keys(entry: dict[str, Any], algo: str) -> dict[str, Any]:
     saved = config_format.flat(entry["settings"])
     wanted = soc_options.OPTION_DEFAULTS[name]
     other = {k: saved.get(k) for k, v in wanted.items() if saved.get(k) != v}
-    return {**other, **removed_variants(saved)}
+    return {**other, **soc_options.removed_variants(saved)}
 
 
 def unit_done(results: dict[str, Any], unit: Unit) -> bool:

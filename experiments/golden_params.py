@@ -154,7 +154,12 @@ def main() -> int:
             failed |= bool(differ)
             verdict = "bitwise equal" if not differ else f"{len(differ)} differ: {differ[:6]}"
             print(
-                f"option_defaults={option_defaults}: {count} leaves, {verdict}, max |d| {largest}"
+                f"option_defaults={option_defaults}: {count} leaves, {verdict}, "
+                + (
+                    "matched by content (the trees name leaves differently)"
+                    if np.isnan(largest)
+                    else f"max |d| {largest}"
+                )
             )
     return int(failed)
 

@@ -1,12 +1,11 @@
-"""`python -m soc_jax.evaluate run_dir=... [episodes=N] [step=S] [out=DIR] [termination=T]
-[option_values=V]`: what each option does, for a run of any algorithm.
+"""`python -m soc_jax.evaluate run_dir=... [episodes=N] [step=S] [out=DIR] [termination=T]`: what
+each option does, for a run of any algorithm.
 
 Loads the newest (or the given) checkpoint of a run, runs evaluation episodes for every seed
-(`termination=sample|threshold` overrides the run's `eval_termination`,
-`option_values=mean_action|soft` its `greedy_option_values`, a key of algo=soc only),
-prints their returns, and writes an option trace (option, termination probability and reward at
-every step) as JSON and an option timeline PNG (one band per episode, one colour per option, like
-the paper's Figure 3).
+(`termination=sample|threshold` overrides the run's `eval_termination`), prints their returns,
+and writes an option trace (option, termination probability and reward at every step) as JSON
+and an option timeline PNG (one band per episode, one colour per option, like the paper's
+Figure 3).
 """
 
 from __future__ import annotations
@@ -32,9 +31,7 @@ EVAL_KEYS = {
     "step": int,
     "out": str,
     "termination": str,
-    "option_values": str,
 }
-OPTION_VALUES = "greedy_option_values"
 
 
 class EvaluateError(ValueError):
@@ -42,15 +39,14 @@ class EvaluateError(ValueError):
 
 
 def parse_args(argv: list[str]) -> dict[str, Any]:
-    defaults = {"episodes": 10, "step": -1, "out": "", "termination": "", "option_values": ""}
+    defaults = {"episodes": 10, "step": -1, "out": "", "termination": ""}
     args = cli.parse_key_values(argv, EVAL_KEYS, defaults, EvaluateError, positive=("episodes",))
-    for key, field in (("termination", "eval_termination"), ("option_values", OPTION_VALUES)):
-        choices = config_lib.choices("soc", field)
-        if args[key] and args[key] not in choices:
-            raise EvaluateError(
-                f"{key}={args[key]!r}: expected one of {', '.join(choices)} "
-                f"(or leave it out for the run's {field})"
-            )
+    choices = config_lib.choices("soc", "eval_termination")
+    if args["termination"] and args["termination"] not in choices:
+        raise EvaluateError(
+            f"termination={args['termination']!r}: expected one of {', '.join(choices)} "
+            "(or leave it out for the run's eval_termination)"
+        )
     return args
 
 
@@ -59,12 +55,10 @@ def load_run(
     episodes: int,
     step: int = -1,
     termination: str = "",
-    option_values: str = "",
 ):
     """(config, algorithm with `episodes` parallel eval envs, restored acting parts, step).
 
-    `termination` overrides the run's `eval_termination`, `option_values` its
-    `greedy_option_values` ("" keeps each).
+    `termination` overrides the run's `eval_termination` ("" keeps it).
 
     Only the parameters, observation statistics and assigner are read: the replay buffer, which
     evaluation never touches, stays on disk. Without `step`, the newest checkpoint that restores
@@ -77,13 +71,6 @@ def load_run(
         cfg = policy.read_config(run_dir)
         if termination:
             cfg = dataclasses.replace(cfg, eval_termination=termination)
-        if option_values:
-            if OPTION_VALUES not in config_lib.algo_fields(cfg.algo):
-                raise EvaluateError(
-                    f"option_values={option_values}: algo={cfg.algo} has no {OPTION_VALUES} "
-                    "(a key of algo=soc)"
-                )
-            cfg = config_lib.replace(cfg, **{OPTION_VALUES: option_values})
         algo = make_from_config(cfg, eval_episodes=episodes)
         parts, restored_step = policy.restore_acting_parts(
             run_dir, cfg, algo, None if step < 0 else step, with_assigner=True
@@ -247,7 +234,6 @@ def evaluate_run(
     step: int,
     out: pathlib.Path,
     termination: str = "",
-    option_values: str = "",
     say: Callable[[str], None] = _say,
 ) -> dict[str, Any]:
     import jax
@@ -256,7 +242,7 @@ def evaluate_run(
 
     start = time.time()
     say(f"restoring {run_dir} ...")
-    cfg, algo, parts, restored = load_run(run_dir, episodes, step, termination, option_values)
+    cfg, algo, parts, restored = load_run(run_dir, episodes, step, termination)
     say(f"  checkpoint of step {restored:,} restored in {time.time() - start:.0f} s")
     start = time.time()
     # One compiled program runs every episode of every seed: its stages, not a per-episode bar.
@@ -275,8 +261,6 @@ def evaluate_run(
         "env": cfg.env,
         "num_options": cfg.num_options,
         "eval_termination": cfg.eval_termination,
-        # None where the algorithm has no such key: its evaluation picks options its own way.
-        OPTION_VALUES: getattr(cfg.algo_section, OPTION_VALUES, None),
         "seeds": [
             {"seed": cfg.seed + s, "option_quality": quality[s], "episodes": eps}
             for s, eps in enumerate(records)
@@ -347,7 +331,6 @@ def main(argv: list[str] | None = None) -> int:
                 args["step"],
                 out,
                 args["termination"],
-                args["option_values"],
             )
     except (EvaluateError, config_lib.ConfigError, rundir.RunDirError) as err:
         print(f"error: {err}", file=sys.stderr)

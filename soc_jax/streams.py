@@ -1,5 +1,5 @@
 """The named random streams that are folded off another key: `derive(key, name)` is
-`jax.random.fold_in(key, TAGS[name])`, and `fixed_key(name)` a key that no seed changes.
+`jax.random.fold_in(key, TAGS[name])`.
 
 A tag is part of what a seeded run means: changing one changes every number drawn from its
 stream, so a tag is never renumbered or reused; a new stream gets a new name and tag. Streams
@@ -23,17 +23,8 @@ TAGS: dict[str, int] = {
     "recent_usage": 0x5EC7,
     "assigner_steps": 1,
 }
-FIXED_KEYS: dict[str, int] = {
-    # SOC's evaluation: the noise draws of `targets.fixed_draw_option_values`, the same at every
-    # state and step.
-    "greedy_draws": 0x6D33D,
-}
 
 
 def derive(key: jax.Array, name: str) -> jax.Array:
     """The stream `name` of `key`."""
     return jax.random.fold_in(key, TAGS[name])
-
-
-def fixed_key(name: str) -> jax.Array:
-    return jax.random.key(FIXED_KEYS[name])

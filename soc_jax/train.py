@@ -53,6 +53,11 @@ class WriteFailedError(resume.RunError):
     """Writing the run directory failed mid-run (a full disk); the checkpoints saved are intact."""
 
 
+# JAX's own variable for the shortest compile it caches; programs faster to compile than 1 s
+# are not worth a file each.
+MIN_COMPILE_TIME_VAR = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
+
+
 def enable_compile_cache(cfg: Config) -> str | None:
     """Point JAX's persistent compilation cache at this CPU's folder when `compile_cache` is on;
     returns the folder (None when off)."""
@@ -62,7 +67,8 @@ def enable_compile_cache(cfg: Config) -> str | None:
 
     folder = str(console.compile_cache_folder())
     jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    if MIN_COMPILE_TIME_VAR not in os.environ:  # a threshold the user set wins
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     return folder
 
 

@@ -61,17 +61,18 @@ def test_table_verdicts_by_hand(tmp_path):
         duration = [9.0, 8.0, 30.0] if env == "walker2d" else [11.0, 12.0, 13.0]
         _run_dir(tmp_path, f"{env}-no-a", flat, duration, [0.2, 0.2, 0.2])
         # Every seed 150 lower: t = -150 / sqrt(2 * 10000 / 3) = -1.84 < -1.
-        lower = [[-50.0, 50.0, 150.0]] * 3
-        _run_dir(tmp_path, f"{env}-no-d", lower, [20.0, 20.0, 20.0], [0.2, 0.2, 0.2])
         _run_dir(tmp_path, f"{env}-no-c", flat, [20.0, 20.0, 20.0], [0.12, 0.11, 0.1])
+    lower = [[-50.0, 50.0, 150.0]] * 3
+    _run_dir(tmp_path, "hopper-no-e", lower, [20.0, 20.0, 20.0], [0.2, 0.2, 0.2])
     # A row stopped part-way (no evaluation at 100k) is left out.
-    _run_dir(tmp_path, "hopper-no-e", flat, [20.0] * 3, [0.2] * 3, steps=(60_000, 70_000, 80_000))
+    _run_dir(tmp_path, "walker2d-no-e", flat, [20.0] * 3, [0.2] * 3, steps=(6e4, 7e4, 8e4))
     out = tmp_path / "ablation.json"
     result = ablate.table(tmp_path, out, flops=False)
     assert json.loads(out.read_text()) == result
     hopper = result["envs"]["hopper"]
-    assert set(hopper) == {"full", "no-a", "no-c", "no-d"}
-    assert math.isclose(hopper["no-d"]["welch_t_vs_full"], -150 / math.sqrt(2 * 10_000 / 3))
+    assert set(hopper) == {"full", "no-a", "no-c", "no-e"}
+    assert set(result["envs"]["walker2d"]) == {"full", "no-a", "no-c"}
+    assert math.isclose(hopper["no-e"]["welch_t_vs_full"], -150 / math.sqrt(2 * 10_000 / 3))
     assert hopper["full"]["return_last3"] == 200.0 and hopper["full"]["welch_t_vs_full"] is None
     assert result["envs"]["walker2d"]["no-a"]["duration_median"] == 9.0
     assert math.isclose(hopper["no-c"]["usage_min_mean"], 0.11)
@@ -79,15 +80,14 @@ def test_table_verdicts_by_hand(tmp_path):
     assert result["verdicts"] == {
         "no-a": "keep",  # walker2d's options got short
         "no-c": "drop",
-        "no-d": "keep",  # the return fell
-        "no-e": "open",
+        "no-e": "keep",  # hopper's return fell; one env failing is enough
     }
     # The run directories are scratch: a row whose directory is gone keeps its figures.
     import shutil
 
-    shutil.rmtree(tmp_path / "hopper-no-d")
+    shutil.rmtree(tmp_path / "hopper-no-e")
     again = ablate.table(tmp_path, out, flops=False)
-    assert again["envs"]["hopper"]["no-d"] == hopper["no-d"]
+    assert again["envs"]["hopper"]["no-e"] == hopper["no-e"]
     assert again["verdicts"] == result["verdicts"]
     # A group deleted from soc_jax (and from GROUPS) keeps its recorded rows and verdict.
     recorded = json.loads(out.read_text())
@@ -98,10 +98,12 @@ def test_table_verdicts_by_hand(tmp_path):
     with_gone = ablate.table(tmp_path, out, flops=False)
     assert with_gone["envs"]["hopper"]["no-z"]["group"] == "(z) a deleted group"
     assert with_gone["verdicts"] == {**result["verdicts"], "no-z": "drop"}
+    # Until every env has the row, its verdict is open.
+    del recorded["envs"]["walker2d"]["no-z"]
+    out.write_text(json.dumps(recorded))
+    assert ablate.table(tmp_path, out, flops=False)["verdicts"]["no-z"] == "open"
     table = ablate.markdown(result)
-    assert "| hopper | no-d: (d) learned pi_Omega temperature | 50 ± 82 (-50/50/150) | -1.84" in (
-        table
-    )
+    assert "| hopper | no-e: (e) usage balance | 50 ± 82 (-50/50/150) | -1.84" in (table)
 
 
 @pytest.mark.parametrize("usage, verdict", [(0.0999, "keep"), (0.10, "drop")])

@@ -280,12 +280,12 @@ def test_soc_columns_are_matched_by_their_option_keys_values_not_by_their_set_s_
     ):
         compare.soc_run_state(run_dir, by_set["paper"])
     # Saved before some option keys existed: those meant the paper's values.
-    for key in ("option_usage_states", "greedy_option_values"):
+    for key in ("option_usage_states", "dec_balance_iterations"):
         del saved[key]
     (run_dir / "config.json").write_text(json.dumps(saved))
     with pytest.raises(
         compare.CompareError,
-        match="with option_usage_states='envs', greedy_option_values='mean_action', not",
+        match="with option_usage_states='envs', dec_balance_iterations=0, not",
     ):
         compare.soc_run_state(run_dir, by_set["lasting"])
 

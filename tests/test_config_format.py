@@ -20,9 +20,19 @@ GONE_KEYS = {
 }
 
 
+# What the run trained by the keys removed since, against what every run now does.
+TRAINED_REMOVED = {
+    "option_value_estimator": "double",
+    "target_option_entropy": 0.25,
+    "greedy_option_values": "soft",
+}
+NOW = {"option_value_estimator": "single", "target_option_entropy": 0.0,
+       "greedy_option_values": "mean_action"}  # fmt: skip
+
+
 def _format1() -> dict:
-    """The file with the option-value estimator that remains (the run trained `double`)."""
-    return {**json.loads(FORMAT1.read_text()), "option_value_estimator": "single"}
+    """The file with the values every run now trains in place of the removed variants."""
+    return {**json.loads(FORMAT1.read_text()), **NOW}
 
 
 def test_a_format1_config_loads_with_every_remaining_key_as_saved():
@@ -71,30 +81,44 @@ def test_the_refusal_of_termination_option_all_names_the_choices_left():
     )
 
 
-def test_the_removed_estimator_is_dropped_at_its_remaining_value_in_any_format_else_refused():
-    assert soc_config.GONE_KEYS == {"option_value_estimator": ("single", "e6d2d50")}
+def test_the_gone_keys_are_the_removed_variants_and_the_temperature_rate():
+    assert set(soc_config.GONE_KEYS) == {*TRAINED_REMOVED, "option_temperature_lr"}
+    assert {k: soc_config.GONE_KEYS[k][0] for k in NOW} == NOW
+
+
+@pytest.mark.parametrize("key", sorted(TRAINED_REMOVED))
+def test_a_removed_key_is_dropped_at_its_remaining_value_in_any_format_else_refused(key):
     current = json.loads(json.dumps(config_format.to_dict(helpers.tiny_config())))
     section = current[config_format.SECTION_FIELD]
-    assert "option_value_estimator" not in section
+    assert key not in section
 
-    def with_estimator(value):
-        return {
-            **current,
-            config_format.SECTION_FIELD: {**section, "option_value_estimator": value},
-        }
+    def with_value(value):
+        return {**current, config_format.SECTION_FIELD: {**section, key: value}}
 
-    assert config_format.from_dict(with_estimator("single")) == config_format.from_dict(current)
+    assert config_format.from_dict(with_value(NOW[key])) == config_format.from_dict(current)
+    commit = soc_config.GONE_KEYS[key][1]
     refusal = (
-        "saved config has option_value_estimator='double', which was removed from soc_jax (commit "
-        "e6d2d50 is the last that trains it); the key is gone and every run now does 'single'"
+        f"saved config has {key}={TRAINED_REMOVED[key]!r}, which was removed from soc_jax (commit "
+        f"{commit} is the last that trains it); the key is gone and every run now does "
+        f"{NOW[key]!r}"
     )
-    for data in (json.loads(FORMAT1.read_text()), with_estimator("double")):
+    format1 = {**_format1(), key: TRAINED_REMOVED[key]}
+    for data in (format1, with_value(TRAINED_REMOVED[key])):
         with pytest.raises(config.ConfigError) as refused:
             config_format.from_dict(data)
         assert str(refused.value) == refusal
         # Read, not trained: the flat form keeps what the run trained.
-        assert config_format.flat(data)["option_value_estimator"] == "double"
-    assert "option_value_estimator" not in config_format.flat(with_estimator("single"))
+        assert config_format.flat(data)[key] == TRAINED_REMOVED[key]
+    assert key not in config_format.flat(with_value(NOW[key]))
+
+
+def test_the_learned_temperatures_rate_is_dropped_at_any_value():
+    # It trained nothing without target_option_entropy > 0, which is refused on its own.
+    for value in (0.001, 0.5):
+        assert "option_temperature_lr" not in config_format.flat(
+            {**_format1(), "option_temperature_lr": value}
+        )
+        config_format.from_dict({**_format1(), "option_temperature_lr": value})
 
 
 def test_a_format2_config_is_the_flat_form_of_format3():

@@ -24,6 +24,8 @@ TINY_RUN = [
     "chunk_steps=200",
     "eval_every=200",
 ]
+# The second run's directory has a space, which every printed command must quote.
+SECOND = "second run"
 
 
 def _plain_env(cache: pathlib.Path) -> dict[str, str]:
@@ -33,6 +35,8 @@ def _plain_env(cache: pathlib.Path) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "TF_CPP_MIN_LOG_LEVEL")}
     env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if p != venv_bin)
     env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    # Every program cached, however fast this machine compiles it (the stub's may take < 1 s).
+    env[train.MIN_COMPILE_TIME_VAR] = "0"
     return stub_algorithm.child_env(env)
 
 
@@ -49,7 +53,7 @@ def two_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("console")
     env = _plain_env(root / "cache")
     results = []
-    for name in ("first", "second"):
+    for name in ("first", SECOND):
         argv = [*TINY_RUN, f"run_dir={root / name}"]
         results.append(_run([sys.executable, "-m", "soc_jax.train", *argv], env, root))
     return root, env, results
@@ -78,19 +82,19 @@ def test_the_printed_evaluate_command_runs_without_activation(two_runs):
     result = _run(command, env, root)
     assert result.returncode == 0, result.stderr
     assert result.stderr == ""
-    assert (root / "second" / "eval" / "option_trace.json").is_file()
+    assert (root / SECOND / "eval" / "option_trace.json").is_file()
 
 
 def test_the_printed_resume_command_runs_without_activation(two_runs, capsys):
     root, env, _ = two_runs
     # A second run into a finished run's directory is refused with the command that resumes it.
-    assert train.main([*TINY_RUN, f"run_dir={root / 'second'}"]) == train.EXIT_BAD_INPUT
+    assert train.main([*TINY_RUN, f"run_dir={root / SECOND}"]) == train.EXIT_BAD_INPUT
     err = capsys.readouterr().err
     command = shlex.split(err.split("`")[1])
-    assert command == [sys.executable, "-m", "soc_jax.train", f"resume={root / 'second'}"]
+    assert command == [sys.executable, "-m", "soc_jax.train", f"resume={root / SECOND}"]
     result = _run([*command, "total_steps=400"], env, root)
     assert result.returncode == 0, result.stderr
-    assert f"resuming {root / 'second'} at step 200 of 400" in result.stdout
+    assert f"resuming {root / SECOND} at step 200 of 400" in result.stdout
     assert result.stderr == ""
 
 

@@ -230,35 +230,6 @@ def test_acting_sets_the_bias_from_the_unbiased_logits_sinkhorn_potentials(sinkh
     np.testing.assert_allclose(acted_bias(constant, old, learning=False), 0.9 * old, rtol=1e-6)
 
 
-def test_the_sinkhorn_bias_follows_the_temperature_as_a_shift_of_the_values():
-    bias, q = jnp.array([-0.6, 0.2, 0.4]), jnp.array([[1.0, 0.0, 2.0], [0.5, 0.5, -1.0]])
-    # From T = 0.5 to T = 2: b in logits shrinks four-fold, T b = [-0.3, 0.1, 0.2] stays.
-    new = policy_over_options.follow_temperature(bias, jnp.float32(0.5), jnp.float32(2.0))
-    np.testing.assert_allclose(new, [-0.15, 0.05, 0.1], rtol=1e-6)
-    # pi_Omega at the new T is that of the values shifted by the old T b, without a bias.
-    np.testing.assert_allclose(
-        options.option_logits(q, 2.0, new), options.option_logits(q + 0.5 * bias, 2.0, None)
-    )
-
-
-def test_an_update_keeps_the_sinkhorn_shift_of_the_values_as_the_temperature_learns():
-    setup = helpers.bandit_setup(
-        helpers.tiny_config(
-            option_usage_balance=0.1, option_usage_rule="sinkhorn", target_option_entropy=0.5
-        )
-    )
-    state = setup.init(jax.random.key(0))
-    state = state.replace(params=state.params.replace(option_bias=jnp.array([-0.2, 0.2])))
-    batch = helpers.random_bandit_batch(jax.random.key(1), helpers.TINY["batch_size"], 2)
-    new, _ = setup.update(state, batch._replace(terminal=jnp.zeros(4)))
-    old_t = np.exp(float(state.params.log_option_temperature))
-    new_t = np.exp(float(new.params.log_option_temperature))
-    assert abs(new_t - old_t) > 1e-6 * old_t  # the temperature learned
-    np.testing.assert_allclose(
-        new_t * np.asarray(new.params.option_bias), old_t * np.array([-0.2, 0.2]), rtol=1e-5
-    )
-
-
 # --- option_usage_states=recent: potentials over recent buffer states, on the current networks.
 
 
@@ -396,69 +367,31 @@ def test_a_training_iteration_sets_the_bias_from_the_recent_states():
     np.testing.assert_allclose(out.params.option_bias, [-0.55, 0.55], atol=1e-5)
 
 
-# --- greedy_option_values=soft: greedy evaluation on the values the usage bias balances. ---
+# --- Greedy evaluation: the mean action's values, with the usage bias. ---
 
 
-@pytest.fixture(scope="module")
-def soft_greedy():
-    setup = helpers.bandit_setup(
-        helpers.tiny_config(option_usage_balance=0.1, greedy_option_values="soft")
-    )
-    state = setup.init(jax.random.key(0))
-    # Larger log-stds than the init's, so that the draws matter.
+def test_greedy_acting_chooses_by_the_mean_actions_values_with_the_bias(balanced):
+    state = balanced.init(jax.random.key(0))
     obs = jax.random.normal(jax.random.key(1), (4, state.env.obs.shape[-1]))
-    x = rollout._inputs(state.stats, obs, setup.cfg)
-    mu, log_std = setup.agent.policy.apply(state.params.policy, x)
-    return setup, state, obs, x, mu, log_std + 0.5
-
-
-def test_fixed_draw_values_estimate_acting_values_mean(soft_greedy):
-    """With many draws the fixed-draw values are the mean of acting's one-draw soft values: the
-    mean of `sampled_option_values` over as many independent keys, within 4 standard errors."""
-    setup, state, _, x, mu, log_std = soft_greedy
-    p = state.params
-
-    def policy_apply(_, obs):
-        return mu, log_std
-
-    n = 4096
-    fixed = targets.fixed_draw_option_values(setup.agent, p, x, mu, log_std, draws=n)
-    sampled = jax.vmap(
-        lambda k: targets.sampled_option_values(
-            policy_apply, setup.agent.critic.apply, None, p.critic, p.log_alpha, x, k
-        )
-    )(jax.random.split(jax.random.key(2), n))
-    se = jnp.std(sampled, axis=0) / np.sqrt(n)
-    assert float(jnp.max(se)) > 0  # the draws do vary the values
-    np.testing.assert_array_less(jnp.abs(fixed - jnp.mean(sampled, axis=0)), 4 * np.sqrt(2) * se)
-    # And the default is deterministic: no key, the same values twice.
-    once = targets.fixed_draw_option_values(setup.agent, p, x, mu, log_std)
-    np.testing.assert_array_equal(
-        once, targets.fixed_draw_option_values(setup.agent, p, x, mu, log_std)
-    )
-
-
-def test_greedy_acting_chooses_by_the_soft_values_with_the_bias(soft_greedy):
-    setup, state, obs, x, mu, _ = soft_greedy
-    _, log_std = setup.agent.policy.apply(state.params.policy, x)
+    x = rollout._inputs(state.stats, obs, balanced.cfg)
+    mu, _ = balanced.agent.policy.apply(state.params.policy, x)
     bias = jnp.array([0.7, -0.7])
     p = state.params.replace(option_bias=bias)
-    q = targets.fixed_draw_option_values(setup.agent, p, x, mu, log_std)
-    temperature = policy_over_options.temperature(p, setup.cfg.algo_section.option_temperature)
+    q = jnp.min(
+        targets.per_option_q(balanced.agent.critic.apply, p.critic, x, jnp.tanh(mu)), axis=0
+    )
     need = jnp.array([True, True, True, False])
     prev = jnp.array([1, 1, 0, 1])
-    option, action = rollout.greedy_act(p, state.stats, obs, prev, need, setup.agent, setup.cfg)
+    option, action = rollout.greedy_act(
+        p, state.stats, obs, prev, need, balanced.agent, balanced.cfg
+    )
+    temperature = balanced.cfg.algo_section.option_temperature
     expected = jnp.where(need, options.greedy_options(q, temperature, bias), prev)
     np.testing.assert_array_equal(option, expected)
+    # The bias decides: without it the greedy choice differs at some state here.
+    assert not np.array_equal(expected, jnp.where(need, options.greedy_options(q), prev))
     np.testing.assert_allclose(
         action,
         jnp.tanh(mu[jnp.arange(4), expected]),
         **tolerances.float32(ACTING_TERMS, 1.0),  # mu from another program, squashed
     )
-    # The mean action's values are another estimate: the run's key picks between them.
-    mean_cfg = helpers.tiny_config(option_usage_balance=0.1)
-    q_mean = helpers.bandit_setup(mean_cfg).agent.variants.greedy_values(
-        setup.agent, p, x, mu, log_std
-    )
-    np.testing.assert_allclose(q_mean, targets.mean_action_values(setup.agent, p, x, mu))
-    assert not np.allclose(q_mean, q)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import tolerances
 
-from soc_jax import algorithm, evaluate, policy, render, train
+from soc_jax import algorithm, policy, render, train
 from soc_jax import config as config_lib
 from soc_jax.types import ActingParts
 
@@ -147,12 +147,3 @@ def test_a_baseline_without_sampled_acting_is_named(chain_runs):
     ) as err:
         policy.load(chain_runs / "option_critic", deterministic=False)
     assert "\n" not in str(err.value)
-
-
-def test_evaluate_names_a_key_the_algorithm_does_not_take(chain_runs, tmp_path, capsys):
-    argv = [f"run_dir={chain_runs / 'adinfohrl'}", "option_values=soft", f"out={tmp_path}"]
-    assert evaluate.main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert err == (
-        "error: option_values=soft: algo=adinfohrl has no greedy_option_values (a key of algo=soc)"
-    )

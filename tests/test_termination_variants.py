@@ -255,7 +255,7 @@ def test_update_trains_beta_on_the_adjusted_advantage_only_where_asked(biased_se
 def test_runs_without_the_new_features_keep_their_checkpoint_layout():
     plain = helpers.bandit_setup(helpers.tiny_config()).init(jax.random.key(0))
     assert plain.deliberation is None
-    assert plain.params.log_option_temperature is None and plain.params.option_bias is None
+    assert plain.params.option_bias is None
 
 
 # --- target_option_duration: xi learned by dual ascent. ---
@@ -486,7 +486,8 @@ def test_per_option_xi_lives_in_the_state_and_the_metrics():
         ("option_duration_rate=share", "unknown key 'option_duration_rate'"),
         ("termination_gradient=vanilla", "unknown key 'termination_gradient'"),
         ("option_usage_states=old", "option_usage_states='old'.*envs, recent"),
-        ("greedy_option_values=mean", "greedy_option_values='mean'.*mean_action, soft"),
+        ("greedy_option_values=soft", "unknown key 'greedy_option_values'"),
+        ("target_option_entropy=0.25", "unknown key 'target_option_entropy'"),
     ],
 )
 def test_bad_variant_values_are_named(arg, message):

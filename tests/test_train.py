@@ -52,6 +52,8 @@ def no_compile(monkeypatch):
             "batch_size=4096: expected at most buffer_size=1000",
         ),
         (["num_envs=abc"], "num_envs='abc': expected int"),
+        (["num_envs=1000000000000"], "num_envs=1000000000000: expected an integer below 2**31"),
+        (["seed=1180591620717411303424"], "seed=1180591620717411303424: expected an integer in"),
         (["gamma=1.5"], "gamma=1.5: expected a value in [0.0, 1.0]"),
         (["env=pong"], "env='pong': unknown env (choose one of hopper, ant"),
         (["env=hoper"], "env='hoper': unknown env; did you mean 'hopper'?"),
@@ -323,7 +325,6 @@ def test_evaluate_writes_trace_and_timeline(bandit_run, tmp_path, capsys):
     "key, value, field, bad, choices",
     [
         ("termination", "threshold", "eval_termination", "never", "sample, threshold"),
-        ("option_values", "soft", "greedy_option_values", "mean", "mean_action, soft"),
     ],
 )
 def test_evaluate_overrides_of_the_run_and_a_bad_one_named(

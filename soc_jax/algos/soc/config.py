@@ -22,11 +22,9 @@ OPTION_DEFAULTS: dict[str, dict[str, Any]] = {
         "termination_option": "assigned",
         "target_option_duration": 0.0,
         "option_duration_scope": "all",
-        "target_option_entropy": 0.0,
         "option_usage_balance": 0.0,
         "option_usage_rule": "dual",
         "option_usage_states": "envs",
-        "greedy_option_values": "mean_action",
         "termination_advantage": "raw",
         "termination_entropy": 0.0,
         "dec_balance_iterations": 0,
@@ -35,11 +33,9 @@ OPTION_DEFAULTS: dict[str, dict[str, Any]] = {
         "termination_option": "uniform",
         "target_option_duration": 10.0,
         "option_duration_scope": "each",
-        "target_option_entropy": 0.25,
         "option_usage_balance": 0.1,
         "option_usage_rule": "sinkhorn",
         "option_usage_states": "recent",
-        "greedy_option_values": "soft",
         "termination_advantage": "adjusted",
         "termination_entropy": 1.0,
         "dec_balance_iterations": 10,
@@ -57,7 +53,6 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "termination_reg_mode": ("absolute", "relative"),
     "termination_option": ("assigned", "uniform"),
     "vat_mode": ("gaussian", "adversarial"),
-    "greedy_option_values": ("mean_action", "soft"),
     "assigner_input": ("state_action", "state"),
     "option_usage_rule": ("dual", "sinkhorn"),
     "option_usage_states": ("envs", "recent"),
@@ -127,17 +122,8 @@ class SOCConfig:
         "choice",
     )
     option_temperature: float = _key(
-        1.0,
-        "temperature T of the softmax policy over options (its start when it is learned)",
-        "positive",
+        1.0, "temperature T of the softmax policy over options pi_Omega", "positive"
     )
-    target_option_entropy: float = _key(
-        _option_default("target_option_entropy"),
-        "h in (0, 1) learns T until the mean entropy of pi_Omega(. | s') is h log K, whatever "
-        "the return scale; 0 = T fixed at option_temperature",
-        "any",
-    )
-    option_temperature_lr: float = _key(1e-3, "learning rate of the learned log T", "non_negative")
     option_usage_balance: float = _key(
         _option_default("option_usage_balance"),
         "rate > 0 learns a bias b_w on pi_Omega's logits Q/T + b by dual ascent until every "
@@ -151,7 +137,7 @@ class SOCConfig:
         "how option_usage_balance sets b: dual ascent on the executed options' usage, or "
         "sinkhorn: b = a running mean of the potentials that give every option 1/K of "
         "softmax(Q_Omega / T + b) over the envs' current states, leads that vary by state "
-        "included (kept as a shift T b of Q_Omega while a learned T moves)",
+        "included",
         "choice",
     )
     option_usage_states: str = _key(
@@ -173,14 +159,6 @@ class SOCConfig:
         "with option_usage_states=recent: the newest transitions (per seed) they are drawn from "
         "(all the buffer holds, where it holds fewer)",
         "any",
-    )
-    greedy_option_values: str = _key(
-        _option_default("greedy_option_values"),
-        "the Q_Omega by which greedy evaluation and the deterministic policy choose options: "
-        "the mean action's, min_i Q_i(s, tanh(mu_w)), or soft: pi_Omega's own, acting's "
-        "one-draw soft values averaged over 16 fixed draws, the values the usage bias "
-        "balances",
-        "choice",
     )
     option_epsilon: float = _key(0.0, "probability of a uniform option choice when acting", "unit")
     termination_reg: float = _key(
@@ -295,12 +273,6 @@ class SOCConfig:
 
     def cross_check(self) -> str | None:
         """The first problem between SOC's keys (None when there is none)."""
-        if not 0 <= self.target_option_entropy < 1:
-            return (
-                f"target_option_entropy={self.target_option_entropy}: expected 0 (off) or a "
-                "fraction of log K in (0, 1) (1 would ask for a uniform pi_Omega, an infinite "
-                "temperature)"
-            )
         if 0 < self.target_option_duration < 1:
             return (
                 f"target_option_duration={self.target_option_duration}: expected 0 (off) or a "
@@ -354,10 +326,16 @@ _FORMAT1_GONE_VALUES = {
 }
 # The last commit that trains the option variants format 2 removed.
 REMOVED_VARIANTS_COMMIT = "8ee887b"
+# Marks a removed key whose every value trains the same, once the key it served is gone.
+ANY_VALUE = object()
 # Keys removed since, in any format: the one value every run now does, and the last commit
 # that trains another (docs/decisions.md, "Ablation of the option keys").
 GONE_KEYS: dict[str, tuple[Any, str]] = {
     "option_value_estimator": ("single", "e6d2d50"),
+    "target_option_entropy": (0.0, "b4a3243"),
+    "greedy_option_values": ("mean_action", "b4a3243"),
+    # The learning rate of the learned T, which target_option_entropy = 0 never learns.
+    "option_temperature_lr": (ANY_VALUE, "b4a3243"),
 }
 
 
@@ -394,10 +372,22 @@ def migrated(own: dict[str, Any], version: int, strict: bool = True) -> dict[str
     return own
 
 
+def removed_variants(own: dict[str, Any]) -> dict[str, Any]:
+    """The removed keys (GONE_KEYS) among saved keys `own` whose values trained a variant that no
+    run trains now, with those values."""
+    return {
+        key: own[key] for key, (kept, _) in GONE_KEYS.items() if _trains_removed(own, key, kept)
+    }
+
+
+def _trains_removed(own: dict[str, Any], key: str, kept: Any) -> bool:
+    return key in own and kept is not ANY_VALUE and own[key] != kept
+
+
 def _drop_gone_key(own: dict[str, Any], key: str, kept: Any, commit: str, strict: bool) -> None:
     """Drops a removed key that names what every run now does; refuses any other value, or
     keeps it where not `strict`."""
-    if own.get(key, kept) == kept:
+    if not _trains_removed(own, key, kept):
         own.pop(key, None)
     elif strict:
         now = f"the key is gone and every run now does {kept!r}"

@@ -100,27 +100,6 @@ def policy_loss(
     }
 
 
-def option_temperature_loss(
-    log_temperature: jax.Array, entropy: jax.Array, target_entropy: jax.Array
-) -> tuple[jax.Array, Metrics]:
-    """L_T = log T (mean H(pi_Omega(. | s')) - H_target), the entropy held constant: descent
-    raises T while pi_Omega is less random than its target and lowers it while it is more, as
-    SAC's alpha loss does for the actions. Returns can be in the thousands or below one; a
-    fixed T would make pi_Omega a hard argmax in one env and uniform in another.
-
-    Args:
-        log_temperature []; entropy [B] of pi_Omega at each s'; target_entropy [].
-    """
-    chex.assert_rank([log_temperature, entropy, target_entropy], [0, 1, 0])
-    gap = jax.lax.stop_gradient(jnp.mean(entropy) - target_entropy)
-    loss = log_temperature * gap
-    return loss, {
-        "options/temperature_loss": loss,
-        "options/temperature": jnp.exp(log_temperature),
-        "options/entropy_gap": gap,
-    }
-
-
 def alpha_loss(
     log_alpha: jax.Array, log_prob: jax.Array, option: jax.Array, target_entropy: float
 ) -> tuple[jax.Array, Metrics]:

@@ -78,8 +78,6 @@ class Agent:
     critic: CriticEnsemble
     termination: Termination
     assigner: Assigner
-    # The start of the learned option temperature; None where T is fixed (target_option_entropy=0).
-    init_option_temperature: float | None
     balances_usage: bool  # option_usage_balance > 0: Params.option_bias exists
     variants: variants.Variants  # the option variants the config chose
     tx: optax.GradientTransformation
@@ -106,19 +104,12 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
     # With one option nothing reads beta: no gradient, no optimizer state, no update; the params
     # stay so that the checkpoint layout does not depend on K.
     beta_tx = optax.adam(cfg.algo_section.termination_lr) if has_options(k) else optax.set_to_zero()
-    learned_temperature = cfg.algo_section.target_option_entropy > 0 and has_options(k)
     balanced = cfg.algo_section.option_usage_balance > 0 and has_options(k)
     groups = {
         "policy": optax.adam(cfg.algo_section.policy_lr),
         "critic": optax.adam(cfg.algo_section.critic_lr),
         "termination": beta_tx,
         "log_alpha": optax.adam(cfg.algo_section.alpha_lr),
-        # Only where it exists: an empty group would still add optimizer leaves to every checkpoint.
-        **(
-            {"log_option_temperature": optax.adam(cfg.algo_section.option_temperature_lr)}
-            if learned_temperature
-            else {}
-        ),
         # A dual variable: moved by the usage it sees while acting, never by a gradient.
         **({"option_bias": optax.set_to_zero()} if balanced else {}),
     }
@@ -133,9 +124,6 @@ def make_agent(cfg: Config, observation_size: int, action_size: int) -> Agent:
             cfg.algo_section.assigner_hidden,
             k,
         ),
-        init_option_temperature=cfg.algo_section.option_temperature
-        if learned_temperature
-        else None,
         balances_usage=balanced,
         variants=variants.from_section(cfg.algo_section, has_options(k)),
         tx=tx,
@@ -156,7 +144,6 @@ def _group_labels(params: Params) -> Params:
                 "critic",
                 "termination",
                 "log_alpha",
-                "log_option_temperature",
                 "option_bias",
             )
         }
@@ -173,11 +160,6 @@ def init_params(agent: Agent, key: jax.Array, init_alpha: float) -> tuple[Params
         critic=agent.critic.init(k_q, obs, act),
         termination=agent.termination.init(k_beta, obs),
         log_alpha=jnp.full((agent.num_options,), math.log(init_alpha), jnp.float32),
-        log_option_temperature=(
-            None
-            if agent.init_option_temperature is None
-            else jnp.asarray(math.log(agent.init_option_temperature), jnp.float32)
-        ),
         option_bias=jnp.zeros(agent.num_options, jnp.float32) if agent.balances_usage else None,
     )
     assigner = agent.assigner.init(k_dec, jnp.zeros((1, agent.assigner.input_size)))

@@ -1,20 +1,10 @@
-"""What SOC adds to the shared option choice: the temperature of pi_Omega, fixed or learned, and
-the updates of the usage bias on its logits (dual ascent, or Sinkhorn potentials)."""
+"""What SOC adds to the shared option choice: the updates of the usage bias on pi_Omega's logits
+(dual ascent, or Sinkhorn potentials)."""
 
 from __future__ import annotations
 
-from typing import Any
-
 import jax
 import jax.numpy as jnp
-
-
-def temperature(params: Any, fixed: float) -> jax.Array | float:
-    """T of pi_Omega: the learned one where it exists (target_option_entropy > 0), else the
-    configured `option_temperature`."""
-    if params.log_option_temperature is None:
-        return fixed
-    return jnp.exp(params.log_option_temperature)
 
 
 def balance_step(bias: jax.Array, option: jax.Array, rate: float) -> jax.Array:
@@ -56,15 +46,3 @@ def sinkhorn_step(bias: jax.Array, logits: jax.Array, rate: float) -> jax.Array:
     """b <- (1 - rate) b + rate g, g the `balancing_potentials` of the envs' current logits
     Q_Omega / T (without b) [N, K]: a running mean over visited states. bias [K] -> [K]."""
     return (1.0 - rate) * bias + rate * balancing_potentials(logits)
-
-
-def follow_temperature(
-    bias: jax.Array, old: jax.Array | float, new: jax.Array | float
-) -> jax.Array:
-    """b <- b T_old / T_new: the Sinkhorn bias as a fixed shift T b of Q_Omega when the learned
-    T moves. Its potentials measure leads of Q_Omega in temperatures, so a b left in logits as
-    T grows outweighs the values it balances; on halfcheetah (90k steps) T rose from 0.13 to
-    1.5 within 2000 steps while b kept a spread of 31, the stale b chose one option for 94 % of
-    the states, that lowered pi_Omega's entropy (0.35 to 0.10), and the lower entropy raised T
-    further. A fixed T (old = new) leaves b as it is. bias [K], old and new [] -> [K]."""
-    return bias * (old / new)

@@ -44,7 +44,7 @@ def policy_act(
         logits = jnp.zeros(prev_option.shape + (agent.num_options,))
     else:
         q_omega = _online_option_values(agent, params, x, k_values, cfg)
-        temperature = policy_over_options.temperature(params, cfg.algo_section.option_temperature)
+        temperature = cfg.algo_section.option_temperature
         fresh = options.choose_options(
             k_option, q_omega, temperature, cfg.algo_section.option_epsilon, params.option_bias
         )
@@ -66,14 +66,14 @@ def greedy_act(
     agent: Agent,
     cfg: Config,
 ) -> tuple[jax.Array, jax.Array]:
-    """Deterministic acting: w = argmax of a deterministic Q_Omega (`Variants.greedy_values`)
+    """Deterministic acting: w = argmax of a deterministic Q_Omega (`targets.mean_action_values`)
     where needed, a = tanh(mu_w(s)). Returns (option [N] int32, action [N, A])."""
     x = _inputs(stats, obs, cfg)
-    mu, log_std = agent.policy.apply(params.policy, x)
-    temperature = policy_over_options.temperature(params, cfg.algo_section.option_temperature)
+    mu, _ = agent.policy.apply(params.policy, x)
+    temperature = cfg.algo_section.option_temperature
     q_omega = None
     if agent.has_options:
-        q_omega = agent.variants.greedy_values(agent, params, x, mu, log_std)
+        q_omega = targets.mean_action_values(agent, params, x, mu)
     return greedy_choice(params, x, mu, prev_option, need_option, agent, q_omega, temperature)
 
 
@@ -226,7 +226,7 @@ def recent_usage_bias(state: SOCState, key: jax.Array, agent: Agent, cfg: Config
     idx = (buffer.position - 1 - age) % buffer_lib.capacity_of(buffer)
     params = state.params
     x = _inputs(state.stats, buffer.data.obs[idx], cfg)
-    temperature = policy_over_options.temperature(params, cfg.algo_section.option_temperature)
+    temperature = cfg.algo_section.option_temperature
     logits = _online_option_values(agent, params, x, k_values, cfg) / temperature
     return policy_over_options.sinkhorn_step(
         params.option_bias, logits, cfg.algo_section.option_usage_balance
@@ -243,7 +243,7 @@ def eval_trace(
     assigner: AssignerState | None = None,
 ) -> Metrics:
     """`env.num_envs` evaluation episodes in parallel: mean actions, greedy option choice on a
-    deterministic Q_Omega (`Variants.greedy_values`), and options that end by
+    deterministic Q_Omega (`targets.mean_action_values`), and options that end by
     `cfg.eval_termination` (sampled from beta by default: the trace is then a function of `key`).
     Each env runs its first episode only; `alive` marks the steps that belong to it.
 
@@ -260,10 +260,8 @@ def eval_trace(
         x = _inputs(stats, obs, cfg)
         mu, log_std = agent.policy.apply(params.policy, x)  # all K: distinctness reads them
         if agent.has_options:
-            q_omega = agent.variants.greedy_values(agent, params, x, mu, log_std)
-            temperature = policy_over_options.temperature(
-                params, cfg.algo_section.option_temperature
-            )
+            q_omega = targets.mean_action_values(agent, params, x, mu)
+            temperature = cfg.algo_section.option_temperature
             logits = options.option_logits(q_omega, temperature, params.option_bias)
             option_entropy = options.entropy(jax.nn.softmax(logits))
         else:

@@ -14,7 +14,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from soc_jax import options, streams
+from soc_jax import options
 from soc_jax.networks import tanh_gaussian_log_prob
 
 
@@ -40,27 +40,11 @@ def sampled_option_values(
     key: jax.Array,
 ) -> jax.Array:
     """One-draw estimate of Q_Omega(s, w) = min_i Q_i(s, a_w)[w] - alpha_w log pi(a_w | s, w),
-    a_w ~ pi(. | s, w). [B, K]."""
+    a_w ~ pi(. | s, w): the soft value of one reparameterised action per option. [B, K]."""
     mu, log_std = policy_apply(policy_params, obs)  # [B, K, A]
-    noise = jax.random.normal(key, mu.shape)
-    return soft_values(critic_apply, critic_params, log_alpha, obs, mu, log_std, noise)
-
-
-def soft_values(
-    critic_apply: Callable,
-    critic_params: Any,
-    log_alpha: jax.Array,
-    obs: jax.Array,
-    mu: jax.Array,
-    log_std: jax.Array,
-    noise: jax.Array,
-) -> jax.Array:
-    """min_i Q_i(s, a_w)[w] - alpha_w log pi(a_w | s, w) for a_w = tanh(mu_w + std_w noise):
-    the soft value of one reparameterised action per option. mu, log_std [B, K, A], noise
-    broadcastable to them -> [B, K]."""
     chex.assert_rank(mu, 3)
     chex.assert_equal_shape([mu, log_std])
-    pre_tanh = mu + jnp.exp(log_std) * noise
+    pre_tanh = mu + jnp.exp(log_std) * jax.random.normal(key, mu.shape)
     q = jnp.min(per_option_q(critic_apply, critic_params, obs, jnp.tanh(pre_tanh)), axis=0)
     return q - jnp.exp(log_alpha)[None, :] * tanh_gaussian_log_prob(pre_tanh, mu, log_std)
 
@@ -129,37 +113,6 @@ def mean_action_values(agent: Any, params: Any, obs: jax.Array, mu: jax.Array) -
     the mean action that evaluation executes. `mu` [B, K, A] is the policy's pre-tanh mean at
     obs, which the caller already has. [B, K]."""
     return jnp.min(per_option_q(agent.critic.apply, params.critic, obs, jnp.tanh(mu)), axis=0)
-
-
-# Draws of `fixed_draw_option_values`, twice the 8 with which the usage-bias check of
-# docs/results.md estimated acting's values; each costs one critic pass over the N x K
-# (state, option) pairs of an evaluation step.
-GREEDY_DRAWS = 16
-
-
-def fixed_draw_option_values(
-    agent: Any,
-    params: Any,
-    obs: jax.Array,
-    mu: jax.Array,
-    log_std: jax.Array,
-    draws: int = GREEDY_DRAWS,
-) -> jax.Array:
-    """pi_Omega's own Q_Omega(s, w), deterministically: the mean over `draws` fixed noise
-    draws e_m (the same at every state and for every option) of acting's one-draw soft value
-    min_i Q_i(s, a_wm)[w] - alpha_w log pi(a_wm | s, w), a_wm = tanh(mu_w + std_w e_m).
-    mu, log_std [B, K, A] at obs [B, O] -> [B, K].
-
-    The mean action's value leaves out the entropy term, whose size differs by option: on
-    halfcheetah and ant the two differ by a per-option offset of 2.4-10 logits that varies
-    across options by up to 3.4, so a usage bias balanced on acting's values misbalances a
-    choice made on the mean action's."""
-    eps = jax.random.normal(streams.fixed_key("greedy_draws"), (draws,) + mu.shape[-1:])
-
-    def one(e: jax.Array) -> jax.Array:
-        return soft_values(agent.critic.apply, params.critic, params.log_alpha, obs, mu, log_std, e)
-
-    return jnp.mean(jax.lax.map(one, eps), axis=0)
 
 
 def chosen_by_values(

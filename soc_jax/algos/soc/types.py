@@ -21,9 +21,6 @@ class Params:
     critic: Any  # Q_i(s, a) -> R^K, two-member ensemble (leading axis 2)
     termination: Any  # beta(s) in (0, 1)^K
     log_alpha: jax.Array  # [K], one temperature per option
-    # [] log T of pi_Omega, only where it is learned (target_option_entropy > 0): None otherwise,
-    # so that checkpoints without it still restore.
-    log_option_temperature: Any = None
     # [K] bias on pi_Omega's logits, a dual variable of the usage target (option_usage_balance
     # > 0 only; the optimizer leaves it alone, acting moves it).
     option_bias: Any = None

@@ -13,7 +13,7 @@ import optax
 from soc_jax import buffer as buffer_lib
 from soc_jax import normalization, options
 from soc_jax.algos import nonfinite
-from soc_jax.algos.soc import clustering, losses, option_assignment, policy_over_options, targets
+from soc_jax.algos.soc import clustering, losses, option_assignment, targets
 from soc_jax.algos.soc.networks import Agent, Assigner
 from soc_jax.algos.soc.types import DeliberationState, Params, SOCState
 from soc_jax.config import Config
@@ -149,7 +149,7 @@ def update_step(
     obs, next_obs = net_inputs(state, batch.obs, cfg), net_inputs(state, batch.next_obs, cfg)
     option = training_options(state, batch, agent, cfg)  # [B]
     k = agent.num_options
-    temperature = policy_over_options.temperature(p, cfg.algo_section.option_temperature)
+    temperature = cfg.algo_section.option_temperature
 
     # Targets: computed once, shared by the critic and termination losses.
     q_next, pi_next, v_next = targets.agent_option_values(
@@ -220,20 +220,11 @@ def update_step(
     )
     trained = {"critic": (l_q, g_q), "policy": (l_pi, g_pi), "alpha": (l_a, g_a)}
 
-    g_temperature, m_temperature = None, {}
-    if p.log_option_temperature is not None:
-        target_entropy = cfg.algo_section.target_option_entropy * jnp.log(jnp.float32(k))
-        (l_t, m_temperature), g_temperature = grad(losses.option_temperature_loss, has_aux=True)(
-            p.log_option_temperature, options.entropy(pi_next), target_entropy
-        )
-        trained["option_temperature"] = (l_t, g_temperature)
-
     grads = Params(
         policy=g_pi,
         critic=g_q,
         termination=g_b,
         log_alpha=g_a,
-        log_option_temperature=g_temperature,
         option_bias=None if p.option_bias is None else jnp.zeros_like(p.option_bias),
     )
     if agent.has_options:
@@ -245,16 +236,6 @@ def update_step(
     params, opt, target = _apply_gradients(finite, grads, state, agent, cfg)
     if deliberation is not None:
         deliberation = nonfinite.select(finite, deliberation, state.deliberation)
-    if agent.variants.bias_follows_temperature and p.option_bias is not None:
-        # A fixed T gives a ratio of exactly 1: b is unchanged.
-        new_temperature = policy_over_options.temperature(
-            params, cfg.algo_section.option_temperature
-        )
-        params = params.replace(
-            option_bias=policy_over_options.follow_temperature(
-                params.option_bias, temperature, new_temperature
-            )
-        )
 
     counters = nonfinite.count_skips(state.counters, finite)
     new_state = state.replace(
@@ -271,7 +252,6 @@ def update_step(
         **m_pi,
         **m_a,
         **m_b,
-        **m_temperature,
         "options/value_next": jnp.mean(v_next),
         "options/pi_entropy": jnp.mean(options.entropy(pi_next)),
         "options/train_usage_min": jnp.min(usage) * k,

@@ -64,12 +64,6 @@ def dual_bias(bias, logits, option, rate):
     return policy_over_options.balance_step(bias, option, rate)
 
 
-def _mean_action_values(agent, params, obs, mu, log_std):
-    del log_std
-    return targets.mean_action_values(agent, params, obs, mu)
-
-
-GREEDY_VALUES = {"mean_action": _mean_action_values, "soft": targets.fixed_draw_option_values}
 TERMINATION_TARGETS = {"assigned": assigned_termination, "uniform": uniform_termination}
 TERMINATION_VALUES = {"raw": raw_termination_values, "adjusted": targets.chosen_by_values}
 HEAD_MASKS = {"assigned": assigned_head, "all": every_head}
@@ -79,8 +73,6 @@ HEAD_MASKS = {"assigned": assigned_head, "all": every_head}
 class Variants:
     # option_assignment=dec, K > 1: the DEC assigner is trained and picks w_t of each tuple.
     trains_by_cluster: bool
-    # greedy_option_values: (agent, params, obs, mu, log_std) -> evaluation's Q_Omega [B, K].
-    greedy_values: Callable
     # termination_option: (option [B], pi_next [B, K]) -> (option | None, weights | None).
     termination_targets: Callable
     # termination_advantage: (q, v, pi, bias, T) -> the (Q, V) whose difference trains beta.
@@ -94,8 +86,6 @@ class Variants:
     acting_bias_step: Callable
     # option_usage_states=recent: the bias is set from recent states before each env-batch step.
     recent_usage_states: bool
-    # option_usage_rule=sinkhorn: the bias is a shift T b of Q_Omega, rescaled when T moves.
-    bias_follows_temperature: bool
     adversarial_vat: bool  # vat_mode=adversarial: Miyato's power-iteration perturbation
 
 
@@ -109,7 +99,6 @@ def from_section(section: Any, has_options: bool) -> Variants:
         acting_bias_step = sinkhorn_bias if sinkhorn else dual_bias
     return Variants(
         trains_by_cluster=section.option_assignment == "dec" and has_options,
-        greedy_values=GREEDY_VALUES[section.greedy_option_values],
         termination_targets=TERMINATION_TARGETS[section.termination_option],
         termination_values=TERMINATION_VALUES[section.termination_advantage],
         relative_termination_reg=section.termination_reg_mode == "relative",
@@ -117,6 +106,5 @@ def from_section(section: Any, has_options: bool) -> Variants:
         head_mask=HEAD_MASKS[section.critic_heads],
         acting_bias_step=acting_bias_step,
         recent_usage_states=recent,
-        bias_follows_temperature=sinkhorn,
         adversarial_vat=section.vat_mode == "adversarial",
     )
