@@ -333,13 +333,13 @@ def main(argv: list[str] | None = None) -> int:
                 args["termination"],
             )
     except (EvaluateError, config_lib.ConfigError, rundir.RunDirError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        errors.report(str(err), err)
         return 2
     except OSError as err:
-        print(
-            f"error: writing {err.filename or out} failed ({errors.reason(err)}); "
+        errors.report(
+            f"writing {err.filename or out} failed ({errors.reason(err)}); "
             "pass out=DIR to write the trace elsewhere",
-            file=sys.stderr,
+            err,
         )
         return 2
     for seed in result["seeds"]:

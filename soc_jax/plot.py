@@ -13,7 +13,7 @@ import pathlib
 import sys
 from typing import Any
 
-from soc_jax import cli, config_format, console
+from soc_jax import cli, config_format, console, errors
 
 PLOT_FILE = "curves.png"
 PANELS = (
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         out = out or runs[0] / PLOT_FILE
         labels = plot_runs(runs, out)
     except (PlotError, MetricsFileError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        errors.report(str(err), err)
         return 2
     print(f"wrote {out}: " + "; ".join(labels))
     return 0

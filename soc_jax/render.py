@@ -21,7 +21,7 @@ from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: no screen needed
 
-from soc_jax import cli, console  # noqa: E402
+from soc_jax import cli, console, errors  # noqa: E402
 
 RENDER_KEYS = {
     "run_dir": str,
@@ -238,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         written, total, count = render_run(parse_args(argv))
     except (RenderError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        errors.report(str(err), err)
         return 2
     print(f"wrote {', '.join(map(str, written))}: {count} frames, episode return {total:.1f}")
     return 0

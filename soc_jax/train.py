@@ -400,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         try:  # the values this very command line would run with (`env=hopper --help`)
             print(config_help.help_text([a for a in argv if a not in helps]))
         except ConfigError as err:
-            print(f"error: {err}", file=sys.stderr)
+            errors.report(str(err), err)
             return EXIT_BAD_INPUT
         return 0
     try:
@@ -415,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
         hosts.initialize(cfg)  # before JAX's first use of a device
         sharding.device_count(cfg)
     except (ConfigError, resume.RunError, rundir.RunDirError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        errors.report(str(err), err)
         return EXIT_BAD_INPUT
     enable_compile_cache(cfg)
     for note in notes if hosts.is_primary() else ():
@@ -436,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         return EXIT_INTERRUPTED
     except (resume.RunError, rundir.RunDirError) as err:
-        print(f"\nerror: {err}", file=sys.stderr)
+        print(file=sys.stderr)
+        errors.report(str(err), err)
         if isinstance(err, NonFiniteError):
             return EXIT_NONFINITE
         return EXIT_WRITE_FAILED if isinstance(err, WriteFailedError) else EXIT_BAD_INPUT
