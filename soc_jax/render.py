@@ -3,7 +3,9 @@
 option drawn on every frame; with html=1 also a self-contained HTML page of the same episode in
 Brax's three.js viewer (`soc_jax.viewer`), to turn and zoom in a browser with no network.
 
-MuJoCo's offscreen renderer draws the frames. It needs an OpenGL backend without a screen: EGL
+Brax envs and DM Control tasks (`env=dmc/...`) alike. MuJoCo's offscreen renderer draws the
+frames, through a camera that tracks the torso on a Brax env and through the task's own first
+camera on a DM Control one. It needs an OpenGL backend without a screen: EGL
 (Debian's libegl1 and libegl-mesa0, picked by default here) or OSMesa (libosmesa6; set
 MUJOCO_GL=osmesa); both run on a CPU machine. The frame's top rows are a bar in the active
 option's colour, with the same colours as `soc_jax.evaluate`'s option timeline, and its number.
@@ -17,7 +19,8 @@ from __future__ import annotations
 import os
 import pathlib
 import sys
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: no screen needed
 
@@ -72,8 +75,61 @@ def option_colours(num_options: int):
     return (255 * np.asarray([colours[w % 10] for w in range(num_options)])).astype(np.uint8)
 
 
+class Snapshot(NamedTuple):
+    """A DM Control task's physics in the two fields of a Brax pipeline state that drawing reads."""
+
+    q: Any  # joint positions [nq]
+    x: Any  # brax.base.Transform of every body but the world
+
+
+class Scene(NamedTuple):
+    """What drawing an env needs: its MuJoCo model, its Brax System (for the viewer page), the
+    time one agent step takes, and `snapshot`, the physics of an env state as an object with q
+    (joint positions, for the frames) and x (each body's pose, for the page)."""
+
+    mj_model: Any
+    system: Any
+    dt: float
+    snapshot: Callable[[Any], Any]
+    # A camera of the model's own (DM Control's scenes come with theirs) where it has one;
+    # None tracks the first body, the torso of every Brax locomotion env.
+    camera: int | None
+
+
+def scene_of(env) -> Scene:
+    """The Scene of a Brax env or a DM Control task (a `PlaygroundCore`)."""
+    from envs import playground_core
+
+    core = env.core
+    if isinstance(core, playground_core.PlaygroundCore):
+        from brax import base
+        from brax.io import mjcf
+
+        def snapshot(inner):  # Brax's layout of a pipeline state: bodies without the world
+            data = inner.data
+            x = base.Transform(pos=data.xpos[..., 1:, :], rot=data.xquat[..., 1:, :])
+            return Snapshot(q=data.qpos, x=x)
+
+        model = core.env.mj_model
+        return Scene(
+            model,
+            mjcf.load_model(model),
+            float(core.env.dt) * core.action_repeat,
+            snapshot,
+            0 if model.ncam > 0 else None,
+        )
+    brax_env = core.env
+    return Scene(
+        brax_env.sys.mj_model,
+        brax_env.sys,
+        float(brax_env.dt),
+        lambda inner: inner.pipeline_state,
+        None,
+    )
+
+
 def episode(pi, env, steps: int, key) -> tuple[list[Any], list[int], float]:
-    """One deterministic episode of `pi` on a 1-env batch: (physics states, options, return)."""
+    """One deterministic episode of `pi` on a 1-env batch: (physics snapshots, options, return)."""
     import jax
     import numpy as np
 
@@ -81,11 +137,12 @@ def episode(pi, env, steps: int, key) -> tuple[list[Any], list[int], float]:
     k_reset, k_steps = jax.random.split(key)
     state = jax.jit(env.reset)(k_reset)
     policy_state = pi.initial_state(num_envs=1)
+    snapshot = scene_of(env).snapshot
     physics, chosen, total = [], [], 0.0
     for k in jax.random.split(k_steps, steps):
         k_act, k_env = jax.random.split(k)
         action, policy_state = pi.act(state.obs, k_act, policy_state)
-        physics.append(jax.tree.map(lambda x: np.asarray(x[0]), state.inner.pipeline_state))
+        physics.append(jax.tree.map(lambda x: np.asarray(x[0]), snapshot(state.inner)))
         chosen.append(int(policy_state.option[0]))
         state = step(state, action, k_env)
         total += float(state.reward[0])
@@ -94,17 +151,30 @@ def episode(pi, env, steps: int, key) -> tuple[list[Any], list[int], float]:
     return physics, chosen, total
 
 
-def frames(mj_model, physics: list[Any], chosen: list[int], colours, width: int, height: int):
-    """RGB frames [T, H, W, 3] uint8: the tracked body of each state, an option bar on top."""
+def frames(
+    mj_model,
+    physics: list[Any],
+    chosen: list[int],
+    colours,
+    width: int,
+    height: int,
+    camera_id: int | None = None,
+):
+    """RGB frames [T, H, W, 3] uint8 of each state, an option bar on top: through the model's
+    camera `camera_id`, or, without one, a camera that tracks the first body."""
     import mujoco
     import numpy as np
 
     data = mujoco.MjData(mj_model)
     camera = mujoco.MjvCamera()
-    camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-    camera.trackbodyid = 1  # the first body after the world: the torso of every locomotion env
-    camera.distance = 1.5 * max(float(mj_model.stat.extent), 1.0)
-    camera.elevation = -15.0
+    if camera_id is None:
+        camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        camera.trackbodyid = 1  # the first body after the world
+        camera.distance = 1.5 * max(float(mj_model.stat.extent), 1.0)
+        camera.elevation = -15.0
+    else:
+        camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        camera.fixedcamid = camera_id
     out = []
     with mujoco.Renderer(mj_model, height=height, width=width) as renderer:
         for state, option in zip(physics, chosen, strict=True):
@@ -170,14 +240,13 @@ def write_mp4(path: pathlib.Path, images: list[Any], fps: int = FPS) -> None:
 
 
 def write_html(
-    path: pathlib.Path, env, physics: list[Any], chosen: list[int], colours, title: str
+    path: pathlib.Path, scene: Scene, physics: list[Any], chosen: list[int], colours, title: str
 ) -> None:
     """The episode as a self-contained page of Brax's viewer, written whole or not at all."""
     from soc_jax import viewer
 
-    brax_env = env.core.env
     hex_colours = [f"#{r:02x}{g:02x}{b:02x}" for r, g, b in colours]
-    system = viewer.system_json(brax_env.sys, physics, float(brax_env.dt))
+    system = viewer.system_json(scene.system, physics, scene.dt)
     tmp = path.with_name(path.stem + ".tmp.html")
     tmp.write_text(viewer.page(system, chosen, hex_colours, title), encoding="utf-8")
     tmp.replace(path)
@@ -200,33 +269,30 @@ def render_run(args: dict[str, Any]) -> tuple[list[pathlib.Path], float, int]:
     cfg = pi.cfg
     if cfg.env in envs.PROBE_ENVS:
         raise RenderError(f"env={cfg.env} is a probe env with no physics to draw")
-    if cfg.env in envs.names.DMC_ENVS:
-        raise RenderError(
-            f"env={cfg.env}: render draws Brax envs only; a DM Control task's episode is not "
-            "drawn yet (evaluate reports its return and options)"
-        )
     env = envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length, num_envs=1)
     key = jax.random.fold_in(jax.random.key(cfg.seed + args["seed"]), pi.step)
     physics, chosen, total = episode(pi, env, min(args["steps"], cfg.episode_length), key)
     out = pathlib.Path(args.get("out") or run_dir / "eval" / f"episode_seed{args['seed']}.mp4")
     out.parent.mkdir(parents=True, exist_ok=True)
     colours = option_colours(cfg.num_options)
+    scene = scene_of(env)
     written = []
     if args["mp4"]:
         images = frames(
-            env.core.env.sys.mj_model,
+            scene.mj_model,
             physics,
             chosen,
             colours,
             args["width"],
             args["height"],
+            scene.camera,
         )
         written.append(out.with_suffix(".mp4"))
         write_mp4(written[-1], images)
     if args["html"]:
         title = f"{cfg.env} seed {args['seed']} step {pi.step}: return {total:.1f}"
         written.append(out.with_suffix(".html"))
-        write_html(written[-1], env, physics, chosen, colours, title)
+        write_html(written[-1], scene, physics, chosen, colours, title)
     return written, total, len(physics)
 
 

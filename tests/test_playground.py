@@ -2,7 +2,11 @@
 refusals, and, where the `playground` extra is installed, the envs themselves against
 Playground's own."""
 
+import base64
 import importlib.util
+import json
+import re
+import zlib
 
 import helpers
 import jax
@@ -11,7 +15,7 @@ import numpy as np
 import pytest
 
 from envs import names
-from soc_jax import config, config_help, train
+from soc_jax import config, config_help, render, train
 
 HAS_PLAYGROUND = importlib.util.find_spec(names.PLAYGROUND_PACKAGE) is not None
 needs_playground = pytest.mark.skipif(
@@ -156,6 +160,22 @@ def test_soc_trains_a_few_chunks_on_a_dmc_task(tmp_path):
     assert [line["step"] for line in evals] == [64]
     returns = evals[0]["eval/episode_return"]
     assert all(0.0 < r <= 16.0 for r in returns)  # 16 steps of rewards in [0, 1]
+    # It renders like a Brax env: an mp4 through the task's camera, and the viewer page.
+    run = tmp_path / "run"
+    assert render.main([f"run_dir={run}", "html=1", "width=64", "height=48"]) == 0
+    video, page = run / "eval" / "episode_seed0.mp4", run / "eval" / "episode_seed0.html"
+    assert video.stat().st_size > 0
+    import av
+
+    with av.open(str(video)) as container:
+        shown = [frame.to_ndarray(format="rgb24") for frame in container.decode(video=0)]
+    assert len(shown) == 16 and shown[0].shape == (48, 64, 3)
+    assert len({frame[20:].tobytes() for frame in shown}) > 1  # the pole moves
+    text = page.read_text(encoding="utf-8")
+    episode = re.search(r'<script type="application/json" id="episode">(.*?)</script>', text, re.S)
+    system = json.loads(zlib.decompress(base64.b64decode(json.loads(episode.group(1))["system"])))
+    assert len(system["states"]["x"]) == 16 and set(system["geoms"]) >= {"cart", "pole_1"}
+    assert system["opt"]["timestep"] == pytest.approx(0.01)  # cartpole's control step: real time
 
 
 # The other algorithms, each for two short chunks on the same task (their own small keys).
