@@ -40,6 +40,12 @@ PLAYGROUND_DMC = (
 DMC_ENVS: dict[str, str] = {
     "dmc/" + re.sub(r"(?<!^)(?=[A-Z])", "_", task).lower(): task for task in PLAYGROUND_DMC
 }
+# Control steps per agent step. Playground's SAC and PPO settings
+# (`config/dm_control_suite_params.py`, playground 0.2.0) repeat no action except pendulum's, 4;
+# they name that task "PendulumSwingUp", which the registry spells "PendulumSwingup", so their
+# own runs repeat it once. Here it is repeated 4 times, as they intend.
+ACTION_REPEAT = {"dmc/pendulum_swingup": 4}
+
 PLAYGROUND_PACKAGE = "mujoco_playground"
 # Brax's physics pipelines. Most envs build on each of them; swimmer's constructor refuses all
 # but `generalized` (brax 0.14.2: "Unsupported backend"), so it has no MJX run. `fast` has no

@@ -4,7 +4,7 @@
 Playground's env runs on MJX's JAX pipeline (`impl="jax"`, which runs on CPU and GPU alike; its
 default, Warp, needs an NVIDIA GPU). The time limit is the run's `episode_length`, not
 Playground's own config, and an action is repeated `action_repeat` control steps
-(ACTION_REPEAT), its rewards summed.
+(`names.ACTION_REPEAT`), its rewards summed.
 """
 
 from __future__ import annotations
@@ -17,12 +17,6 @@ import jax.numpy as jnp
 
 from envs import names
 from envs.wrapper import WrappedEnvSizes
-
-# Control steps per agent step. Playground's SAC and PPO settings
-# (`config/dm_control_suite_params.py`, playground 0.2.0) repeat no action except pendulum's, 4;
-# they name that task "PendulumSwingUp", which the registry spells "PendulumSwingup", so their
-# own runs repeat it once. Here it is repeated 4 times, as they intend.
-ACTION_REPEAT = {"dmc/pendulum_swingup": 4}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -65,4 +59,4 @@ def make_playground_core(name: str, **kwargs: Any) -> PlaygroundCore:
     mujoco_warnings.install()
     task = names.DMC_ENVS[name]
     env = dm_control_suite.load(task, config_overrides={"impl": "jax", **kwargs})
-    return PlaygroundCore(env, ACTION_REPEAT.get(name, 1))
+    return PlaygroundCore(env, names.ACTION_REPEAT.get(name, 1))

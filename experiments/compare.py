@@ -10,6 +10,10 @@ for a SOC column only if it holds that column's option keys' values.
 SOC (K = 4), `brax.training.agents.sac` and `brax.training.agents.ppo` on ant, hopper, walker2d,
 halfcheetah and reacher (Brax's env classes, `brax.envs.get_environment(name, backend=...)`),
 3 seeds, 200k env steps per seed by default (`--budget`, up to 1M), one evaluation protocol for all.
+With the `playground` extra, `--envs dmc/cheetah_run ...` runs SOC, the option baselines and Brax
+SAC on DeepMind Control tasks (Brax SAC on Playground's env, wrapped by Playground's
+`wrap_for_brax_training`, as Playground's own SAC runs; no Brax PPO, whose tuned DM Control
+settings need 60M steps), each task's JSON named without its slash (`dmc_cheetah_run.json`).
 Run from the repo root:
 
     python experiments/compare.py                          # 5 envs x 3 algos x 3 seeds, 200k steps
@@ -103,6 +107,7 @@ from typing import Any
 # (as in tests/conftest.py). Set before anything imports jax, and inherited by SOC's subprocess.
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
+from envs import names as env_names  # noqa: E402
 from soc_jax import config as config_lib  # noqa: E402
 from soc_jax import (  # noqa: E402
     config_format,  # noqa: E402
@@ -115,6 +120,17 @@ from soc_jax.algos.soc import config as soc_options  # noqa: E402
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BRAX_ENVS = ("ant", "hopper", "walker2d", "halfcheetah", "reacher")
 PROBE_ENVS = ("bandit", "chain")  # pure-JAX probe envs: SOC only, for quick end-to-end tests
+# DeepMind Control tasks through MuJoCo Playground (the `playground` extra): SOC, the option
+# baselines and Brax SAC, whose Playground env is wrapped by Playground's own wrapper for Brax's
+# trainers, as Playground's SAC runs do.
+DMC_ENVS = tuple(env_names.DMC_ENVS)
+
+
+def env_file_name(env: str) -> str:
+    """`env` as a file name: dmc/cheetah_run -> dmc_cheetah_run."""
+    return env.replace("/", "_")
+
+
 ALGOS = ("soc", "brax-sac", "brax-ppo")  # the default run, and the table's fixed columns
 # The option baselines (`--algos option_critic ppoc adinfohrl`): a column where some env has
 # results.
@@ -441,7 +457,7 @@ STOPPED_BY_SIGNAL = (128 + signal.SIGINT, 128 + signal.SIGTERM, -signal.SIGINT, 
 def run_soc(unit: Unit, opts: Options) -> dict[str, Any]:
     """Train (or resume, or just read) the seed-vmapped CLI run of `unit.algo` on `unit.env`:
     SOC or an option-critic baseline."""
-    run_dir = opts.runs_dir / f"{unit.env}-{unit.algo}"
+    run_dir = opts.runs_dir / f"{env_file_name(unit.env)}-{unit.algo}"
     overrides = soc_overrides(unit.env, opts, run_dir, unit.algo)
     cfg = soc_config(unit.env, *overrides[1:])
     if opts.force and run_dir.exists():
@@ -505,15 +521,26 @@ def enable_jax_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def brax_training_env(env: str, backend: str) -> tuple[Any, dict[str, Any]]:
+    """The env a Brax trainer takes for `env`, and the train() arguments that wrap it: Brax's
+    own class, or a DM Control task's Playground env with Playground's wrapper."""
+    if env not in DMC_ENVS:
+        from brax import envs as brax_envs
+
+        return brax_envs.get_environment(env, backend=backend), {}
+    from mujoco_playground import dm_control_suite, wrapper
+
+    task = dm_control_suite.load(env_names.DMC_ENVS[env], config_overrides={"impl": "jax"})
+    return task, {"wrap_env_fn": wrapper.wrap_for_brax_training}
+
+
 def run_brax(
     unit: Unit, opts: Options, train_fn: Callable, num_evals: int, kwargs: dict
 ) -> dict[str, Any]:
     """One seed of a Brax agent under the protocol; the curve comes from its `progress_fn`."""
-    from brax import envs as brax_envs
-
     enable_jax_cache()
     (seed,) = unit.seeds
-    env = brax_envs.get_environment(unit.env, backend=opts.backend)
+    env, wrapping = brax_training_env(unit.env, opts.backend)
     steps, returns = [], []
     start = time.time()
 
@@ -534,6 +561,7 @@ def run_brax(
         deterministic_eval=True,
         seed=seed,
         progress_fn=progress,
+        **wrapping,
         **kwargs,
     )
     return {"steps": steps, "returns": [returns], "wall_s": time.time() - start}
@@ -751,7 +779,7 @@ def run_env(
     results_dir: pathlib.Path,
 ) -> None:
     """Every missing unit of `env`, the results file rewritten after each one."""
-    path = results_dir / f"{env}.json"
+    path = results_dir / f"{env_file_name(env)}.json"
     results = load_results(path, env, opts)
     redone: set[str] = set()
     for algo in algos:
@@ -775,8 +803,8 @@ def run_env(
 def load_all(results_dir: pathlib.Path) -> list[dict[str, Any]]:
     """Every env's results file in `results_dir`, in the canonical env order."""
     found = []
-    for env in (*BRAX_ENVS, *PROBE_ENVS):
-        path = results_dir / f"{env}.json"
+    for env in (*BRAX_ENVS, *PROBE_ENVS, *DMC_ENVS):
+        path = results_dir / f"{env_file_name(env)}.json"
         if path.is_file():
             found.append(json.loads(path.read_text(encoding="utf-8")))
     return found
@@ -918,9 +946,11 @@ def make_parser() -> argparse.ArgumentParser:
         "--envs",
         nargs="+",
         default=list(BRAX_ENVS),
-        choices=[*BRAX_ENVS, *PROBE_ENVS],
-        help=f"envs (default: all five); {', '.join(PROBE_ENVS)} are probe envs, "
-        f"for {', '.join(CLI_ALGOS)} only",
+        choices=[*BRAX_ENVS, *PROBE_ENVS, *DMC_ENVS],
+        metavar="ENV",
+        help=f"envs (default: the five Brax envs); {', '.join(PROBE_ENVS)} are probe envs, "
+        f"for {', '.join(CLI_ALGOS)} only; dmc/<task> are the DM Control tasks of `make install "
+        "EXTRA=playground` (dmc/cheetah_run ...), for every algorithm but brax-ppo",
     )
     parser.add_argument(
         "--algos",
@@ -949,6 +979,23 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
     if probes and not set(args.algos) <= set(CLI_ALGOS):
         parser.error(
             f"--envs {' '.join(probes)}: probe envs run with --algos {' '.join(CLI_ALGOS)} only"
+        )
+    dmc = [e for e in args.envs if e in DMC_ENVS]
+    for env in dmc:
+        missing = env_names.playground_missing(env)
+        if missing:
+            parser.error(missing)
+    if dmc and "brax-ppo" in args.algos:
+        parser.error(
+            f"--envs {' '.join(dmc)}: brax-ppo has no settings here for DM Control tasks "
+            "(Playground's tuned PPO runs 60M steps on 2048 envs); leave it out of --algos"
+        )
+    repeated = [e for e in dmc if e in env_names.ACTION_REPEAT]
+    if repeated and "brax-sac" in args.algos:
+        parser.error(
+            f"--envs {' '.join(repeated)}: this task repeats each action "
+            f"{env_names.ACTION_REPEAT[repeated[0]]} times, which compare.py's Brax SAC "
+            "does not; leave it out, or brax-sac out of --algos"
         )
     if args.eval_every > args.budget:
         parser.error(f"--eval-every {args.eval_every} is larger than --budget {args.budget}")

@@ -460,3 +460,45 @@ def test_option_critic_baselines_run_through_the_cli_with_soc_s_protocol(tmp_pat
     header = "| env | soc | brax-sac | brax-ppo | option_critic | option_critic duration |"
     assert table[-3] == header + " option_critic min usage |"
     assert table[-1].startswith("| bandit | — | — | — | ")
+
+
+def test_a_dmc_task_s_cell_is_kept_under_a_file_name_without_its_slash(tmp_path, monkeypatch):
+    monkeypatch.setattr(compare.env_names, "playground_missing", lambda env: None)
+    argv = _argv(tmp_path, "--algos", "soc", "brax-sac")
+    argv[argv.index("hopper")] = "dmc/cheetah_run"
+    runner = FakeRunner()
+    assert compare.main(argv, specs=_specs(runner)) == 0
+    assert runner.calls[0] == ("dmc/cheetah_run", "soc", (0, 1, 2))
+    path = tmp_path / "results" / "dmc_cheetah_run.json"
+    assert json.loads(path.read_text())["env"] == "dmc/cheetah_run"
+    (table,) = [r["env"] for r in compare.load_all(tmp_path / "results")]
+    assert table == "dmc/cheetah_run"
+    assert compare.env_file_name("dmc/cheetah_run") == "dmc_cheetah_run"
+
+
+@pytest.mark.parametrize(
+    "env, algos, message",
+    [
+        ("dmc/cheetah_run", ["soc", "brax-ppo"], "brax-ppo has no settings here for DM Control"),
+        ("dmc/pendulum_swingup", ["brax-sac"], "repeats each action 4 times"),
+    ],
+)
+def test_dmc_cells_that_compare_cannot_train_as_asked_are_refused(
+    env, algos, message, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setattr(compare.env_names, "playground_missing", lambda env: None)
+    argv = _argv(tmp_path, "--algos", *algos)
+    argv[argv.index("hopper")] = env
+    with pytest.raises(SystemExit):
+        compare.main(argv, specs=_specs(FakeRunner()))
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "results").exists()
+
+
+def test_a_dmc_task_without_the_extra_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(compare.env_names, "playground_missing", lambda env: "install it so")
+    argv = _argv(tmp_path, "--algos", "soc")
+    argv[argv.index("hopper")] = "dmc/walker_run"
+    with pytest.raises(SystemExit):
+        compare.main(argv, specs=_specs(FakeRunner()))
+    assert "install it so" in capsys.readouterr().err

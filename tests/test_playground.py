@@ -192,3 +192,18 @@ OTHER_ALGOS = {
 def test_every_other_algorithm_trains_on_a_dmc_task(algo, tmp_path):
     evals = _cartpole_evals(tmp_path / algo, *OTHER_ALGOS[algo])
     assert evals and all(0.0 < r <= 16.0 for r in evals[-1]["eval/episode_return"])
+
+
+@needs_playground
+def test_compare_s_brax_sac_gets_the_task_wrapped_as_playground_wraps_it_for_brax():
+    import experiment_scripts
+
+    compare = experiment_scripts.load("compare")
+    env, wrapping = compare.brax_training_env("dmc/cartpole_balance", "mjx")
+    wrapped = wrapping["wrap_env_fn"](env, episode_length=3, action_repeat=1)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))  # as Brax keys
+    assert state.obs.shape == (2, env.observation_size)
+    step = jax.jit(wrapped.step)
+    for _ in range(3):
+        state = step(state, jnp.zeros((2, env.action_size)))
+    np.testing.assert_array_equal(state.info["truncation"], [1.0, 1.0])  # Brax's time limit
