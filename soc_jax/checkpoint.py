@@ -33,6 +33,7 @@ import os
 import pathlib
 import shutil
 import sys
+import warnings
 import zlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
@@ -332,7 +333,11 @@ def _drop_closed_loop_noise() -> None:
     that orbax has closed, and the reads still in flight are abandoned; each prints a traceback
     (dozens for one full disk: through sys.excepthook from tensorstore's threads, or
     sys.unraisablehook). The CheckpointError raised already says what failed; every other
-    exception still reaches the previous hook."""
+    exception still reaches the previous hook. The abandoned reads' coroutines, collected
+    later, would each warn that they were never awaited."""
+    warnings.filterwarnings(
+        "ignore", r"coroutine '\w+Handler\.metadata' was never awaited", RuntimeWarning
+    )
     if getattr(sys.excepthook, "drops_closed_loop", False):
         return
     previous_except, previous_unraisable = sys.excepthook, sys.unraisablehook
