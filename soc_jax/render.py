@@ -83,12 +83,13 @@ class Snapshot(NamedTuple):
 
 
 class Scene(NamedTuple):
-    """What drawing an env needs: its MuJoCo model, its Brax System (for the viewer page), the
-    time one agent step takes, and `snapshot`, the physics of an env state as an object with q
-    (joint positions, for the frames) and x (each body's pose, for the page)."""
+    """What drawing an env needs: its MuJoCo model, how to build its Brax System (only the
+    viewer page needs it), the time one agent step takes, and `snapshot`, the physics of an env
+    state as an object with q (joint positions, for the frames) and x (each body's pose, for the
+    page)."""
 
     mj_model: Any
-    system: Any
+    system: Callable[[], Any]
     dt: float
     snapshot: Callable[[Any], Any]
     # A camera of the model's own (DM Control's scenes come with theirs) where it has one;
@@ -113,7 +114,7 @@ def scene_of(env) -> Scene:
         model = core.env.mj_model
         return Scene(
             model,
-            mjcf.load_model(model),
+            lambda: mjcf.load_model(model),
             float(core.env.dt) * core.action_repeat,
             snapshot,
             0 if model.ncam > 0 else None,
@@ -121,14 +122,14 @@ def scene_of(env) -> Scene:
     brax_env = core.env
     return Scene(
         brax_env.sys.mj_model,
-        brax_env.sys,
+        lambda: brax_env.sys,
         float(brax_env.dt),
         lambda inner: inner.pipeline_state,
         None,
     )
 
 
-def episode(pi, env, steps: int, key) -> tuple[list[Any], list[int], float]:
+def episode(pi, env, scene: Scene, steps: int, key) -> tuple[list[Any], list[int], float]:
     """One deterministic episode of `pi` on a 1-env batch: (physics snapshots, options, return)."""
     import jax
     import numpy as np
@@ -137,12 +138,11 @@ def episode(pi, env, steps: int, key) -> tuple[list[Any], list[int], float]:
     k_reset, k_steps = jax.random.split(key)
     state = jax.jit(env.reset)(k_reset)
     policy_state = pi.initial_state(num_envs=1)
-    snapshot = scene_of(env).snapshot
     physics, chosen, total = [], [], 0.0
     for k in jax.random.split(k_steps, steps):
         k_act, k_env = jax.random.split(k)
         action, policy_state = pi.act(state.obs, k_act, policy_state)
-        physics.append(jax.tree.map(lambda x: np.asarray(x[0]), snapshot(state.inner)))
+        physics.append(jax.tree.map(lambda x: np.asarray(x[0]), scene.snapshot(state.inner)))
         chosen.append(int(policy_state.option[0]))
         state = step(state, action, k_env)
         total += float(state.reward[0])
@@ -246,7 +246,7 @@ def write_html(
     from soc_jax import viewer
 
     hex_colours = [f"#{r:02x}{g:02x}{b:02x}" for r, g, b in colours]
-    system = viewer.system_json(scene.system, physics, scene.dt)
+    system = viewer.system_json(scene.system(), physics, scene.dt)
     tmp = path.with_name(path.stem + ".tmp.html")
     tmp.write_text(viewer.page(system, chosen, hex_colours, title), encoding="utf-8")
     tmp.replace(path)
@@ -271,11 +271,11 @@ def render_run(args: dict[str, Any]) -> tuple[list[pathlib.Path], float, int]:
         raise RenderError(f"env={cfg.env} is a probe env with no physics to draw")
     env = envs.make_env(cfg.env, backend=cfg.backend, episode_length=cfg.episode_length, num_envs=1)
     key = jax.random.fold_in(jax.random.key(cfg.seed + args["seed"]), pi.step)
-    physics, chosen, total = episode(pi, env, min(args["steps"], cfg.episode_length), key)
+    scene = scene_of(env)
+    physics, chosen, total = episode(pi, env, scene, min(args["steps"], cfg.episode_length), key)
     out = pathlib.Path(args.get("out") or run_dir / "eval" / f"episode_seed{args['seed']}.mp4")
     out.parent.mkdir(parents=True, exist_ok=True)
     colours = option_colours(cfg.num_options)
-    scene = scene_of(env)
     written = []
     if args["mp4"]:
         images = frames(
