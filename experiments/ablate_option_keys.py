@@ -8,6 +8,8 @@ return is not worse than the full set's (Welch t > -1 over the last three evalua
     python experiments/ablate_option_keys.py run --env hopper         # trains the rows in turn
     python experiments/ablate_option_keys.py run --env walker2d --rows full no-a
     python experiments/ablate_option_keys.py table                     # JSON + markdown table
+    python experiments/ablate_option_keys.py run --env ant --rows full --runs-dir runs/preset
+    python experiments/ablate_option_keys.py confirm --runs-dir runs/preset
 
 `run` trains each row through the training CLI into `<runs-dir>/<env>-<row>`, resumes a row
 stopped part-way and skips a finished one, so that it can be stopped and started again. `table`
@@ -22,6 +24,11 @@ rows and verdicts that the JSON already holds for it. The JSON's rows were train
 14869c8 (`full` at 3b16601, which trains it bitwise alike), whose lasting set still had the
 double estimator (b): rows trained from a later checkout measure its smaller lasting set and
 belong in another runs dir.
+
+`confirm` checks the set that remains, trained at this checkout as `full` into another runs dir,
+on all four locomotion envs: against the ablation's `full` row on hopper and walker2d, and on
+ant and halfcheetah against the lasting set's 200k cell of `experiments/results/<env>.json` up
+to 100k (both the whole lasting set before any group was dropped), by the same rule.
 """
 
 from __future__ import annotations
@@ -63,6 +70,7 @@ GROUPS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
 }  # fmt: skip
 ENVS = ("hopper", "walker2d")
+CONFIRM_ENVS = ("ant", "halfcheetah")
 PROTOCOL = {"num_seeds": 3, "seed": 0, "total_steps": 100_000, "eval_every": 10_000}
 RUN_ARGS = {**PROTOCOL, "eval_episodes": 10, "checkpoint_every": 10_000}
 MIN_DURATION, MIN_USAGE, MIN_T = 10.0, 0.10, -1.0
@@ -158,23 +166,31 @@ def summarize(
     """Rows of one env (row name -> `row_figures`) against its `full` row; `groups` names each
     row's group and overrides, as GROUPS does."""
     full = figures["full"]["return_last3_per_seed"]
-    out = {}
-    for row, f in figures.items():
-        mine = f["return_last3_per_seed"]
-        durations = [d for d in f["duration_per_seed"] if d is not None]
-        usage = f["usage_min_per_seed"]
-        out[row] = {
+    return {
+        row: {
             **f,
             "group": groups[row][0],
             "overrides": groups[row][1],
-            "return_last3": statistics.fmean(mine),
-            "return_last3_std": statistics.pstdev(mine),
-            "welch_t_vs_full": None if row == "full" else screen_table.welch_t(mine, full),
-            "duration_median": statistics.median(durations) if durations else None,
-            "usage_min_mean": statistics.fmean(usage),
-            "usage_min_smallest": min(usage),
+            **statistics_of(f, None if row == "full" else full),
         }
-    return out
+        for row, f in figures.items()
+    }
+
+
+def statistics_of(f: dict[str, Any], full: list[float] | None) -> dict[str, Any]:
+    """A row's figures (`row_figures`) summed up over seeds, with Welch's t against `full`'s
+    per-seed returns where given."""
+    mine = f["return_last3_per_seed"]
+    durations = [d for d in f["duration_per_seed"] if d is not None]
+    usage = f["usage_min_per_seed"]
+    return {
+        "return_last3": statistics.fmean(mine),
+        "return_last3_std": statistics.pstdev(mine),
+        "welch_t_vs_full": None if full is None else screen_table.welch_t(mine, full),
+        "duration_median": statistics.median(durations) if durations else None,
+        "usage_min_mean": statistics.fmean(usage),
+        "usage_min_smallest": min(usage),
+    }
 
 
 def holds(row: dict[str, Any]) -> bool:
@@ -235,6 +251,40 @@ def table(runs_dir: pathlib.Path, out: pathlib.Path, flops: bool = True) -> dict
     return result
 
 
+def reference_returns(
+    env: str, ablation: dict[str, Any], results_dir: pathlib.Path
+) -> tuple[list[float], str]:
+    """The whole lasting set's per-seed return over the last three evaluations up to 100k, and
+    where it comes from."""
+    if env in ENVS:
+        return ablation["envs"][env]["full"]["return_last3_per_seed"], "the ablation's full row"
+    path = results_dir / f"{env}.json"
+    cell = json.loads(path.read_text())["algos"]["soc"]
+    mine = screen_table.last_mean_per_seed(cell["steps"], cell["returns"], PROTOCOL["total_steps"])
+    return mine, f"{path.name}'s soc cell"
+
+
+def confirm(runs_dir: pathlib.Path, out: pathlib.Path, flops: bool = True) -> dict[str, Any]:
+    """The remaining set (`<runs_dir>/<env>-full`, trained at this checkout) against the whole
+    lasting set on each env it has finished; adds them to `out` under `preset`."""
+    result = json.loads(out.read_text())
+    rows = {}
+    for env in (*ENVS, *CONFIRM_ENVS):
+        run_dir = runs_dir / f"{env}-full"
+        if not finished(run_dir):
+            continue
+        reference, source = reference_returns(env, result, out.parent)
+        figures = row_figures(run_dir)
+        row = {**figures, **statistics_of(figures, reference)}
+        row.update(reference=source, reference_per_seed=reference)
+        row["gflop_per_update"] = gflop_per_update(env, "full") if flops else None
+        row["holds"] = holds(row)
+        rows[env] = row
+    result["preset"] = {**result.get("preset", {}), **rows}
+    files.write_json_atomic(out, result)
+    return result
+
+
 def markdown(result: dict[str, Any]) -> str:
     fmt = lambda v, d=2: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
     lines = [
@@ -255,22 +305,48 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def confirm_markdown(rows: dict[str, Any]) -> str:
+    fmt = lambda v, d=2: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
+    lines = [
+        "| env | remaining set, last 3 evals | whole set | t | duration | min usage "
+        "(smallest seed) | GFLOP/update | holds |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for env, r in rows.items():
+        ref = r["reference_per_seed"]
+        lines.append(
+            f"| {env} | {r['return_last3']:.0f} ± {r['return_last3_std']:.0f} | "
+            f"{statistics.fmean(ref):.0f} ± {statistics.pstdev(ref):.0f} | "
+            f"{fmt(r['welch_t_vs_full'])} | {fmt(r['duration_median'], 1)} | "
+            f"{r['usage_min_mean']:.2f} ({r['usage_min_smallest']:.2f}) | "
+            f"{fmt(r['gflop_per_update'], 3)} | {'yes' if r['holds'] else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="train the rows of one env, one after another")
-    r.add_argument("--env", required=True, choices=ENVS)
+    r.add_argument("--env", required=True, choices=(*ENVS, *CONFIRM_ENVS))
     r.add_argument("--rows", nargs="+", default=list(GROUPS), choices=list(GROUPS))
     t = sub.add_parser("table", help="write the results JSON and print the table")
-    t.add_argument("--out", type=pathlib.Path, default=RESULTS)
-    t.add_argument(
-        "--no-flops", action="store_true", help="skip compiling each row's update for its GFLOP"
-    )
-    for s in (r, t):
+    c = sub.add_parser("confirm", help="the remaining set's `full` runs against the whole set")
+    for s in (t, c):
+        s.add_argument("--out", type=pathlib.Path, default=RESULTS)
+        s.add_argument(
+            "--no-flops", action="store_true", help="skip compiling each row's update for its GFLOP"
+        )
+    for s in (r, t, c):
         s.add_argument("--runs-dir", type=pathlib.Path, default=pathlib.Path("runs/ablation"))
     args = p.parse_args(argv)
     if args.command == "run":
         return run(args.env, args.rows, args.runs_dir)
+    if args.command == "confirm":
+        rows = confirm(args.runs_dir, args.out, flops=not args.no_flops)["preset"]
+        print(confirm_markdown(rows))
+        print(f"wrote {args.out}")
+        return 0
     result = table(args.runs_dir, args.out, flops=not args.no_flops)
     print(markdown(result))
     print("verdicts: " + ", ".join(f"{k} {v}" for k, v in result["verdicts"].items()))

@@ -113,3 +113,33 @@ def test_the_usage_bound_is_inclusive(tmp_path, usage, verdict):
         _run_dir(tmp_path, f"{env}-full", flat, [20.0] * 3, [0.2] * 3)
         _run_dir(tmp_path, f"{env}-no-a", flat, [10.0] * 3, [usage] * 3)
     assert ablate.table(tmp_path, tmp_path / "a.json", flops=False)["verdicts"]["no-a"] == verdict
+
+
+def test_confirm_compares_the_remaining_set_with_the_whole_one_on_each_finished_env(tmp_path):
+    runs, results = tmp_path / "preset", tmp_path / "results"
+    results.mkdir()
+    out = results / "ablation.json"
+    whole = {"return_last3_per_seed": [100.0, 200.0, 300.0]}
+    out.write_text(json.dumps({"envs": {"hopper": {"full": whole}}, "verdicts": {}}))
+    # ant's 200k cell: the last three evaluations up to 100k are 80k-100k, 150 per seed above
+    # the 110k-200k ones that confirm must not read.
+    steps = list(range(10_000, 200_001, 10_000))
+    returns = [[base + (150.0 if s <= 100_000 else 0.0) for s in steps] for base in (0, 100, 200)]
+    cell = {"steps": steps, "returns": returns}
+    (results / "ant.json").write_text(json.dumps({"algos": {"soc": cell}}))
+    _run_dir(runs, "hopper-full", [[150.0, 250.0, 350.0]] * 3, [12.0, 11.0, 30.0], [0.2] * 3)
+    _run_dir(runs, "ant-full", [[150.0, 250.0, 350.0]] * 3, [9.0, 9.5, 30.0], [0.3] * 3)
+    # walker2d stopped part-way: left out, as is an env never started.
+    _run_dir(runs, "walker2d-full", [[0.0] * 3] * 3, [20.0] * 3, [0.2] * 3, steps=(6e4, 7e4, 8e4))
+    rows = ablate.confirm(runs, out, flops=False)["preset"]
+    assert set(rows) == {"hopper", "ant"}
+    assert math.isclose(rows["hopper"]["welch_t_vs_full"], 50 / math.sqrt(2 * 10_000 / 3))
+    assert rows["hopper"]["holds"] and rows["hopper"]["duration_median"] == 12.0
+    assert rows["ant"]["reference_per_seed"] == [150.0, 250.0, 350.0]
+    assert rows["ant"]["welch_t_vs_full"] == 0.0
+    assert not rows["ant"]["holds"]  # a median of 9.5 steps
+    saved = json.loads(out.read_text())
+    assert saved["preset"] == rows and saved["envs"]["hopper"]["full"] == whole
+    assert "| ant | 250 ± 82 | 250 ± 82 | 0.00 | 9.5 | 0.30 (0.30) | — | no |" in (
+        ablate.confirm_markdown(rows)
+    )
