@@ -28,6 +28,10 @@ FLOP/s), and the parent times the matrix-product peak in the same rounds. `--sha
 adds a worker on the first env with forced CPU devices: K = 4's N seeds vmapped on one device and
 sharded over N, two items of the same rounds; `seedsN-shardedN/vmap` is the sharded speed over
 the vmapped one.
+
+Last, on the first env, the per-part budget (`update_budget.py`, in its own process): FLOPs and
+isolated time of each part of a training iteration for SOC K = 4, K = 1 and Brax's SAC, and the
+part that separates K = 4 from SAC. `bench.json` keeps it under `budget`; `--no-budget` skips it.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import pathlib
 import platform
 import resource
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -90,6 +95,7 @@ PRIOR_STEPS_PER_S = {"brax-sac": 400.0, "soc-k1": 350.0}
 PRIOR_SOC_STEPS_PER_S = 200.0
 PRIOR_UPDATE_SCAN_S = 3.0
 PRIOR_RSS_MB = 2500.0
+PRIOR_BUDGET_S = 300.0  # update_budget.py on hopper: its parts' compiles and 5 rounds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -713,6 +719,24 @@ def bench_env(specs, args, deadline: float, matmul, log=print) -> dict[str, Any]
     }
 
 
+def budget(args: argparse.Namespace, left: float, log) -> dict[str, Any]:
+    """`update_budget.py` on the first env, in its own process (its compiles stay out of the
+    bench's), adding rounds for at most the `left` minutes; its output goes to the console."""
+    import tempfile
+
+    log(f"{args.envs[0]}: the per-part budget of soc-k4, soc-k1 and brax-sac ...")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = pathlib.Path(tmp) / "budget.json"
+        cmd = [
+            sys.executable, str(pathlib.Path(__file__).with_name("update_budget.py")),
+            "--env", args.envs[0], "--batch-size", str(args.batch_size),
+            "--rounds", str(args.rounds), "--max-minutes", f"{left:.2f}", "--out", str(out),
+        ]  # fmt: skip
+        env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3")
+        subprocess.run(cmd, check=True, env=env)
+        return json.loads(out.read_text())
+
+
 def print_table(rows: list[dict[str, Any]], tables: dict[str, Any], out: dict[str, Any]) -> None:
     head = f"{'env':<12}{'row':<22}{'seeds':>6}{'steps/s':>10}{'interval':>14}{'compile_s':>11}"
     print(head + f"{'rss_MB':>9}{'upd/s':>9}{'GFLOP/upd':>11}{'GFLOP/s':>9}")
@@ -764,6 +788,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--chunk-steps", type=int, default=1024, help="env steps per chunk per seed")
     rounds.add_arguments(p, max_minutes=60.0)
     p.add_argument("--round-chunks", type=int, default=2, help="chunks of each row per round")
+    p.add_argument(
+        "--no-budget",
+        action="store_true",
+        help="skip the per-part budget of SOC K = 4, K = 1 and Brax's SAC on the first env",
+    )
     p.add_argument("--buffer-size", type=int, default=1_000_000)
     p.add_argument(
         "--seeds",
@@ -803,7 +832,9 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     specs = plan(args)
     guess = estimate(specs, args.rounds, args.round_chunks)
-    total = (guess["compile_s"] + guess["rounds_s"]) / 60
+    total = (
+        guess["compile_s"] + guess["rounds_s"] + (0 if args.no_budget else PRIOR_BUDGET_S)
+    ) / 60
     print(
         f"{len(specs)} workers over {len(args.envs)} env(s), at least {args.rounds} rounds of "
         f"{args.round_chunks} chunks: about {total:.0f} min on an idle 2-core CPU (compiling "
@@ -842,6 +873,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     }
     out["goals"] = {env: goals(t) for env, t in tables.items()}
     print_table(rows, tables, out)
+    if not args.no_budget:
+        out["budget"] = budget(args, max(deadline - time.monotonic(), 0.0) / 60.0, log)
     files.write_json_atomic(pathlib.Path(args.out), out, indent=2)
     print(f"wrote {args.out}")
 

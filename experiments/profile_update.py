@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import functools
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import rounds  # this script's folder is first on sys.path
 import xla_cost
@@ -75,8 +75,20 @@ def soc_variant(
         update._apply_gradients = real
 
 
-def brax_variant(env_name: str, batch: int, updates: int) -> tuple[Callable, Any, float]:
-    """Brax's SAC `sgd_step` (its losses, networks and optimizers, as in brax.training's SAC)."""
+class BraxSAC(NamedTuple):
+    """Brax's SAC update, as brax.training's SAC builds it: networks, losses, optimizers, the
+    initial state (a dict) and `sgd_step(state, transitions, key)`."""
+
+    net: Any
+    losses: tuple[Callable, Callable, Callable]  # alpha, critic, actor
+    normalizer: Any
+    state: dict[str, Any]
+    sgd_step: Callable
+    observation_size: int
+    action_size: int
+
+
+def brax_sac(env_name: str) -> BraxSAC:
     import jax
     import jax.numpy as jnp
     import optax
@@ -84,7 +96,6 @@ def brax_variant(env_name: str, batch: int, updates: int) -> tuple[Callable, Any
     from brax.training.acme import running_statistics, specs
     from brax.training.agents.sac import losses as sac_losses
     from brax.training.agents.sac import networks as sac_networks
-    from brax.training.types import Transition
 
     import envs
     from soc_jax.config import Config
@@ -115,15 +126,6 @@ def brax_variant(env_name: str, batch: int, updates: int) -> tuple[Callable, Any
         "q_opt": adam.init(q),
         "alpha_opt": optax.adam(3e-4).init(log_alpha),
     }
-    r = jax.random.normal(jax.random.key(2), (BUFFER, 2 * o + a + 1))
-    buffer = Transition(
-        observation=r[:, :o],
-        action=jnp.tanh(r[:, o : o + a]),
-        reward=r[:, -1],
-        discount=jnp.ones(BUFFER),
-        next_observation=r[:, o + a : 2 * o + a],
-        extras={"state_extras": {"truncation": jnp.zeros(BUFFER)}, "policy_extras": {}},
-    )
 
     def sgd_step(s, t, key):  # brax/training/agents/sac/train.py's sgd_step, state in a dict
         k_alpha, k_critic, k_actor = jax.random.split(key, 3)
@@ -154,20 +156,48 @@ def brax_variant(env_name: str, batch: int, updates: int) -> tuple[Callable, Any
         }
         return new, (la, lq, lp)
 
+    losses = (alpha_loss, critic_loss, actor_loss)
+    return BraxSAC(net, losses, normalizer, state, sgd_step, o, a)
+
+
+def random_transitions(size: tuple[int, ...], o: int, a: int, key: Any) -> Any:
+    """Brax `Transition`s of standard normal observations and rewards and tanh actions."""
+    import jax
+    import jax.numpy as jnp
+    from brax.training.types import Transition
+
+    r = jax.random.normal(key, (*size, 2 * o + a + 1))
+    return Transition(
+        observation=r[..., :o],
+        action=jnp.tanh(r[..., o : o + a]),
+        reward=r[..., -1],
+        discount=jnp.ones(size),
+        next_observation=r[..., o + a : 2 * o + a],
+        extras={"state_extras": {"truncation": jnp.zeros(size)}, "policy_extras": {}},
+    )
+
+
+def brax_variant(env_name: str, batch: int, updates: int) -> tuple[Callable, Any, float]:
+    """Brax's SAC `sgd_step` (its losses, networks and optimizers, as in brax.training's SAC)."""
+    import jax
+
+    sac = brax_sac(env_name)
+    buffer = random_transitions((BUFFER,), sac.observation_size, sac.action_size, jax.random.key(2))
+
     def many(s, key):
         def body(s, k):
             k_idx, k_step = jax.random.split(k)
             idx = jax.random.randint(k_idx, (batch,), 0, BUFFER)
-            return sgd_step(s, jax.tree.map(lambda x: x[idx], buffer), k_step)
+            return sac.sgd_step(s, jax.tree.map(lambda x: x[idx], buffer), k_step)
 
         s, losses = jax.lax.scan(body, s, jax.random.split(key, updates))
-        return s["policy"], jax.tree.map(jnp.mean, losses)
+        return s["policy"], jax.tree.map(jax.numpy.mean, losses)
 
     sample = jax.tree.map(lambda x: x[:batch], buffer)
     flops = xla_cost.compiled_flops(
-        jax.jit(sgd_step).lower(state, sample, jax.random.key(3)).compile()
+        jax.jit(sac.sgd_step).lower(sac.state, sample, jax.random.key(3)).compile()
     )
-    return _compile(many, state), state, flops
+    return _compile(many, sac.state), sac.state, flops
 
 
 def _compile(fn: Callable, state: Any) -> Callable:

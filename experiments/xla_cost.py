@@ -11,7 +11,7 @@ def compiled_flops(compiled: Any) -> float:
     count, so count one step compiled alone rather than a scan of them."""
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost  # one dict per device on some jax versions
-    return float(cost["flops"])
+    return float(cost.get("flops", 0.0))  # absent where the program does no arithmetic
 
 
 def random_fill(buffer: Any, size: int, bound: float | None = None) -> Any:

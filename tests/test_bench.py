@@ -194,7 +194,8 @@ def test_bench_smoke_writes_rows_ratios_and_rounds(tmp_path):
         sys.executable, str(SCRIPT), "--envs", "bandit", "--algos", "soc-k4", "--seeds",
         "--chunk-steps", "32", "--round-chunks", "2", "--num-envs", "4", "--batch-size", "8",
         "--hidden-size", "8", "--buffer-size", "200", "--updates-per-step", "1",
-        "--max-minutes", "0", "--out", str(out), "--compile-cache", str(ROOT / ".jax_cache"),
+        "--max-minutes", "0", "--no-budget", "--out", str(out),
+        "--compile-cache", str(ROOT / ".jax_cache"),
     ]  # fmt: skip
     start = time.monotonic()
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)

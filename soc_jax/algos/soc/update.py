@@ -6,6 +6,8 @@ Non-finite losses or gradients never reach the parameters: the update is skipped
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax
 import jax.numpy as jnp
 import optax
@@ -140,6 +142,81 @@ def deliberation_step(
     )
 
 
+class TerminationStep(NamedTuple):
+    """The termination head's part of an update. K = 1 trains no head: loss and beta are None."""
+
+    loss: jax.Array | None
+    grads: Any
+    metrics: Metrics
+    u_next: jax.Array  # U(s', w) [B, K], what the critic's target bootstraps from
+    beta_next: jax.Array | None  # beta_w(s') [B, K]
+    deliberation: DeliberationState | None  # after xi's dual step, with the duration target
+
+
+def termination_step(
+    state: SOCState,
+    next_obs: jax.Array,
+    option: jax.Array,
+    terminal: jax.Array,
+    q_next: jax.Array,
+    pi_next: jax.Array,
+    v_next: jax.Array,
+    agent: Agent,
+    cfg: Config,
+) -> TerminationStep:
+    """The termination loss's gradient at s' and the arrival value U(s', w) from the same
+    forward pass, given the option values at s' (`targets.agent_option_values`)."""
+    temperature = cfg.algo_section.option_temperature
+    if not agent.has_options:
+        # One option: V_Omega = Q_Omega, so U = Q_Omega whatever beta is (SAC's target), and
+        # the termination head, which nothing reads, is not trained (its optimizer is
+        # optax.set_to_zero, see make_agent).
+        zeros = jax.tree.map(jnp.zeros_like, state.params.termination)
+        return TerminationStep(None, zeros, {}, q_next, None, state.deliberation)
+    deliberation = state.deliberation
+    if deliberation is None:
+        xi, relative, scale = (
+            cfg.algo_section.termination_reg,
+            agent.variants.relative_termination_reg,
+            1.0,
+        )
+    else:
+        xi, relative, scale = deliberation.xi, False, _advantage_scale(deliberation)
+    trained_option, trained_weights = agent.variants.termination_targets(option, pi_next)
+    q_term, v_term = agent.variants.termination_values(
+        q_next, v_next, pi_next, state.params.option_bias, temperature
+    )
+    (l_b, m_b), g_b = jax.value_and_grad(losses.termination_loss, has_aux=True)(
+        state.params.termination,
+        agent.termination.apply,
+        next_obs,
+        trained_option,
+        terminal,
+        q_term,
+        v_term,
+        xi,
+        relative,
+        trained_weights,
+        scale,
+        cfg.algo_section.termination_entropy,
+    )
+    beta_next = m_b.pop("termination/beta_all")  # [B, K], the same forward pass
+    advantage_sq = m_b.pop("termination/advantage_sq")
+    u_next = targets.arrival_value(beta_next, q_next, v_next)
+    if deliberation is not None:
+        deliberation = deliberation_step(deliberation, advantage_sq, cfg)
+        m_b["termination/advantage_scale"] = scale
+        acting = acting_mean_beta(deliberation)
+        m_b["termination/acting_beta"] = jnp.mean(acting)
+        if agent.variants.per_option_duration:  # one xi and acting beta per option
+            m_b["termination/xi"] = jnp.mean(xi)  # the costs this update used
+            m_b["termination/xi_min"] = jnp.min(xi)
+            m_b["termination/xi_max"] = jnp.max(xi)
+            m_b["termination/acting_beta_max"] = jnp.max(acting)
+            m_b["termination/acting_beta_min"] = jnp.min(acting)
+    return TerminationStep(l_b, g_b, m_b, u_next, beta_next, deliberation)
+
+
 def update_step(
     state: SOCState, batch: Transition, agent: Agent, cfg: Config
 ) -> tuple[SOCState, Metrics]:
@@ -149,62 +226,16 @@ def update_step(
     obs, next_obs = net_inputs(state, batch.obs, cfg), net_inputs(state, batch.next_obs, cfg)
     option = training_options(state, batch, agent, cfg)  # [B]
     k = agent.num_options
-    temperature = cfg.algo_section.option_temperature
 
     # Targets: computed once, shared by the critic and termination losses.
     q_next, pi_next, v_next = targets.agent_option_values(
-        agent, p, state.target_critic, next_obs, k_next, temperature
+        agent, p, state.target_critic, next_obs, k_next, cfg.algo_section.option_temperature
+    )
+    term = termination_step(
+        state, next_obs, option, batch.terminal, q_next, pi_next, v_next, agent, cfg
     )
     grad = jax.value_and_grad
-    deliberation = state.deliberation
-    if not agent.has_options:
-        # One option: V_Omega = Q_Omega, so U = Q_Omega whatever beta is (SAC's target), and
-        # the termination head, which nothing reads, is not trained (its optimizer is
-        # optax.set_to_zero, see make_agent).
-        m_b, g_b = {}, jax.tree.map(jnp.zeros_like, p.termination)
-        u_next = q_next
-    else:
-        if deliberation is None:
-            xi, relative, scale = (
-                cfg.algo_section.termination_reg,
-                agent.variants.relative_termination_reg,
-                1.0,
-            )
-        else:
-            xi, relative, scale = deliberation.xi, False, _advantage_scale(deliberation)
-        trained_option, trained_weights = agent.variants.termination_targets(option, pi_next)
-        q_term, v_term = agent.variants.termination_values(
-            q_next, v_next, pi_next, p.option_bias, temperature
-        )
-        (l_b, m_b), g_b = grad(losses.termination_loss, has_aux=True)(
-            p.termination,
-            agent.termination.apply,
-            next_obs,
-            trained_option,
-            batch.terminal,
-            q_term,
-            v_term,
-            xi,
-            relative,
-            trained_weights,
-            scale,
-            cfg.algo_section.termination_entropy,
-        )
-        beta_next = m_b.pop("termination/beta_all")  # [B, K], the same forward pass
-        advantage_sq = m_b.pop("termination/advantage_sq")
-        u_next = targets.arrival_value(beta_next, q_next, v_next)
-        if deliberation is not None:
-            deliberation = deliberation_step(deliberation, advantage_sq, cfg)
-            m_b["termination/advantage_scale"] = scale
-            acting = acting_mean_beta(deliberation)
-            m_b["termination/acting_beta"] = jnp.mean(acting)
-            if agent.variants.per_option_duration:  # one xi and acting beta per option
-                m_b["termination/xi"] = jnp.mean(xi)  # the costs this update used
-                m_b["termination/xi_min"] = jnp.min(xi)
-                m_b["termination/xi_max"] = jnp.max(xi)
-                m_b["termination/acting_beta_max"] = jnp.max(acting)
-                m_b["termination/acting_beta_min"] = jnp.min(acting)
-    y = targets.soft_option_target(batch.reward, batch.terminal, cfg.gamma, u_next)  # [B, K]
+    y = targets.soft_option_target(batch.reward, batch.terminal, cfg.gamma, term.u_next)  # [B, K]
     head_mask = agent.variants.head_mask(option, y)
     alpha = jnp.exp(p.log_alpha)
 
@@ -223,17 +254,18 @@ def update_step(
     grads = Params(
         policy=g_pi,
         critic=g_q,
-        termination=g_b,
+        termination=term.grads,
         log_alpha=g_a,
         option_bias=None if p.option_bias is None else jnp.zeros_like(p.option_bias),
     )
     if agent.has_options:
-        trained["termination"] = (l_b, g_b)
+        trained["termination"] = (term.loss, term.grads)
     finite_by_loss = {
         name: jnp.isfinite(loss) & nonfinite.all_finite(g) for name, (loss, g) in trained.items()
     }
     finite = jnp.all(jnp.stack(list(finite_by_loss.values())))
     params, opt, target = _apply_gradients(finite, grads, state, agent, cfg)
+    deliberation = term.deliberation
     if deliberation is not None:
         deliberation = nonfinite.select(finite, deliberation, state.deliberation)
 
@@ -251,13 +283,13 @@ def update_step(
         **m_q,
         **m_pi,
         **m_a,
-        **m_b,
+        **term.metrics,
         "options/value_next": jnp.mean(v_next),
         "options/pi_entropy": jnp.mean(options.entropy(pi_next)),
         "options/train_usage_min": jnp.min(usage) * k,
         # How far the usage bias moves pi_Omega's logits: the largest gap between two options.
         **({"options/bias_spread": jnp.ptp(p.option_bias)} if p.option_bias is not None else {}),
-        **({"termination/beta_next_mean": jnp.mean(beta_next)} if agent.has_options else {}),
+        **({"termination/beta_next_mean": jnp.mean(term.beta_next)} if agent.has_options else {}),
         **{f"alpha/option_{w}": alpha[w] for w in range(k)},
         **{f"nonfinite/{name}": (~ok).astype(jnp.float32) for name, ok in finite_by_loss.items()},
     }
