@@ -63,8 +63,9 @@ class Algorithm(NamedTuple):
     train_chunk: Callable[[Any, jax.Array], tuple[Any, Metrics]]
     chunk_steps: int  # env steps per seed one `train_chunk` advances
     evaluate: Callable[[Any, jax.Array], Metrics]  # (state, keys [S]) -> per-seed episode sums
-    # (state or ActingParts, keys [S]) -> per-step [S, T, N] traces
-    trace: Callable[[Any, jax.Array], Metrics]
+    # (state or ActingParts, keys [S], forced option []) -> per-step [S, T, N] traces: the
+    # policy over options choosing at evaluation_trace.NOT_FORCED, else option w alone
+    trace: Callable[[Any, jax.Array, jax.Array], Metrics]
     # (one seed's trace, key) -> its per-episode sums, as `evaluate` returns them
     summarize_trace: Callable[[Metrics, jax.Array], Metrics]
     # host side: `evaluate`'s per-seed episode sums -> the logged eval/* figures

@@ -1,11 +1,12 @@
-"""`python -m soc_jax.evaluate run_dir=... [episodes=N] [step=S] [out=DIR] [termination=T]`: what
-each option does, for a run of any algorithm.
+"""`python -m soc_jax.evaluate run_dir=... [episodes=N] [step=S] [out=DIR] [termination=T]
+[forced=1]`: what each option does, for a run of any algorithm.
 
 Loads the newest (or the given) checkpoint of a run, runs evaluation episodes for every seed
 (`termination=sample|threshold` overrides the run's `eval_termination`), prints their returns,
 and writes an option trace (option, termination probability and reward at every step) as JSON
 and an option timeline PNG (one band per episode, one colour per option, like the paper's
-Figure 3).
+Figure 3). `forced=1` also runs each option alone for whole episodes on the same first states
+(`soc_jax/forced_options.py`): its returns against the policy over options', and its actions.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ EVAL_KEYS = {
     "step": int,
     "out": str,
     "termination": str,
+    "forced": int,
 }
 
 
@@ -39,13 +41,17 @@ class EvaluateError(ValueError):
 
 
 def parse_args(argv: list[str]) -> dict[str, Any]:
-    defaults = {"episodes": 10, "step": -1, "out": "", "termination": ""}
+    defaults = {"episodes": 10, "step": -1, "out": "", "termination": "", "forced": 0}
     args = cli.parse_key_values(argv, EVAL_KEYS, defaults, EvaluateError, positive=("episodes",))
     choices = config_lib.choices("soc", "eval_termination")
     if args["termination"] and args["termination"] not in choices:
         raise EvaluateError(
             f"termination={args['termination']!r}: expected one of {', '.join(choices)} "
             "(or leave it out for the run's eval_termination)"
+        )
+    if args["forced"] not in (0, 1):
+        raise EvaluateError(
+            f"forced={args['forced']}: expected 1 (also run each option alone) or 0 (do not)"
         )
     return args
 
@@ -235,10 +241,11 @@ def evaluate_run(
     out: pathlib.Path,
     termination: str = "",
     say: Callable[[str], None] = _say,
+    forced: bool = False,
 ) -> dict[str, Any]:
     import jax
 
-    from soc_jax import streams
+    from soc_jax import evaluation_trace, forced_options, streams
 
     start = time.time()
     say(f"restoring {run_dir} ...")
@@ -248,7 +255,7 @@ def evaluate_run(
     # One compiled program runs every episode of every seed: its stages, not a per-episode bar.
     say(f"compiling and running {episodes} episode(s) on each of {cfg.num_seeds} seed(s) ...")
     keys = trace_keys(cfg)
-    trace = jax.device_get(algo.trace(parts, keys))
+    trace = jax.device_get(algo.trace(parts, keys, evaluation_trace.NOT_FORCED))
     quality = option_quality(
         algo, trace, jax.vmap(lambda k: streams.derive(k, "option_quality"))(keys)
     )
@@ -281,6 +288,20 @@ def evaluate_run(
         out / EMBEDDING_FILE,
         f"{cfg.env}, seed {cfg.seed}, {restored:,} steps: visited (s, a) by option",
     )
+    if forced:
+        start = time.time()
+        say(f"running each of the {cfg.num_options} options alone for {episodes} episode(s) ...")
+        alone = {k: result[k] for k in ("run_dir", "checkpoint_step", "env", "num_options")}
+        alone["seeds"] = [
+            {"seed": cfg.seed + s, **figures}
+            for s, figures in enumerate(
+                forced_options.measure(algo, parts, keys, trace, cfg.num_options)
+            )
+        ]
+        forced_options.write(alone, out)
+        forced_options.plot(alone, out / forced_options.FIGURE)
+        say(f"  done in {time.time() - start:.0f} s")
+        result["forced"] = alone
     return result
 
 
@@ -331,6 +352,7 @@ def main(argv: list[str] | None = None) -> int:
                 args["step"],
                 out,
                 args["termination"],
+                forced=bool(args["forced"]),
             )
     except (EvaluateError, config_lib.ConfigError, rundir.RunDirError) as err:
         errors.report(str(err), err)
@@ -351,6 +373,12 @@ def main(argv: list[str] | None = None) -> int:
         print("  options: " + format_quality(seed["option_quality"]))
         print("  per option: " + format_per_option(seed["option_quality"]))
     print(f"wrote {out / TRACE_FILE}, {out / TIMELINE_FILE} and {out / EMBEDDING_FILE}")
+    if "forced" in result:
+        from soc_jax import forced_options
+
+        for seed in result["forced"]["seeds"]:
+            print(f"seed {seed['seed']}: {forced_options.summary_line(seed)}")
+        print(f"wrote {out / forced_options.FILE} and {out / forced_options.FIGURE}")
     return 0
 
 

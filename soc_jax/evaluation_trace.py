@@ -37,8 +37,17 @@ End = Callable[
 ]
 
 
+NOT_FORCED = -1  # `forced`: the policy over options chooses, as it does in training
+
+
 def run_trace(
-    key: jax.Array, env: Any, act: Act, end: End, memory: Any = None, end_draws: bool = True
+    key: jax.Array,
+    env: Any,
+    act: Act,
+    end: End,
+    memory: Any = None,
+    end_draws: bool = True,
+    forced: jax.Array | int = NOT_FORCED,
 ) -> Metrics:
     """`env.num_envs` evaluation episodes in parallel for `env.episode_length` steps, each env's
     first episode only (`alive` marks its steps): `act` at s, env.step, `end` at s'.
@@ -47,6 +56,10 @@ def run_trace(
     `memory` is what `end` carries from step to step (AdInfoHRL's option age), None where it
     carries nothing. With `end_draws`, each step's key is split between env.step and `end`;
     otherwise env.step takes it whole and `end` gets None (a schedule draws nothing).
+
+    `forced` = w >= 0 (an int32 [] that may be traced: one program for every w) runs option w
+    for whole episodes instead: it is active from the start, never ends and is never chosen
+    again, what w does on its own. Its beta is still recorded.
 
     Returns:
         Per-step arrays [T, N]: option, beta, reward, alive, option_end (the active option ended
@@ -63,7 +76,7 @@ def run_trace(
         next_env = env.step(env_state, acted.action, k_env)
         done = (next_env.terminated + next_env.truncated + next_env.nonfinite) > 0
         beta, ended, memory = end(memory, next_env.next_obs, acted.option, done, k_end)
-        option_end = ended & ~done
+        option_end = ended & ~done & ~forcing
         out = {
             "option": acted.option,
             "beta": beta,
@@ -75,10 +88,13 @@ def run_trace(
             "action": acted.action,
             **acted.extras,
         }
-        return (next_env, acted.option, option_end | done, alive & ~done, memory), out
+        need = (option_end | done) & ~forcing
+        return (next_env, acted.option, need, alive & ~done, memory), out
 
+    forcing = jnp.asarray(forced) >= 0
     ones = jnp.ones(n, bool)
-    init = (env.reset(k_reset), jnp.zeros(n, jnp.int32), ones, ones, memory)
+    first = jnp.full(n, jnp.maximum(forced, 0), jnp.int32)
+    init = (env.reset(k_reset), first, ones & ~forcing, ones, memory)
     _, trace = jax.lax.scan(step, init, jax.random.split(k_steps, env.episode_length))
     return trace
 

@@ -256,7 +256,8 @@ def test_options_are_reselected_exactly_every_period(chain_setup):
 
 def test_evaluation_takes_the_argmax_every_period(chain_setup):
     cfg, algo = chain_setup
-    trace = jax.device_get(algo.trace(algo.init(algorithm.seed_keys(cfg)), jax.random.key(0)[None]))
+    state = algo.init(algorithm.seed_keys(cfg))
+    trace = jax.device_get(algo.trace(state, jax.random.key(0)[None], -1))
     option, alive, beta = trace["option"][0], trace["alive"][0], trace["beta"][0]
     t = np.arange(option.shape[0])
     np.testing.assert_array_equal(beta[:, 0], ((t + 1) % 3 == 0).astype(np.float32))

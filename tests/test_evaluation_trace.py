@@ -73,3 +73,22 @@ def test_the_memory_of_end_is_carried_through_the_steps(traces):
     np.testing.assert_array_equal(traces[False]["beta"], np.tile(np.arange(STEPS)[:, None], 2))
     np.testing.assert_array_equal(traces[False]["action"], np.broadcast_to(ACTION, (STEPS, 2, 1)))
     np.testing.assert_array_equal(traces[False]["distinctness"], np.zeros((STEPS, 2)))
+
+
+def test_a_forced_option_runs_from_the_first_step_through_every_end_and_episode():
+    """Forced: option 5 from t = 0 (never the act's fresh choice), never asked for again, even
+    where `end` ends it on every step and env 0's episode restarts; beta is still `end`'s.
+    One program runs any forced option, and NOT_FORCED gives the normal trace."""
+    env = envs.make_env("chain", num_envs=2, episode_length=STEPS)
+    run = jax.jit(
+        lambda key, forced: evaluation_trace.run_trace(key, env, _act, _end(True), 0, forced=forced)
+    )
+    forced = jax.tree.map(np.asarray, run(jax.random.key(0), jnp.int32(5)))
+    np.testing.assert_array_equal(forced["option"], np.full((STEPS, 2), 5))
+    assert not forced["option_end"].any()
+    np.testing.assert_array_equal(forced["beta"], np.tile(np.arange(STEPS)[:, None], 2))
+    t = np.arange(STEPS)[:, None]
+    np.testing.assert_array_equal(forced["alive"], t <= FIRST_EPISODE_DONE)
+    normal = jax.tree.map(np.asarray, run(jax.random.key(0), jnp.int32(-1)))
+    np.testing.assert_array_equal(normal["option"], np.stack([t[:, 0] + 1] * 2, axis=1))
+    np.testing.assert_array_equal(normal["option_end"], t < FIRST_EPISODE_DONE)

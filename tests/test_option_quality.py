@@ -211,7 +211,7 @@ def chain_traces():
         algo = algorithm.make_from_config(cfg, eval_episodes=256)
         state = algo.init(algorithm.seed_keys(cfg))
         for key in (1, 2):
-            trace = algo.trace(state, jnp.stack([jax.random.key(key)]))
+            trace = algo.trace(state, jnp.stack([jax.random.key(key)]), -1)
             out[mode, key] = jax.tree.map(lambda x: np.asarray(x[0]), trace)
         out[mode, "setup"] = (cfg, algo, jax.tree.map(lambda x: x[0], state))
     return out

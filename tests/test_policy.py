@@ -26,7 +26,7 @@ def _evaluation_trace(pi: policy.Policy, episodes: int, key: jax.Array):
     one_seed = dataclasses.replace(pi.cfg, num_seeds=1)
     algo = soc_algorithm.make_soc(one_seed, env, env)
     parts = jax.tree.map(lambda x: x[None], ActingParts(params=pi.params, stats=pi.stats))
-    return jax.tree.map(lambda x: np.asarray(x[0]), algo.trace(parts, key[None]))
+    return jax.tree.map(lambda x: np.asarray(x[0]), algo.trace(parts, key[None], -1))
 
 
 def _action_tolerance(pi) -> dict[str, float]:

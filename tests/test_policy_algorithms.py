@@ -78,7 +78,7 @@ def _evaluation_trace(pi: policy.Policy, episodes: int, key: jax.Array):
     cfg = dataclasses.replace(pi.cfg, num_seeds=1)
     algo = algorithm.make_from_config(cfg, eval_episodes=episodes)
     parts = jax.tree.map(lambda x: x[None], ActingParts(params=pi.params, stats=pi.stats))
-    return jax.tree.map(lambda x: np.asarray(x[0]), algo.trace(parts, key[None]))
+    return jax.tree.map(lambda x: np.asarray(x[0]), algo.trace(parts, key[None], -1))
 
 
 def _acts_as_the_evaluation(pi: policy.Policy, episodes: int) -> np.ndarray:

@@ -15,7 +15,16 @@ import pytest
 import stub_algorithm
 
 import envs
-from soc_jax import algorithm, config, config_format, config_help, console, evaluate, train
+from soc_jax import (
+    algorithm,
+    config,
+    config_format,
+    config_help,
+    console,
+    evaluate,
+    forced_options,
+    train,
+)
 from soc_jax.algos.soc import config as soc_config
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -299,7 +308,7 @@ def test_unwritable_run_dir_fails_before_training(tmp_path, capsys, no_compile):
 
 def test_evaluate_writes_trace_and_timeline(bandit_run, tmp_path, capsys):
     out = tmp_path / "eval_out"
-    assert evaluate.main([f"run_dir={bandit_run}", "episodes=3", f"out={out}"]) == 0
+    assert evaluate.main([f"run_dir={bandit_run}", "episodes=3", f"out={out}", "forced=1"]) == 0
     trace = json.loads((out / evaluate.TRACE_FILE).read_text())
     assert trace["checkpoint_step"] == 600 and len(trace["seeds"]) == 2
     assert trace["eval_termination"] == "sample"  # the run's
@@ -319,6 +328,24 @@ def test_evaluate_writes_trace_and_timeline(bandit_run, tmp_path, capsys):
     per_option = next(line for line in printed.splitlines() if "per option: usage " in line)
     lengths = per_option.split("mean run ")[1].removesuffix(" steps").split("/")
     assert set(lengths) <= {"1.0", "-"} and "1.0" in lengths
+    # forced=1: each option alone on the same first states. A bandit episode is one
+    # deterministic step, so where the policy over options chose w, forcing w earns the same.
+    alone = json.loads((out / forced_options.FILE).read_text())
+    assert (out / forced_options.FIGURE).read_bytes().startswith(b"\x89PNG")
+    for traced, seed in zip(trace["seeds"], alone["seeds"], strict=True):
+        normal = [ep["return"] for ep in traced["episodes"]]
+        assert seed["normal"]["returns"] == pytest.approx(normal)
+        assert [f["option"] for f in seed["forced"]] == list(range(alone["num_options"]))
+        for e, ep in enumerate(traced["episodes"]):
+            w = ep["option"][0]
+            assert seed["forced"][w]["returns"][e] == pytest.approx(ep["return"])
+        for w, f in enumerate(seed["forced"]):
+            assert f["steps"] == 3 and len(f["action_mean"]) == 1  # one step per episode
+            ran = seed["normal"]["by_option"][w]
+            assert ran["steps"] == sum(ep["option"] == [w] for ep in traced["episodes"])
+    assert f"seed 0: policy over options {alone['seeds'][0]['normal']['mean_return']:.1f}" in (
+        printed
+    )
 
 
 @pytest.mark.parametrize(

@@ -27,17 +27,17 @@ def assemble(
     nets: Any,
     init: Callable[[jax.Array], Any],
     chunk: Callable[[Any, jax.Array], tuple[Any, Metrics]],
-    trace: Callable[[Any, jax.Array], Metrics],
+    trace: Callable[[Any, jax.Array, jax.Array], Metrics],
     env_axis_fields: tuple[str, ...],
     acting: Callable | None = None,
 ) -> Algorithm:
     """The `Algorithm` of one seed's init(key), chunk(state, env steps done) and
-    trace(state or ActingParts, key): jitted over `cfg.num_seeds` seeds, evaluated by
-    `evaluation_trace.summarize_trace` of the trace. `nets` needs `num_options`."""
+    trace(state or ActingParts, key, forced option): jitted over `cfg.num_seeds` seeds, evaluated
+    by `evaluation_trace.summarize_trace` of the trace. `nets` needs `num_options`."""
     s, k = cfg.num_seeds, nets.num_options
 
     def evaluate(state, key):
-        return summarize_trace(trace(state, key), key, k)
+        return summarize_trace(trace(state, key, evaluation_trace.NOT_FORCED), key, k)
 
     return Algorithm(
         agent=nets,
@@ -45,7 +45,7 @@ def assemble(
         train_chunk=jax.jit(over_seeds(chunk, s, (0, None)), donate_argnums=0),
         chunk_steps=cfg.chunk_steps,
         evaluate=jax.jit(over_seeds(evaluate, s, (0, 0))),
-        trace=jax.jit(over_seeds(trace, s, (0, 0))),
+        trace=jax.jit(over_seeds(trace, s, (0, 0, None))),
         summarize_trace=lambda trace, key: summarize_trace(trace, key, k),
         evaluation_metrics=evaluation_metrics,
         acting_parts=lambda state, _with_assigner: ActingParts(state.params, state.stats),

@@ -168,9 +168,10 @@ def eval_trace(
     normalize: bool,
     option_period: int,
     exploration_noise: float,
+    forced: jax.Array | int = evaluation_trace.NOT_FORCED,
 ) -> Metrics:
     """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): the acting
-    of `evaluation_acting`.
+    of `evaluation_acting`, or option `forced` alone (`evaluation_trace.run_trace`).
 
     Returns the per-step [T, N] arrays of `evaluation_trace.run_trace`, so that
     `evaluation_trace.summarize_trace` reports options the same way.
@@ -179,5 +180,5 @@ def eval_trace(
         params, stats, nets, normalize, option_period, exploration_noise
     )
     return evaluation_trace.run_trace(
-        key, env, act, end, initial_age(env.num_envs), end_draws=False
+        key, env, act, end, initial_age(env.num_envs), end_draws=False, forced=forced
     )

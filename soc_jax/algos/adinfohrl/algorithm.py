@@ -182,7 +182,9 @@ def _chunk(state: AdInfoHRLState, t0: jax.Array, nets, env: Any, cfg: Config):
     return state, {**summarize_chunk(metrics, nets.num_options), **counter_metrics(state.counters)}
 
 
-def _trace(state, key: jax.Array, nets: AdInfoHRLNets, eval_env: Any, cfg: Config):
+def _trace(
+    state, key: jax.Array, forced: jax.Array, nets: AdInfoHRLNets, eval_env: Any, cfg: Config
+):
     section = cfg.algo_section
     return acting.eval_trace(
         state.params,
@@ -193,6 +195,7 @@ def _trace(state, key: jax.Array, nets: AdInfoHRLNets, eval_env: Any, cfg: Confi
         cfg.normalize_observations,
         section.option_period,
         section.exploration_noise,
+        forced,
     )
 
 

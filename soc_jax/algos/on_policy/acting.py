@@ -127,12 +127,13 @@ def eval_trace(
     normalize: bool,
     eval_termination: str,
     greedy: Greedy,
+    forced: jax.Array | int = evaluation_trace.NOT_FORCED,
 ) -> Metrics:
     """`env.num_envs` evaluation episodes, first episode of each env only (`alive`): the acting
-    of `evaluation_acting`.
+    of `evaluation_acting`, or option `forced` alone (`evaluation_trace.run_trace`).
 
     Returns the per-step [T, N] arrays of `evaluation_trace.run_trace`, so that
     `evaluation_trace.summarize_trace` reports options the same way for every algorithm.
     """
     act, end = evaluation_acting(params, stats, nets, normalize, eval_termination, greedy)
-    return evaluation_trace.run_trace(key, env, act, end)
+    return evaluation_trace.run_trace(key, env, act, end, forced=forced)

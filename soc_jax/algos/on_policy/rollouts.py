@@ -82,7 +82,15 @@ def _chunk(state, nets, env: Any, cfg: Config, choose: acting.Choose, update: Up
     }
 
 
-def _trace(state, key: jax.Array, nets, eval_env: Any, cfg: Config, greedy: acting.Greedy):
+def _trace(
+    state,
+    key: jax.Array,
+    forced: jax.Array,
+    nets,
+    eval_env: Any,
+    cfg: Config,
+    greedy: acting.Greedy,
+):
     return acting.eval_trace(
         state.params,
         state.stats,
@@ -92,6 +100,7 @@ def _trace(state, key: jax.Array, nets, eval_env: Any, cfg: Config, greedy: acti
         cfg.normalize_observations,
         cfg.eval_termination,
         greedy,
+        forced,
     )
 
 

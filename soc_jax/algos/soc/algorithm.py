@@ -178,9 +178,8 @@ SILHOUETTE_POINTS = 512  # visited (s, a) pairs the silhouette is computed on: O
 
 def _evaluate(state: SOCState, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
     k_trace, k_sample = jax.random.split(key)
-    return summarize_evaluation(
-        _trace(state, k_trace, agent, eval_env, cfg), k_sample, agent.num_options
-    )
+    trace = _trace(state, k_trace, evaluation_trace.NOT_FORCED, agent, eval_env, cfg)
+    return summarize_evaluation(trace, k_sample, agent.num_options)
 
 
 def summarize_evaluation(trace: Metrics, key: jax.Array, num_options: int) -> Metrics:
@@ -206,9 +205,16 @@ def latent_silhouette(trace: Metrics, key: jax.Array, num_options: int) -> jax.A
     return clustering.silhouette(z[idx], jnp.maximum(cluster[idx], 0), valid, num_options)
 
 
-def _trace(state: SOCState | ActingParts, key: jax.Array, agent: Agent, eval_env: Any, cfg: Config):
+def _trace(
+    state: SOCState | ActingParts,
+    key: jax.Array,
+    forced: jax.Array,
+    agent: Agent,
+    eval_env: Any,
+    cfg: Config,
+):
     return rollout.eval_trace(
-        state.params, state.stats, key, agent, eval_env, cfg, assigner=state.assigner
+        state.params, state.stats, key, agent, eval_env, cfg, state.assigner, forced
     )
 
 
@@ -230,7 +236,9 @@ def make_soc(cfg: Config, env: Any, eval_env: Any) -> Algorithm:
         over_seeds(functools.partial(_evaluate, agent=agent, eval_env=eval_env, cfg=cfg), s, (0, 0))
     )
     trace = jax.jit(
-        over_seeds(functools.partial(_trace, agent=agent, eval_env=eval_env, cfg=cfg), s, (0, 0))
+        over_seeds(
+            functools.partial(_trace, agent=agent, eval_env=eval_env, cfg=cfg), s, (0, 0, None)
+        )
     )
     return Algorithm(
         agent=agent,

@@ -241,11 +241,13 @@ def eval_trace(
     env: Any,
     cfg: Config,
     assigner: AssignerState | None = None,
+    forced: jax.Array | int = evaluation_trace.NOT_FORCED,
 ) -> Metrics:
     """`env.num_envs` evaluation episodes in parallel: mean actions, greedy option choice on a
     deterministic Q_Omega (`targets.mean_action_values`), and options that end by
     `cfg.eval_termination` (sampled from beta by default: the trace is then a function of `key`).
-    Each env runs its first episode only; `alive` marks the steps that belong to it.
+    Each env runs its first episode only; `alive` marks the steps that belong to it. `forced` = w
+    runs option w alone (`evaluation_trace.run_trace`).
 
     Returns:
         The per-step [T, N] arrays of `evaluation_trace.run_trace`, beta being the termination
@@ -286,7 +288,7 @@ def eval_trace(
         lambda next_obs: termination_probs(params, stats, next_obs, agent, cfg),
         cfg.eval_termination,
     )
-    return evaluation_trace.run_trace(key, env, act, end)
+    return evaluation_trace.run_trace(key, env, act, end, forced=forced)
 
 
 def _online_option_values(
