@@ -2,10 +2,10 @@
 
 Compiling a Brax env on MJX takes 30-60 s on 2 CPU cores, so each env is compiled once per module,
 as one jitted reset + `lax.scan` rollout, and every Brax check reads that one rollout. The default
-suite rolls out hopper (it terminates, with reset noise) and reacher (it never terminates; its
-reward has a formula); ant, walker2d and halfcheetah are traced for their sizes, and rolled out
-only under `make test-all` (marker `slow`), as they exercise no other wrapper path. The wrapper's
-corner cases use a tiny stand-in core instead.
+suite rolls out hopper (it terminates, with reset noise); ant, walker2d, halfcheetah and reacher
+(which never terminates, and whose reward has a formula) are traced for their sizes, and rolled
+out only under `make test-all` (marker `slow`); test_probe.py covers the time limit of an env
+that does not terminate. The wrapper's corner cases use a tiny stand-in core instead.
 """
 
 import dataclasses
@@ -20,8 +20,7 @@ import envs
 
 BRAX_ENVS = ("ant", "hopper", "walker2d", "halfcheetah", "reacher")
 ROLLOUT_ENVS = [
-    name if name in ("hopper", "reacher") else pytest.param(name, marks=pytest.mark.slow)
-    for name in BRAX_ENVS
+    name if name == "hopper" else pytest.param(name, marks=pytest.mark.slow) for name in BRAX_ENVS
 ]
 NUM_ENVS = 4
 STEPS = 100
@@ -301,11 +300,11 @@ def test_unknown_env_names_the_close_matches(given, hint):
 
 
 def test_untuned_brax_env_builds_with_sizes_read_from_the_env():
-    """Pusher has no entry of documented sizes: they come from the built env (spring compiles
-    fastest)."""
+    """Pusher has no entry of documented sizes: they come from the built env, and its reset
+    (traced for its shapes, not compiled) agrees."""
     env = envs.make_env("Pusher", backend="spring", episode_length=5, num_envs=2)
     assert env.name == "pusher" and "observation_size" not in envs.ENV_INFO["pusher"]
     assert (env.observation_size, env.action_size) == (23, 7)  # Brax's pusher.xml
-    state = jax.jit(env.reset)(jax.random.key(0))
+    state = jax.eval_shape(env.reset, jax.random.key(0))
     assert state.obs.shape == (2, env.observation_size)
     assert env.action_size == env.core.env.action_size

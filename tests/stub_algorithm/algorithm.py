@@ -153,9 +153,11 @@ def evaluation_acting(params: StubParams, mode: str):
     return act, end
 
 
-def trace(state: StubState | ActingParts, key: jax.Array, eval_env: Any, cfg: Config) -> Metrics:
+def trace(
+    state: StubState | ActingParts, key: jax.Array, forced: jax.Array, eval_env: Any, cfg: Config
+) -> Metrics:
     act, end = evaluation_acting(state.params, cfg.eval_termination)
-    return evaluation_trace.run_trace(key, eval_env, act, end)
+    return evaluation_trace.run_trace(key, eval_env, act, end, forced=forced)
 
 
 def acting(parts: ActingParts, deterministic: bool, cfg: Config) -> Acting | None:
