@@ -434,7 +434,7 @@ def test_plot_scales_to_the_trained_curves_and_marks_step_zero_off_scale():
     plt.close(fig)
 
 
-def test_option_critic_baselines_run_through_the_cli_with_soc_s_protocol(tmp_path):
+def test_option_critic_baselines_run_with_soc_s_protocol(tmp_path):
     opts = compare.Options(20_000, 10_000, "mjx", 2, tmp_path / "runs")
     soc = compare.soc_config("hopper", *compare.soc_overrides("hopper", opts, tmp_path)[1:])
     for algo in compare.OPTION_BASELINES:
@@ -444,6 +444,10 @@ def test_option_critic_baselines_run_through_the_cli_with_soc_s_protocol(tmp_pat
         assert cfg.algo == algo
         for key in ("total_steps", "eval_every", "eval_episodes", "num_seeds", "num_envs"):
             assert getattr(cfg, key) == getattr(soc, key), key
+
+
+@pytest.mark.slow  # the same unit runner as SOC's, which the default suite trains end to end
+def test_option_critic_trains_through_the_cli(tmp_path):
     argv = _bandit_argv(tmp_path, "option_critic")
     assert compare.main(argv) == 0
     data = json.loads((tmp_path / "results" / "bandit.json").read_text())
