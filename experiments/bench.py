@@ -95,7 +95,7 @@ PRIOR_STEPS_PER_S = {"brax-sac": 400.0, "soc-k1": 350.0}
 PRIOR_SOC_STEPS_PER_S = 200.0
 PRIOR_UPDATE_SCAN_S = 3.0
 PRIOR_RSS_MB = 2500.0
-PRIOR_BUDGET_S = 300.0  # update_budget.py on hopper: its parts' compiles and 5 rounds
+PRIOR_BUDGET_S = 400.0  # update_budget.py on hopper: compiling its parts, then 5 rounds
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,8 +15,9 @@ FLOPs are XLA's cost analysis of each part compiled alone. Times are the median 
 (`rounds.py`, as `make bench`) of a scan of `--repeats` calls of the part on different inputs, so
 that nothing is hoisted out of the loop, with an A/A twin of SOC K = 4's critic part. A part's
 cost per update is its cost per call times its calls per update (1/8 for a per-env-batch-step
-part). The last line names the part whose per-update FLOPs separate SOC K = 4 from SAC most,
-as its share of the whole difference.
+part). The last line names the part whose per-update FLOPs separate SOC K = 4 from SAC most: each
+part of K = 4 against the same part of K = 1, the same code whose parts do SAC's work, as a
+share of K = 4's whole excess over SAC.
 
     python experiments/update_budget.py --env hopper
 """
@@ -274,12 +275,6 @@ def brax_parts(env_name: str, batch: int, repeats: int) -> dict[str, Part]:
 
 
 WHOLE = "whole update (for reference)"
-MATCH = {  # SAC's parts, and SOC's parts that do what each does
-    "critic (with its target)": ("option-value target", "critic", "termination"),
-    "actor": ("actor",),
-    "temperatures": ("temperatures",),
-    "optimizer and Polyak": ("optimizer and Polyak",),
-}
 
 
 def summary(parts: dict[str, Part], rates: dict[str, list[float]]) -> dict[str, Any]:
@@ -330,27 +325,22 @@ def table(name: str, s: dict[str, Any]) -> list[str]:
     return lines
 
 
-def separating_part(soc: dict[str, Any], sac: dict[str, Any]) -> dict[str, Any]:
-    """Per SOC part the GFLOP per update it does beyond SAC's, from `summary`s: each SAC part
-    is set against the largest SOC part of its `MATCH` group, and SOC's parts without a SAC
-    counterpart (the assigner, the usage bias, acting) count against 0. Names the largest."""
-    gflop = lambda s, name: s["parts"][name]["gflop_per_update"]  # noqa: E731
-    beyond = {}
-    for sac_part, group in MATCH.items():
-        mine = {x: gflop(soc, x) for x in group if x in soc["parts"]}
-        if not mine or sac_part not in sac["parts"]:
-            continue
-        largest = max(mine, key=mine.get)
-        for x, f in mine.items():
-            beyond[x] = f - (gflop(sac, sac_part) if x == largest else 0.0)
-    matched = {x for group in MATCH.values() for x in group}
-    for x in soc["parts"]:
-        if x not in matched and x != WHOLE:
-            # the same physics on both sides; whatever else SAC does not do at all
-            beyond[x] = gflop(soc, x) - (gflop(sac, x) if x in sac["parts"] else 0.0)
-    total = soc["gflop_per_update"] - sac["gflop_per_update"]
+def separating_part(k4: dict[str, Any], k1: dict[str, Any], sac: dict[str, Any]) -> dict[str, Any]:
+    """From `summary`s: per part, the GFLOP per update that SOC K = 4 does beyond SOC K = 1, the
+    same code with one option, whose parts do what SAC's do (K = 1's target at s' is SAC's
+    target, its critic and actor SAC's; a part it lacks counts as 0). Names the largest, with
+    its share of K = 4's whole excess over Brax's SAC; `k1_beyond_sac` is the rest of it."""
+    gflop = lambda s, name: s["parts"][name]["gflop_per_update"] if name in s["parts"] else 0.0  # noqa: E731
+    beyond = {x: gflop(k4, x) - gflop(k1, x) for x in k4["parts"] if x != WHOLE}
+    total = k4["gflop_per_update"] - sac["gflop_per_update"]
     top = max(beyond, key=beyond.get)
-    return {"beyond_sac_gflop": beyond, "total": total, "part": top, "share": beyond[top] / total}
+    return {
+        "beyond_k1_gflop": beyond,
+        "k1_beyond_sac_gflop": k1["gflop_per_update"] - sac["gflop_per_update"],
+        "total": total,
+        "part": top,
+        "share": beyond[top] / total,
+    }
 
 
 def rate_name(algo: str, part: str) -> str:
@@ -400,7 +390,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "rounds": len(rates[twin]),
         "gauge": rounds.ratio(rates, twin, gauged),
     }
-    result["separates"] = separating_part(result["algos"]["soc-k4"], result["algos"]["brax-sac"])
+    algos = result["algos"]
+    result["separates"] = separating_part(algos["soc-k4"], algos["soc-k1"], algos["brax-sac"])
     print(f"{args.env}, batch {args.batch_size}, {args.repeats} calls per timed scan")
     for algo, s in result["algos"].items():
         print("\n".join(table(algo, s)))
@@ -408,8 +399,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     sep = result["separates"]
     print(
         f"SOC K = 4 does {sep['total']:.3f} GFLOP per update more than Brax's SAC; the largest "
-        f"share is its {sep['part']!r}: {sep['beyond_sac_gflop'][sep['part']]:.3f} GFLOP "
-        f"({sep['share']:.0%})"
+        f"share is its {sep['part']!r}, {sep['beyond_k1_gflop'][sep['part']]:.3f} GFLOP beyond "
+        f"K = 1's ({sep['share']:.0%}); K = 1 itself does {sep['k1_beyond_sac_gflop']:+.3f}"
     )
     if args.out:
         files.write_json_atomic(args.out, result, indent=2)

@@ -40,31 +40,19 @@ def test_the_summary_weighs_each_part_by_its_calls_per_update_and_leaves_the_who
     assert "flop_share" not in s["parts"][budget.WHOLE]
 
 
-def test_the_separating_part_sets_each_sac_part_against_its_groups_largest():
+def test_the_separating_part_is_k4s_largest_excess_over_the_same_part_at_k1():
     def per_update(gflop):
         parts = {k: {"gflop_per_update": v} for k, v in gflop.items()}
         return {"parts": parts, "gflop_per_update": sum(gflop.values())}
 
-    soc = per_update(
-        {
-            "critic": 0.3,
-            "option-value target": 0.5,
-            "termination": 0.1,
-            "actor": 0.2,
-            "acting": 0.05,
-        }  # fmt: skip
+    k4 = per_update({"option-value target": 0.33, "critic": 0.21, "termination": 0.1})
+    k1 = per_update({"option-value target": 0.11, "critic": 0.2})
+    sac = per_update({"critic (with its target)": 0.3})
+    sep = budget.separating_part(k4, k1, sac)
+    # termination has no K = 1 part: all of its 0.1 is beyond
+    assert sep["beyond_k1_gflop"] == pytest.approx(
+        {"option-value target": 0.22, "critic": 0.01, "termination": 0.1}
     )
-    sac = per_update({"critic (with its target)": 0.35, "actor": 0.2})
-    sep = budget.separating_part(soc, sac)
-    # SAC's critic (0.35) is set against the group's largest SOC part, the target (0.5).
-    assert sep["beyond_sac_gflop"] == pytest.approx(
-        {
-            "option-value target": 0.15,
-            "critic": 0.3,
-            "termination": 0.1,
-            "actor": 0.0,
-            "acting": 0.05,
-        }  # fmt: skip
-    )
-    assert sep["part"] == "critic" and sep["total"] == pytest.approx(0.6)
-    assert sep["share"] == pytest.approx(0.5)
+    assert sep["part"] == "option-value target"
+    assert sep["total"] == pytest.approx(0.34) and sep["share"] == pytest.approx(0.22 / 0.34)
+    assert sep["k1_beyond_sac_gflop"] == pytest.approx(0.01)
