@@ -285,8 +285,12 @@ def confirm(runs_dir: pathlib.Path, out: pathlib.Path, flops: bool = True) -> di
     return result
 
 
+def fmt(value: float | None, digits: int = 2) -> str:
+    """A table cell: the value to `digits` places, a dash where there is none."""
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
 def markdown(result: dict[str, Any]) -> str:
-    fmt = lambda v, d=2: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
     lines = [
         "| env | row | return, last 3 evals | t vs full | duration | min usage (smallest seed) "
         "| GFLOP/update | env steps/s |",
@@ -306,7 +310,6 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def confirm_markdown(rows: dict[str, Any]) -> str:
-    fmt = lambda v, d=2: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
     lines = [
         "| env | remaining set, last 3 evals | whole set | t | duration | min usage "
         "(smallest seed) | GFLOP/update | holds |",

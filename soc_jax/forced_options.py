@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from soc_jax import files, plotting
+
 FILE = "forced_options.json"
 FIGURE = "forced_options.png"
 
@@ -75,9 +77,7 @@ def measure(algo: Any, parts: Any, keys: Any, normal: dict[str, Any], num_option
 
 def write(result: dict[str, Any], out: pathlib.Path) -> None:
     """The JSON, whole or not at all."""
-    tmp = out / (FILE + ".tmp")
-    tmp.write_text(json.dumps(result))
-    tmp.replace(out / FILE)
+    files.write_atomic(out / FILE, json.dumps(result))
 
 
 def summary_line(seed: dict[str, Any]) -> str:
@@ -115,10 +115,6 @@ def plot(result: dict[str, Any], path: pathlib.Path) -> None:
         ax.scatter(x, row, color="k", s=12, zorder=3, label="one seed" if s == 0 else None)
     ax.set_xticks(x, labels)
     ax.set_ylabel("mean episode return")
-    ax.set_title(f"{result['env']}, {result['checkpoint_step']:,} steps: each option alone")
     ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(path)
+    title = f"{result['env']}, {result['checkpoint_step']:,} steps: each option alone"
+    plotting.save(fig, path, title)
