@@ -27,7 +27,8 @@ $(STAMP): pyproject.toml $(if $(EXTRA),FORCE,)
 test: install
 	$(PY) -m pytest -q -n auto --dist loadfile --durations=15 tests
 
-# Also the tests marked slow: the MJX rollouts of ant, walker2d and halfcheetah.
+# Also the tests marked slow: the MJX rollouts of ant, walker2d and halfcheetah, the bench's
+# smoke run, and the end-to-end runs that repeat a path the default suite trains.
 test-all: install
 	$(PY) -m pytest -q -n auto --dist loadfile --durations=15 -m "" tests
 

@@ -20,15 +20,49 @@ import pathlib  # noqa: E402
 import pytest  # noqa: E402
 import stub_algorithm  # noqa: E402, F401  (registers algo=stub)
 
+# `make test` runs whole test files on each xdist worker (`--dist loadfile`), so that a file's
+# module-scoped fixtures are built once. The files that use a session-scoped fixture go to one
+# worker together, which then builds it once rather than once per worker that meets it.
+SESSION_FIXTURES = frozenset({"soc_bandit_run"})
+SESSION_FIXTURE_FILES = frozenset(
+    f"tests/test_{name}.py" for name in ("train", "readme", "plot", "policy", "resume")
+)
+
+
+def _file_of(nodeid: str) -> str:
+    return nodeid.split("::", 1)[0]
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    users = {_file_of(i.nodeid) for i in items if SESSION_FIXTURES & set(i.fixturenames)}
+    if users - SESSION_FIXTURE_FILES:
+        raise pytest.UsageError(
+            f"{sorted(users - SESSION_FIXTURE_FILES)} use a session fixture: "
+            "add them to SESSION_FIXTURE_FILES in tests/conftest.py"
+        )
+
+
+def pytest_xdist_make_scheduler(config, log):
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class SessionFixtureFilesTogether(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            scope = super()._split_scope(nodeid)
+            return "session-fixture-files" if scope in SESSION_FIXTURE_FILES else scope
+
+    return SessionFixtureFilesTogether(config, log)
+
 
 @pytest.fixture(scope="session")
-def bandit_run(tmp_path_factory) -> pathlib.Path:
+def soc_bandit_run(tmp_path_factory) -> pathlib.Path:
     """A finished two-seed SOC bandit run (`helpers.BANDIT_RUN` for 600 steps, checkpoints at 400
     and 600), shared by the tests that read a run directory."""
     import helpers
 
     from soc_jax import train
 
-    run_dir = tmp_path_factory.mktemp("bandit_run") / "run"
+    run_dir = tmp_path_factory.mktemp("soc_bandit_run") / "run"
     assert train.main([*helpers.BANDIT_RUN, "total_steps=600", f"run_dir={run_dir}"]) == 0
     return run_dir

@@ -112,7 +112,7 @@ def random_bandit_batch(key: jax.Array, size: int, num_options: int) -> Transiti
 # --- Run directories. ---
 
 # A two-seed SOC bandit run with a chunk and an evaluation every 200 steps, a checkpoint every 400:
-# conftest's `bandit_run` is it for 600 steps.
+# conftest's `soc_bandit_run` is it for 600 steps.
 BANDIT_RUN = [
     "env=bandit",
     "num_seeds=2",

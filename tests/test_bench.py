@@ -188,6 +188,9 @@ def test_the_pipe_handshake_ignores_stray_prints_and_reports_a_dead_worker():
         dead.ready()
 
 
+# A real bench: SOC's row and its twin compiled in worker processes, the slowest test there was.
+# The tests above check the round logic on stub timings; this one the workers and the JSON.
+@pytest.mark.slow
 def test_bench_smoke_writes_rows_ratios_and_rounds(tmp_path):
     out = tmp_path / "bench.json"
     cmd = [

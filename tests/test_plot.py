@@ -9,15 +9,15 @@ from soc_jax import plot
 from soc_jax.config_checks import SECTION_FIELD
 
 
-def test_two_runs_are_drawn_and_labelled_by_the_key_that_differs(bandit_run, tmp_path, capsys):
+def test_two_runs_are_drawn_and_labelled_by_the_key_that_differs(soc_bandit_run, tmp_path, capsys):
     # A second run that differs in one key: the bandit run with another option_epsilon.
     other = tmp_path / "other"
-    shutil.copytree(bandit_run, other, ignore=shutil.ignore_patterns("checkpoints", "tb"))
+    shutil.copytree(soc_bandit_run, other, ignore=shutil.ignore_patterns("checkpoints", "tb"))
     cfg = json.loads((other / "config.json").read_text())
     section = {**cfg[SECTION_FIELD], "option_epsilon": 0.1}
     (other / "config.json").write_text(json.dumps({**cfg, SECTION_FIELD: section, "seed": 5}))
     out = tmp_path / "figures" / "curves.png"
-    assert plot.main([str(bandit_run), str(other), f"out={out}"]) == 0
+    assert plot.main([str(soc_bandit_run), str(other), f"out={out}"]) == 0
     assert out.read_bytes().startswith(b"\x89PNG")
     assert not list(out.parent.glob("*.tmp"))  # written atomically: no temporary left
     printed = capsys.readouterr().out
@@ -25,17 +25,17 @@ def test_two_runs_are_drawn_and_labelled_by_the_key_that_differs(bandit_run, tmp
     assert "seed=5, option_epsilon=0.1 (2 seeds)" in printed
 
 
-def test_the_curves_exist_in_a_real_run(bandit_run):
+def test_the_curves_exist_in_a_real_run(soc_bandit_run):
     from soc_jax import metrics
 
     for metric, _ in plot.PANELS:
-        steps, values = metrics.read_eval_curves(bandit_run / metrics.METRICS_FILE, metric)
+        steps, values = metrics.read_eval_curves(soc_bandit_run / metrics.METRICS_FILE, metric)
         assert steps == [200, 400, 600] and len(values) == 2
 
 
-def test_default_output_is_in_the_first_run(bandit_run, capsys):
-    assert plot.main([str(bandit_run)]) == 0
-    assert (bandit_run / plot.PLOT_FILE).is_file()
+def test_default_output_is_in_the_first_run(soc_bandit_run, capsys):
+    assert plot.main([str(soc_bandit_run)]) == 0
+    assert (soc_bandit_run / plot.PLOT_FILE).is_file()
     assert "bandit (2 seeds)" in capsys.readouterr().out
 
 

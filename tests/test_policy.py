@@ -36,22 +36,22 @@ def _action_tolerance(pi) -> dict[str, float]:
     return tolerances.float32(pi.observation_size + 2 * hidden, 1.0)
 
 
-def test_loaded_policy_acts_as_the_evaluation(bandit_run):
-    pi = policy.load(bandit_run, seed=1)
+def test_loaded_policy_acts_as_the_evaluation(soc_bandit_run):
+    pi = policy.load(soc_bandit_run, seed=1)
     assert pi.step == 600 and (pi.observation_size, pi.action_size) == (1, 1)
     trace = _evaluation_trace(pi, 4, jax.random.key(3))
     actions, chosen = helpers.replay_policy(pi, trace, jax.random.key(4))
     np.testing.assert_allclose(actions, trace["action"], **_action_tolerance(pi))
     np.testing.assert_array_equal(chosen, trace["option"])
     # Seed 1 is its own network, not seed 0's.
-    other = policy.load(bandit_run, seed=0, step=400)
+    other = policy.load(soc_bandit_run, seed=0, step=400)
     assert other.step == 400
     assert not np.allclose(
         other.act(trace["obs"][0], jax.random.key(0), other.initial_state(4))[0], actions[0]
     )
 
 
-def test_restore_reads_only_parameters_and_statistics(bandit_run, monkeypatch):
+def test_restore_reads_only_parameters_and_statistics(soc_bandit_run, monkeypatch):
     """Structural: the leaves read from disk are exactly those of params and stats."""
     read = []
     original = checkpoint.Checkpointer._read
@@ -61,8 +61,8 @@ def test_restore_reads_only_parameters_and_statistics(bandit_run, monkeypatch):
         return original(self, step, abstract, partial)
 
     monkeypatch.setattr(checkpoint.Checkpointer, "_read", spy)
-    pi = policy.load(bandit_run)
-    cfg = policy.read_config(bandit_run)
+    pi = policy.load(soc_bandit_run)
+    cfg = policy.read_config(soc_bandit_run)
     layout = jax.eval_shape(algorithm.make_from_config(cfg).init, algorithm.seed_keys(cfg))
 
     def names(field):
@@ -90,8 +90,8 @@ def test_options_persist_until_they_terminate(tmp_path):
     assert kept.any() and (~trace["option_end"][alive]).any()
 
 
-def test_stochastic_policy_samples_and_new_episodes_rechoose(bandit_run):
-    pi = policy.load(bandit_run, deterministic=False)
+def test_stochastic_policy_samples_and_new_episodes_rechoose(soc_bandit_run):
+    pi = policy.load(soc_bandit_run, deterministic=False)
     obs = jnp.ones((64, 1))
     state = pi.initial_state(64)
     first, state = pi.act(obs, jax.random.key(0), state)
@@ -102,14 +102,14 @@ def test_stochastic_policy_samples_and_new_episodes_rechoose(bandit_run):
     assert bool(pi.new_episodes(state, jnp.arange(64) < 3).need_option[:3].all())
 
 
-def test_bad_seed_and_step_are_named(bandit_run):
+def test_bad_seed_and_step_are_named(soc_bandit_run):
     with pytest.raises(
         policy.PolicyError, match=r"seed=2: the run has 2 seed\(s\); expected 0 .. 1"
     ):
-        policy.load(bandit_run, seed=2)
+        policy.load(soc_bandit_run, seed=2)
     with pytest.raises(
         policy.PolicyError, match="step=500: no checkpoint .* saved steps: 400, 600"
     ):
-        policy.load(bandit_run, step=500)
+        policy.load(soc_bandit_run, step=500)
     with pytest.raises(policy.PolicyError, match="not a run directory"):
-        policy.load(bandit_run / "checkpoints")
+        policy.load(soc_bandit_run / "checkpoints")

@@ -58,9 +58,9 @@ def test_every_make_target_the_readme_names_exists():
     assert named and named <= targets
 
 
-def test_every_readme_command_is_accepted(bandit_run):
+def test_every_readme_command_is_accepted(soc_bandit_run):
     for argv in _commands():
-        args = [a.replace("$RUN", str(bandit_run)) for a in argv[3:]]
+        args = [a.replace("$RUN", str(soc_bandit_run)) for a in argv[3:]]
         module = argv[2]
         if module == "soc_jax.train" and "--help" in args:
             with contextlib.redirect_stdout(io.StringIO()):
@@ -69,17 +69,17 @@ def test_every_readme_command_is_accepted(bandit_run):
             cfg, resuming = resume.resolve_config(args)
             assert resuming == any(a.startswith("resume=") for a in args)
         elif module == "soc_jax.evaluate":
-            assert evaluate.parse_args(args)["run_dir"] == str(bandit_run)
+            assert evaluate.parse_args(args)["run_dir"] == str(soc_bandit_run)
         elif module == "soc_jax.render":
-            assert render.parse_args(args)["run_dir"] == str(bandit_run)
+            assert render.parse_args(args)["run_dir"] == str(soc_bandit_run)
         else:
-            assert plot.parse_args(args)[0] == [bandit_run]
+            assert plot.parse_args(args)[0] == [soc_bandit_run]
 
 
-def test_the_python_snippet_runs_as_pasted(bandit_run, capsys):
+def test_the_python_snippet_runs_as_pasted(soc_bandit_run, capsys):
     (snippet,) = _blocks("python")
     assert EXAMPLE_RUN in snippet
-    exec(compile(snippet.replace(EXAMPLE_RUN, str(bandit_run)), "README.md", "exec"), {})
+    exec(compile(snippet.replace(EXAMPLE_RUN, str(soc_bandit_run)), "README.md", "exec"), {})
     assert capsys.readouterr().out.startswith("option of each env: ")
 
 

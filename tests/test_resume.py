@@ -67,14 +67,14 @@ def test_resumed_run_equals_the_straight_run_bitwise(straight_and_resumed):
     assert json.loads((split / "config.json").read_text())["total_steps"] == 800
 
 
-def test_a_resumed_soc_run_equals_the_straight_run_bitwise(bandit_run, tmp_path):
+def test_a_resumed_soc_run_equals_the_straight_run_bitwise(soc_bandit_run, tmp_path):
     """The real agent's whole state (networks, optimisers, replay buffer, assigner, keys)
     round-trips through its checkpoints: conftest's 600-step SOC run is the straight one."""
     split = tmp_path / "split"
     assert train.main([*helpers.BANDIT_RUN, "total_steps=400", f"run_dir={split}"]) == 0
     assert train.main([f"resume={split}", "total_steps=600"]) == 0
-    _assert_same_state(bandit_run, split, 600)
-    assert helpers.run_lines(bandit_run) == helpers.run_lines(split)
+    _assert_same_state(soc_bandit_run, split, 600)
+    assert helpers.run_lines(soc_bandit_run) == helpers.run_lines(split)
 
 
 def test_restoring_twice_gives_identical_pytrees(straight_and_resumed):

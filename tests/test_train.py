@@ -1,5 +1,5 @@
 """The training front door: CLI errors before any compilation, an end-to-end SOC run on a probe env
-(conftest's `bandit_run`), seed sweeps, and `soc_jax.evaluate` on the result."""
+(conftest's `soc_bandit_run`), seed sweeps, and `soc_jax.evaluate` on the result."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ from soc_jax import (
 from soc_jax.algos.soc import config as soc_config
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-# The schedule of conftest's `bandit_run` (a two-seed SOC run, only read here): a solo run of it
+# The schedule of conftest's `soc_bandit_run` (a two-seed SOC run, only read here): a solo run of it
 # is that run's seed.
 FAST = [
     "env=bandit",
@@ -236,11 +236,11 @@ def _lines(run_dir: pathlib.Path) -> list[dict]:
     return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_run_directory_holds_config_metrics_and_tensorboard(bandit_run):
-    saved = json.loads((bandit_run / "config.json").read_text())
+def test_run_directory_holds_config_metrics_and_tensorboard(soc_bandit_run):
+    saved = json.loads((soc_bandit_run / "config.json").read_text())
     assert saved["env"] == "bandit" and saved["num_seeds"] == 2 and saved["total_steps"] == 600
-    assert config_format.from_dict(saved).run_dir == str(bandit_run)
-    lines = _lines(bandit_run)
+    assert config_format.from_dict(saved).run_dir == str(soc_bandit_run)
+    lines = _lines(soc_bandit_run)
     evals = [line for line in lines if line["kind"] == "eval"]
     assert [line["step"] for line in evals] == [200, 400, 600]
     for line in evals:
@@ -256,16 +256,16 @@ def test_run_directory_holds_config_metrics_and_tensorboard(bandit_run):
         "assigner/balance",
         "perf/env_steps_per_s",
     } <= set(trains[-1])
-    events = list((bandit_run / "tb").glob("events.out.tfevents.*"))
+    events = list((soc_bandit_run / "tb").glob("events.out.tfevents.*"))
     assert events and events[0].stat().st_size > 0
-    versions = json.loads((bandit_run / "versions.json").read_text())
+    versions = json.loads((soc_bandit_run / "versions.json").read_text())
     assert versions["jax"] == "0.9.2"
-    assert "soc_jax.train" in (bandit_run / "command.txt").read_text()
-    assert sorted(p.name for p in (bandit_run / "checkpoints").iterdir()) == ["400", "600"]
+    assert "soc_jax.train" in (soc_bandit_run / "command.txt").read_text()
+    assert sorted(p.name for p in (soc_bandit_run / "checkpoints").iterdir()) == ["400", "600"]
 
 
-def test_seeds_differ_and_seed_i_of_a_sweep_equals_a_solo_run(bandit_run, tmp_path):
-    sweep = [line for line in _lines(bandit_run) if line["kind"] == "eval"][-1]
+def test_seeds_differ_and_seed_i_of_a_sweep_equals_a_solo_run(soc_bandit_run, tmp_path):
+    sweep = [line for line in _lines(soc_bandit_run) if line["kind"] == "eval"][-1]
     r0, r1 = sweep["eval/episode_return"]
     assert r0 != r1
     solo_dir = tmp_path / "solo"
@@ -288,11 +288,11 @@ def test_one_option_run_is_sac_without_assigner_or_termination(tmp_path):
     np.testing.assert_allclose(np.asarray(evals[-1]["eval/option_usage"])[:, 0], 1.0)
 
 
-def test_existing_run_dir_is_refused(bandit_run, capsys):
-    before = (bandit_run / "metrics.jsonl").read_bytes()
-    assert train.main([*FAST, f"run_dir={bandit_run}"]) == train.EXIT_BAD_INPUT
+def test_existing_run_dir_is_refused(soc_bandit_run, capsys):
+    before = (soc_bandit_run / "metrics.jsonl").read_bytes()
+    assert train.main([*FAST, f"run_dir={soc_bandit_run}"]) == train.EXIT_BAD_INPUT
     assert "already holds a run" in capsys.readouterr().err
-    assert (bandit_run / "metrics.jsonl").read_bytes() == before
+    assert (soc_bandit_run / "metrics.jsonl").read_bytes() == before
 
 
 def test_unwritable_run_dir_fails_before_training(tmp_path, capsys, no_compile):
@@ -306,9 +306,9 @@ def test_unwritable_run_dir_fails_before_training(tmp_path, capsys, no_compile):
     assert "cannot be written" in capsys.readouterr().err
 
 
-def test_evaluate_writes_trace_and_timeline(bandit_run, tmp_path, capsys):
+def test_evaluate_writes_trace_and_timeline(soc_bandit_run, tmp_path, capsys):
     out = tmp_path / "eval_out"
-    assert evaluate.main([f"run_dir={bandit_run}", "episodes=3", f"out={out}", "forced=1"]) == 0
+    assert evaluate.main([f"run_dir={soc_bandit_run}", "episodes=3", f"out={out}", "forced=1"]) == 0
     trace = json.loads((out / evaluate.TRACE_FILE).read_text())
     assert trace["checkpoint_step"] == 600 and len(trace["seeds"]) == 2
     assert trace["eval_termination"] == "sample"  # the run's
@@ -355,15 +355,14 @@ def test_evaluate_writes_trace_and_timeline(bandit_run, tmp_path, capsys):
     ],
 )
 def test_evaluate_overrides_of_the_run_and_a_bad_one_named(
-    bandit_run, tmp_path, capsys, key, value, field, bad, choices
+    soc_bandit_run, tmp_path, capsys, key, value, field, bad, choices
 ):
     out = tmp_path / f"eval_{value}"
-    assert (
-        evaluate.main([f"run_dir={bandit_run}", "episodes=2", f"{key}={value}", f"out={out}"]) == 0
-    )
+    argv = [f"run_dir={soc_bandit_run}", "episodes=2", f"{key}={value}", f"out={out}"]
+    assert evaluate.main(argv) == 0
     assert json.loads((out / evaluate.TRACE_FILE).read_text())[field] == value
     capsys.readouterr()
-    assert evaluate.main([f"run_dir={bandit_run}", f"{key}={bad}", f"out={out}x"]) == 2
+    assert evaluate.main([f"run_dir={soc_bandit_run}", f"{key}={bad}", f"out={out}x"]) == 2
     assert f"{key}='{bad}': expected one of {choices}" in capsys.readouterr().err
     assert not (tmp_path / f"eval_{value}x").exists()
 
