@@ -49,14 +49,19 @@ def test_the_tile_count_is_the_worst_case():
 @pytest.fixture(scope="module")
 def tiny_nets():
     nets = make_nets(3, 5, 2, (8, 6), 1e-3, 1e-3, 1e-3, 0.003)
-    params = nets.init(jax.random.key(0))
-    # Larger weights than the initialisation's, so that no output is near zero by accident.
-    noise = jax.random.split(jax.random.key(1), len(jax.tree.leaves(params)))
-    leaves = [
-        p + 0.5 * jax.random.normal(k, p.shape)
-        for p, k in zip(jax.tree.leaves(params), noise, strict=True)
-    ]
-    params = jax.tree.unflatten(jax.tree.structure(params), leaves)
+
+    @jax.jit  # one program, not one per operation
+    def init(key):
+        params = nets.init(key)
+        # Larger weights than the initialisation's, so that no output is near zero by accident.
+        noise = jax.random.split(jax.random.fold_in(key, 1), len(jax.tree.leaves(params)))
+        leaves = [
+            p + 0.5 * jax.random.normal(k, p.shape)
+            for p, k in zip(jax.tree.leaves(params), noise, strict=True)
+        ]
+        return jax.tree.unflatten(jax.tree.structure(params), leaves)
+
+    params = init(jax.random.key(0))
     x = jax.random.normal(jax.random.key(2), (11, 5))
     option = jnp.array([0, 2, 2, 1, 0, 2, 2, 2, 1, 0, 2])
     return nets, params, x, option
@@ -76,16 +81,22 @@ def test_routed_actions_and_their_gradient_are_the_dense_ones(tiny_nets, tile):
         def routed(actor):
             return nets.assigned_actions(actor, x64, option, tile)
 
-        assert routed(actor).dtype == jnp.float64
-        np.testing.assert_allclose(routed(actor), dense(actor), **tolerances.FLOAT64)
-        weights = jax.random.normal(jax.random.key(3), (11, 2), jnp.float64)
-        g_dense = jax.grad(lambda a: jnp.sum(weights * dense(a)))(actor)
-        g_routed = jax.grad(lambda a: jnp.sum(weights * routed(a)))(actor)
+        def value_and_grad(f):  # jitted: one program each, not one per operation
+            weights = jax.random.normal(jax.random.key(3), (11, 2), jnp.float64)
+            return jax.jit(lambda a: (f(a), jax.grad(lambda b: jnp.sum(weights * f(b)))(a)))
+
+        (a_dense, g_dense), (a_routed, g_routed) = (
+            value_and_grad(f)(actor) for f in (dense, routed)
+        )
+        assert a_routed.dtype == jnp.float64
+        np.testing.assert_allclose(a_routed, a_dense, **tolerances.FLOAT64)
         for d, r in zip(jax.tree.leaves(g_dense), jax.tree.leaves(g_routed), strict=True):
             np.testing.assert_allclose(r, d, **tolerances.FLOAT64)
     # Option 1's actor gets a gradient only from its own rows: drop them and it gets none.
     others = jnp.where(option == 1, 0, option)
-    g_without = jax.grad(lambda a: jnp.sum(nets.assigned_actions(a, x, others, tile)))(params.actor)
+    g_without = jax.jit(jax.grad(lambda a: jnp.sum(nets.assigned_actions(a, x, others, tile))))(
+        params.actor
+    )
     for leaf in jax.tree.leaves(g_without):
         assert np.all(np.asarray(leaf)[1] == 0)
 
