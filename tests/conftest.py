@@ -25,7 +25,7 @@ import stub_algorithm  # noqa: E402, F401  (registers algo=stub)
 # worker together, which then builds it once rather than once per worker that meets it.
 SESSION_FIXTURES = frozenset({"soc_bandit_run"})
 SESSION_FIXTURE_FILES = frozenset(
-    f"tests/test_{name}.py" for name in ("train", "readme", "plot", "policy", "resume")
+    f"tests/test_{name}.py" for name in ("train", "readme", "plot", "policy", "resume", "compare")
 )
 
 

@@ -1,6 +1,6 @@
 """experiments/compare.py: the bookkeeping with fake runners (no Brax compile), SOC's curve parser
-and run-directory states, the PPO settings' arithmetic, the reports, and real SOC and
-option-critic units through the training CLI on the bandit probe env."""
+and run-directory states, the PPO settings' arithmetic, the reports, the curve readers on a real SOC
+run, and (`make test-all`) real SOC and option-critic units through the training CLI."""
 
 from __future__ import annotations
 
@@ -376,6 +376,20 @@ def _bandit_argv(tmp_path, algo: str) -> list[str]:
     ]
 
 
+def test_the_curve_readers_read_a_real_soc_run(soc_bandit_run):
+    steps, returns = compare.read_soc_curve(soc_bandit_run / "metrics.jsonl")
+    assert steps == [200, 400, 600] and len(returns) == 2  # evaluations every 200, two seeds
+    assert all(len(r) == 3 and all(math.isfinite(x) for x in r) for r in returns)
+    curves = compare.read_option_curves(soc_bandit_run / "metrics.jsonl")
+    assert set(curves) == set(compare.OPTION_CURVES)
+    # One-step bandit episodes: each option lasts one step, whatever was learned.
+    assert curves["option_duration"] == [[1.0] * 3] * 2
+    assert all(0.0 <= u <= 0.5 for seed in curves["option_usage_min"] for u in seed)  # K = 2
+
+
+# A real SOC unit trained, then read back from its run directory; the bookkeeping around it is
+# tested above on fake runners, and the curve readers on conftest's SOC run.
+@pytest.mark.slow
 def test_soc_unit_end_to_end_through_the_cli_on_bandit(tmp_path):
     argv = _bandit_argv(tmp_path, "soc")
     assert compare.main(argv) == 0
@@ -446,7 +460,7 @@ def test_option_critic_baselines_run_with_soc_s_protocol(tmp_path):
             assert getattr(cfg, key) == getattr(soc, key), key
 
 
-@pytest.mark.slow  # the same unit runner as SOC's, which the default suite trains end to end
+@pytest.mark.slow  # the same unit runner as SOC's, above
 def test_option_critic_trains_through_the_cli(tmp_path):
     argv = _bandit_argv(tmp_path, "option_critic")
     assert compare.main(argv) == 0

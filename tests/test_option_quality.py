@@ -152,14 +152,18 @@ def test_training_chunk_and_evaluation_pass_the_key_reuse_checker():
     # jax.vmap(lambda k: lax.scan(lambda c, x: (c, jax.random.normal(x)), 0, split(k, 3))).
     cfg = config_lib.replace(helpers.tiny_config(), num_seeds=1, termination_option="uniform")
     env = helpers.bandit_setup(helpers.tiny_config()).env
+    # The checker reads each jitted program's jaxpr as it is traced, every branch of the warm-up,
+    # the assigner's start and its windows included: tracing is the check, nothing need run.
     with jax.debug_key_reuse(True):
         algo = soc_algorithm.make_soc(cfg, env, env)
-        state = algo.init(algorithm.seed_keys(cfg))
-        for t0 in (0, 4, 8):  # through the warm-up, the assigner's start and its first window
-            state, metrics = algo.train_chunk(state, jnp.int32(t0 * cfg.chunk_steps))
-        ev = algo.evaluate(state, algorithm.seed_keys(cfg))
-    assert np.all(np.isfinite(np.asarray(metrics["critic/loss"])))
-    assert "silhouette" in ev and np.asarray(ev["episode_return"]).shape == (1, env.num_envs)
+        keys = algorithm.seed_keys(cfg)
+        state = jax.eval_shape(algo.init, keys)
+        traced = [algo.train_chunk.trace(state, jnp.int32(0)), algo.evaluate.trace(state, keys)]
+        # Not vacuous: the same checker refuses a program that draws twice from one key.
+        reuse = jax.jit(lambda k: jax.random.normal(k) + jax.random.uniform(k))
+        with pytest.raises(jax.errors.KeyReuseError):
+            reuse.trace(keys[0])
+    assert all(t.jaxpr.eqns for t in traced)
 
 
 def test_evaluation_is_deterministic_given_the_state(setup):

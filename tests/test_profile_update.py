@@ -6,6 +6,7 @@ import sys
 
 import jax
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
 
@@ -17,6 +18,8 @@ def _moved(before, after) -> bool:
     return any(not np.allclose(a, b) for a, b in pairs)
 
 
+# Compiles two SOC update programs for a profiling tool, not a training path: make test-all.
+@pytest.mark.slow
 def test_the_ungated_variant_trains_and_drops_the_skips_work():
     runs = {}
     for gate in (True, False):

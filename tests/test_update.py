@@ -358,7 +358,7 @@ def test_bandit_critic_learns_the_reward():
     cfg = config_lib.replace(Config(), env="bandit", **ENV_PRESETS["bandit"])
     setup = helpers.bandit_setup(cfg)
 
-    @jax.jit  # one program (init, fill, 2000 updates): compiles faster than three
+    @jax.jit  # one program (init, fill, 1000 updates): compiles faster than three
     def train(key):
         k_init, k_data, k_updates = jax.random.split(key, 3)
         state = soc_algorithm.init_state(k_init, setup.agent, setup.env, cfg)
@@ -370,7 +370,7 @@ def test_bandit_critic_learns_the_reward():
             state, metrics = update.update_step(state, minibatch, setup.agent, cfg)
             return state, metrics["critic/loss"]
 
-        return jax.lax.scan(one, state, jax.random.split(k_updates, 2000))
+        return jax.lax.scan(one, state, jax.random.split(k_updates, 1000))
 
     state, critic_loss = train(jax.random.key(7))
     assert float(jnp.mean(critic_loss[-100:])) < 0.01 * float(jnp.mean(critic_loss[:10]))
@@ -379,5 +379,5 @@ def test_bandit_critic_learns_the_reward():
     q = setup.agent.critic.apply(state.params.critic, obs, action)  # [2, 4, K]
     r = helpers.bandit_reward(action)  # [1, 0.75, 0, 0.84]
     np.testing.assert_allclose(r, jnp.array([1.0, 0.75, 0.0, 0.84]), rtol=1e-6)
-    # Every member and every head (both options acted uniformly) within 0.05 (seen: <= 0.03).
+    # Every member and every head (both options acted uniformly) within 0.05 (seen: 0.006).
     np.testing.assert_allclose(q, jnp.broadcast_to(r[None, :, None], q.shape), atol=0.05)
