@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from soc_jax import cli, console, errors, rundir
+from soc_jax import cli, console, errors, files, rundir
 from soc_jax import config as config_lib
 
 TRACE_FILE = "option_trace.json"
@@ -273,9 +273,7 @@ def evaluate_run(
             for s, eps in enumerate(records)
         ],
     }
-    tmp = out / (TRACE_FILE + ".tmp")
-    tmp.write_text(json.dumps(result))
-    tmp.replace(out / TRACE_FILE)
+    files.write_atomic(out / TRACE_FILE, json.dumps(result))
     plot_timeline(
         records[0],
         cfg.num_options,
