@@ -46,7 +46,10 @@ SOC: SOC trains its seeds vmapped in one program, through the real training CLI,
 
 and its curve is read from that run's `metrics.jsonl`. A SOC run stopped part-way (Ctrl-C here
 reaches it too; it checkpoints and exits) continues with `python -m soc_jax.train resume=<dir>`
-on the next invocation; a finished one is only read. Brax's SAC and PPO run in this process, one
+on the next invocation; a finished one is only read. `--seeds-per-unit N` splits SOC's seeds into
+runs of N (`seed=<first> num_seeds=N`, in `<env>-<algo>-seeds<first>-<last>`), each saved when it
+ends, so that a long sweep loses at most one run to a lost machine. A SOC cell recorded under other
+option keys is replaced whole when the first new unit lands, never topped up with new seeds. Brax's SAC and PPO run in this process, one
 seed after another, with JAX's persistent compilation cache (`.jax_cache`) so that seeds after
 the first reuse the first one's compiled programs.
 
@@ -256,6 +259,7 @@ class Options:
     num_seeds: int
     runs_dir: pathlib.Path
     force: bool = False
+    seeds_per_unit: int | None = None  # vmapped algorithms: seeds per run (None: all in one)
 
     @property
     def num_evals(self) -> int:
@@ -353,14 +357,22 @@ def algo_args(algo: str) -> list[str]:
     return [f"algo={algo}"]
 
 
-def soc_overrides(env: str, opts: Options, run_dir: pathlib.Path, algo: str = "soc") -> list[str]:
-    """The training CLI's arguments for `algo` on `env`: the same protocol for every algorithm."""
+def soc_overrides(
+    env: str,
+    opts: Options,
+    run_dir: pathlib.Path,
+    algo: str = "soc",
+    seeds: Sequence[int] | None = None,
+) -> list[str]:
+    """The training CLI's arguments for `algo` on `env` and `seeds` (consecutive; default all of
+    `opts`'): the same protocol for every algorithm."""
+    seeds = range(opts.num_seeds) if seeds is None else seeds
     return [
         f"env={env}",
         *algo_args(algo),
         f"backend={opts.backend}",
-        f"num_seeds={opts.num_seeds}",
-        "seed=0",
+        f"num_seeds={len(seeds)}",
+        f"seed={seeds[0]}",
         f"total_steps={opts.budget}",
         f"eval_every={opts.eval_every}",
         f"eval_episodes={EVAL_EPISODES}",
@@ -454,11 +466,19 @@ def run_child(command: list[str]) -> int:
 STOPPED_BY_SIGNAL = (128 + signal.SIGINT, 128 + signal.SIGTERM, -signal.SIGINT, -signal.SIGTERM)
 
 
+def soc_run_name(unit: Unit, opts: Options) -> str:
+    """`<env>-<algo>` for a run of all the seeds, `<env>-<algo>-seeds<first>-<last>` for part."""
+    name = f"{env_file_name(unit.env)}-{unit.algo}"
+    if unit.seeds == tuple(range(opts.num_seeds)):
+        return name
+    return f"{name}-seeds{unit.seeds[0]}-{unit.seeds[-1]}"
+
+
 def run_soc(unit: Unit, opts: Options) -> dict[str, Any]:
     """Train (or resume, or just read) the seed-vmapped CLI run of `unit.algo` on `unit.env`:
     SOC or an option-critic baseline."""
-    run_dir = opts.runs_dir / f"{env_file_name(unit.env)}-{unit.algo}"
-    overrides = soc_overrides(unit.env, opts, run_dir, unit.algo)
+    run_dir = opts.runs_dir / soc_run_name(unit, opts)
+    overrides = soc_overrides(unit.env, opts, run_dir, unit.algo, unit.seeds)
     cfg = soc_config(unit.env, *overrides[1:])
     if opts.force and run_dir.exists():
         print(f"--force: removing {run_dir}", flush=True)
@@ -731,7 +751,10 @@ def unit_done(results: dict[str, Any], unit: Unit) -> bool:
 def add_unit(
     results: dict[str, Any], unit: Unit, result: dict[str, Any], machine: dict[str, Any]
 ) -> None:
-    """Merge a runner's result into the env's results, replacing earlier runs of its seeds."""
+    """Merge a runner's result into the env's results, replacing earlier runs of its seeds, and
+    the whole cell where it was trained under other option keys (seeds of two methods don't mix)."""
+    if other_option_keys(results["algos"].get(unit.algo, {}), unit.algo):
+        results["algos"].pop(unit.algo)
     entry = results["algos"].setdefault(
         unit.algo, {"seeds": [], "steps": None, "returns": [], "units": []}
     )
@@ -764,10 +787,13 @@ def add_unit(
     results["machine"] = machine
 
 
-def plan_units(env: str, algo: str, spec: AlgoSpec, num_seeds: int) -> list[Unit]:
+def plan_units(
+    env: str, algo: str, spec: AlgoSpec, num_seeds: int, seeds_per_unit: int | None = None
+) -> list[Unit]:
     seeds = tuple(range(num_seeds))
     if spec.vmapped_seeds:
-        return [Unit(env, algo, seeds)]
+        size = seeds_per_unit or num_seeds
+        return [Unit(env, algo, seeds[i : i + size]) for i in range(0, num_seeds, size)]
     return [Unit(env, algo, (seed,)) for seed in seeds]
 
 
@@ -783,7 +809,7 @@ def run_env(
     results = load_results(path, env, opts)
     redone: set[str] = set()
     for algo in algos:
-        for unit in plan_units(env, algo, specs[algo], opts.num_seeds):
+        for unit in plan_units(env, algo, specs[algo], opts.num_seeds, opts.seeds_per_unit):
             if unit_done(results, unit) and not opts.force:
                 print(f"{env} {algo} seeds {list(unit.seeds)}: in {path}, skipped", flush=True)
                 continue
@@ -962,6 +988,14 @@ def make_parser() -> argparse.ArgumentParser:
         + f"{' '.join(OPTION_BASELINES)} the option baselines",
     )
     parser.add_argument("--seeds", type=steps_arg, default=3, help="seeds 0..N-1 (default 3)")
+    parser.add_argument(
+        "--seeds-per-unit",
+        type=steps_arg,
+        default=None,
+        metavar="N",
+        help="SOC and the option baselines: train N seeds per (vmapped) run, each run saved to "
+        "the JSON when it ends (default: all seeds in one run)",
+    )
     parser.add_argument("--budget", type=steps_arg, default=200_000, help="env steps per seed")
     parser.add_argument("--eval-every", type=steps_arg, default=20_000, help="env steps")
     parser.add_argument("--backend", default="mjx", choices=BACKENDS, help="Brax physics backend")
@@ -1030,6 +1064,7 @@ def main(argv: Sequence[str] | None = None, specs: dict[str, AlgoSpec] | None = 
         eval_every=args.eval_every,
         backend=args.backend,
         num_seeds=args.seeds,
+        seeds_per_unit=args.seeds_per_unit,
         runs_dir=pathlib.Path(args.runs_dir),
         force=args.force,
     )

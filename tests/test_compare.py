@@ -148,6 +148,30 @@ def test_a_soc_cell_recorded_under_other_option_keys_is_trained_again(tmp_path, 
     assert saved[variant]["settings"] == other_keys
 
 
+def test_seeds_per_unit_splits_soc_and_replaces_a_cell_of_other_keys_without_mixing(tmp_path):
+    (_, other), *_ = compare.SOC_VARIANTS.items()
+    path = tmp_path / "results" / "hopper.json"
+    assert compare.main(_argv(tmp_path, "--algos", "soc"), specs=_specs(FakeRunner())) == 0
+    data = json.loads(path.read_text())
+    data["algos"]["soc"]["settings"] = {"fake": True, **soc_config.OPTION_DEFAULTS[other]}
+    path.write_text(json.dumps(data))
+    runner = FakeRunner(results_path=path)
+    argv = _argv(tmp_path, "--algos", "soc", "--seeds", "3", "--seeds-per-unit", "2")
+    assert compare.main(argv, specs=_specs(runner)) == 0
+    assert runner.calls == [("hopper", "soc", (0, 1)), ("hopper", "soc", (2,))]
+    # The old cell's 3 seeds were on disk for the first unit; after it, only the new 2: the
+    # old seed 2 did not join the new method's seeds 0 and 1.
+    assert runner.seen_on_disk == [3, 2]
+    entry = json.loads(path.read_text())["algos"]["soc"]
+    assert entry["seeds"] == [0, 1, 2] and [u["seeds"] for u in entry["units"]] == [[0, 1], [2]]
+    opts = compare.Options(20_000, 10_000, "mjx", 3, tmp_path / "runs", seeds_per_unit=2)
+    unit = compare.Unit("hopper", "soc", (2,))
+    assert compare.soc_run_name(unit, opts) == "hopper-soc-seeds2-2"
+    assert compare.soc_run_name(compare.Unit("hopper", "soc", (0, 1, 2)), opts) == "hopper-soc"
+    argv = compare.soc_overrides("hopper", opts, tmp_path, "soc", unit.seeds)
+    assert "seed=2" in argv and "num_seeds=1" in argv
+
+
 def test_a_stopped_run_keeps_finished_units_and_resumes_with_the_rest(tmp_path):
     stopping = FakeRunner(stop_on_seed=1)
     argv = _argv(tmp_path, "--algos", "brax-ppo")
