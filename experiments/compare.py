@@ -49,9 +49,9 @@ reaches it too; it checkpoints and exits) continues with `python -m soc_jax.trai
 on the next invocation; a finished one is only read. `--seeds-per-unit N` splits SOC's seeds into
 runs of N (`seed=<first> num_seeds=N`, in `<env>-<algo>-seeds<first>-<last>`), each saved when it
 ends, so that a long sweep loses at most one run to a lost machine. A SOC cell recorded under other
-option keys is replaced whole when the first new unit lands, never topped up with new seeds. Brax's SAC and PPO run in this process, one
-seed after another, with JAX's persistent compilation cache (`.jax_cache`) so that seeds after
-the first reuse the first one's compiled programs.
+option keys is replaced whole when the first new unit lands, never topped up with new seeds.
+Brax's SAC and PPO run in this process, one seed after another, with JAX's persistent compilation
+cache (`.jax_cache`) so that seeds after the first reuse the first one's compiled programs.
 
 Brax SAC: MATCHED to SOC. Every shared setting is read from SOC's config (`Config()` plus
 `ENV_PRESETS[env]`), so they cannot drift: num_envs 16, batch 256, gradient updates per env-batch
