@@ -6,6 +6,14 @@ import pathlib
 
 # XLA's C++ logging: the persistent cache's "machine type doesn't match" lines are noise here.
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+# The tests run tiny programs, where LLVM's optimisation passes cost more compile time than they
+# save at run time (a SOC bandit chunk compiles in 9 s instead of 14; docs/timings.md). Set
+# before jax starts its backend, and inherited by the training runs that tests start as
+# subprocesses.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    ).strip()
 
 import jax  # noqa: E402
 
