@@ -525,7 +525,7 @@ def _train_seconds(run_dir: pathlib.Path) -> float:
     return sum(
         r.get("perf/chunk_seconds", 0.0) + r.get("perf/compile_seconds", 0.0)
         for r in records
-        if r.get("kind") == "train"
+        if r.get("kind") in ("train", "eval")
     )
 
 

@@ -273,6 +273,10 @@ class Progress:
             self.stream.write(text + "\n")
         self.stream.flush()
 
+    def exclude(self, seconds: float) -> None:
+        """Leave `seconds` just spent (a compile) out of the rate and the ETA."""
+        self._t0 += seconds
+
     def message(self, text: str) -> None:
         self.stream.write(("\n" if self.tty else "") + text + "\n")
         self.stream.flush()

@@ -272,30 +272,48 @@ def _train_with_stop(cfg, resuming, argv, run_dir: pathlib.Path, stop: stopping.
 
 
 class Programs(NamedTuple):
-    """The two compiled programs of the loop, a training chunk and an evaluation, and what the
-    loop needs to know of their algorithm."""
+    """The two programs of the loop, a training chunk and an evaluation, and what the loop needs
+    to know of their algorithm. The evaluation is compiled at the first evaluation, not before
+    the first chunk: the first progress line does not wait for it (hopper on MJX: about 40 s)."""
 
     chunk: Any  # (state, env steps done) -> (state, metrics), the state donated
     chunk_steps: int  # env steps per seed one chunk advances
-    evaluate: Any  # (state, keys [S]) -> per-seed episode sums
+    evaluate: Any  # (state, keys [S]) -> per-seed episode sums; None until compiled
+    lower_evaluate: Any  # (state, keys [S]) -> the evaluation lowered, to compile
     evaluation_metrics: Any  # per-seed episode sums -> the logged eval/* figures
-    compile_seconds: float  # both together, logged with the first chunk
+    compile_seconds: float  # the chunk's, logged with the first chunk
     placement: Any  # sharding.Placement: how the host's inputs of both are placed
 
 
 def _compile(algo, state, cfg: Config, placement) -> Programs:
-    """Compile the chunk and the evaluation up front, each announced with its duration, so
-    that the minutes of compilation are neither silent nor counted in the training speed."""
-    first = start = time.time()
+    """Compile the chunk up front, announced with its duration, so that the minutes of
+    compilation are neither silent nor counted in the training speed."""
+    start = time.time()
     _say("compiling the training chunk ...")
     chunk = algo.train_chunk.lower(state, placement.steps(0)).compile()
-    _say(f"  compiled in {time.time() - start:.0f} s")
+    seconds = time.time() - start
+    _say(f"  compiled in {seconds:.0f} s")
+    return Programs(
+        chunk,
+        algo.chunk_steps,
+        None,
+        algo.evaluate.lower,
+        algo.evaluation_metrics,
+        seconds,
+        placement,
+    )
+
+
+def _compile_evaluation(programs: Programs, state, cfg: Config, progress) -> tuple[Programs, float]:
+    """`programs` with the evaluation compiled (announced like the chunk), and its seconds."""
     start = time.time()
-    _say("compiling the evaluation ...")
-    evaluate = algo.evaluate.lower(state, placement.keys(eval_keys(cfg, 0))).compile()
-    _say(f"  compiled in {time.time() - start:.0f} s")
-    seconds = time.time() - first
-    return Programs(chunk, algo.chunk_steps, evaluate, algo.evaluation_metrics, seconds, placement)
+    progress.message("compiling the evaluation ...")
+    keys = programs.placement.keys(eval_keys(cfg, 0))
+    evaluate = programs.lower_evaluate(state, keys).compile()
+    seconds = time.time() - start
+    progress.message(f"  compiled in {seconds:.0f} s")
+    progress.exclude(seconds)
+    return programs._replace(evaluate=evaluate), seconds
 
 
 def _say_nothing_to_train(cfg: Config, run_dir: pathlib.Path, done: int) -> None:
@@ -363,8 +381,12 @@ def _loop(cfg, programs, state, checkpointer, run_dir, start_steps, last_eval, s
             logger.write(steps, {"kind": "train", **record})
             _stop_if_not_finite(metrics, cfg.max_nonfinite)
             if _crossed(before, steps, cfg.eval_every) or steps >= cfg.total_steps:
+                compiled = {}
+                if programs.evaluate is None:
+                    programs, seconds = _compile_evaluation(programs, state, cfg, progress)
+                    compiled = {"perf/compile_seconds": seconds}
                 evaluation = _evaluate(programs, state, cfg, steps)
-                logger.write(steps, {"kind": "eval", **evaluation})
+                logger.write(steps, {"kind": "eval", **evaluation, **compiled})
                 last_eval = [float(r) for r in evaluation["eval/episode_return"]]
             progress.update(steps, record["perf/env_steps_per_s"], last_eval)
             done, stopping = steps >= cfg.total_steps, _stop_signal(stop)

@@ -372,9 +372,18 @@ def test_evaluate_rejects_a_non_run_directory(tmp_path, capsys):
     assert "not a run directory" in capsys.readouterr().err
 
 
-def test_console_announces_each_stage_before_the_first_progress_line(tmp_path, capsys):
+def test_console_announces_each_stage_and_the_evaluation_compiles_after_the_first_bar(
+    tmp_path, capsys
+):
     run_dir = tmp_path / "run"
-    argv = [f"algo={stub_algorithm.NAME}", "env=bandit", "total_steps=200", f"run_dir={run_dir}"]
+    argv = [
+        f"algo={stub_algorithm.NAME}",
+        "env=bandit",
+        "chunk_steps=200",
+        "total_steps=600",
+        "eval_every=400",
+        f"run_dir={run_dir}",
+    ]
     assert train.main(argv) == 0
     out = capsys.readouterr().out.splitlines()
     stages = [
@@ -382,15 +391,21 @@ def test_console_announces_each_stage_before_the_first_progress_line(tmp_path, c
         "building the envs and the initial state ...",
         "compiling the training chunk ...",
         "compiling the evaluation ...",
-        "done: 200 steps",
+        "done: 600 steps",
     ]
     where = [next(i for i, line in enumerate(out) if line.startswith(s)) for s in stages]
     assert where == sorted(where)
     assert out[where[2] + 1].strip().startswith("compiled in")
-    progress = next(i for i, line in enumerate(out) if "steps (" in line)
-    assert where[3] < progress < where[4]  # the speed is measured only after compiling
-    first = _lines(run_dir)[0]
-    assert first["kind"] == "train" and first["perf/compile_seconds"] > 0
+    assert out[where[3] + 1].strip().startswith("compiled in")
+    bars = [i for i, line in enumerate(out) if "steps (" in line]
+    # The first chunk's bar does not wait for the evaluation's compile, due at step 400.
+    assert bars[0] < where[3] and out[bars[0]].strip().startswith("200/600 steps")
+    assert out[bars[1]].strip().startswith("400/600 steps") and where[3] < bars[1]
+    lines = _lines(run_dir)
+    assert lines[0]["kind"] == "train" and lines[0]["perf/compile_seconds"] > 0
+    evals = [line for line in lines if line["kind"] == "eval"]
+    assert [e["step"] for e in evals] == [400, 600]
+    assert evals[0]["perf/compile_seconds"] > 0 and "perf/compile_seconds" not in evals[1]
 
 
 def test_compile_cache_folder_and_switch(monkeypatch, tmp_path):
