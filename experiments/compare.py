@@ -763,7 +763,8 @@ def add_unit(
             f"{unit.algo} on {unit.env}: seeds {unit.seeds} were evaluated at other steps than "
             f"seeds {entry['seeds']}; pass --force to redo them all"
         )
-    by_seed = dict(zip(entry["seeds"], entry["returns"], strict=True))
+    old_seeds = list(entry["seeds"])
+    by_seed = dict(zip(old_seeds, entry["returns"], strict=True))
     by_seed.update(zip(unit.seeds, result["returns"], strict=True))
     entry["seeds"] = sorted(by_seed)
     entry["returns"] = [by_seed[s] for s in entry["seeds"]]
@@ -780,10 +781,15 @@ def add_unit(
     entry["wall_s"] = sum(u["wall_s"] for u in entry["units"])
     entry["settings"] = result["settings"]
     entry.update(final_stats(entry["returns"]))
-    # Algorithms with options train all their seeds in one unit: its curves are the entry's.
+    # The option curves per seed, merged like the returns; a seed whose run recorded none
+    # (older runs) has a curve of None.
+    steps = len(entry["steps"])
     for name, curves in result.get("options", {}).items():
-        entry[name] = curves
-        entry[f"final_{name}"] = final_mean(curves)
+        old = entry.get(name) or []
+        by_seed = dict(zip(old_seeds, old, strict=True)) if len(old) == len(old_seeds) else {}
+        by_seed.update(zip(unit.seeds, curves, strict=True))
+        entry[name] = [by_seed.get(s, [None] * steps) for s in entry["seeds"]]
+        entry[f"final_{name}"] = final_mean(entry[name])
     results["machine"] = machine
 
 

@@ -148,6 +148,17 @@ def test_a_soc_cell_recorded_under_other_option_keys_is_trained_again(tmp_path, 
     assert saved[variant]["settings"] == other_keys
 
 
+class FakeRunnerWithOptions(FakeRunner):
+    """FakeRunner with an option-duration curve per seed: 10 + seed at every evaluation."""
+
+    def __call__(self, unit, opts):
+        result = super().__call__(unit, opts)
+        return {
+            **result,
+            "options": {"option_duration": [[10.0 + s] * len(STEPS) for s in unit.seeds]},
+        }
+
+
 def test_seeds_per_unit_splits_soc_and_replaces_a_cell_of_other_keys_without_mixing(tmp_path):
     (_, other), *_ = compare.SOC_VARIANTS.items()
     path = tmp_path / "results" / "hopper.json"
@@ -155,7 +166,7 @@ def test_seeds_per_unit_splits_soc_and_replaces_a_cell_of_other_keys_without_mix
     data = json.loads(path.read_text())
     data["algos"]["soc"]["settings"] = {"fake": True, **soc_config.OPTION_DEFAULTS[other]}
     path.write_text(json.dumps(data))
-    runner = FakeRunner(results_path=path)
+    runner = FakeRunnerWithOptions(results_path=path)
     argv = _argv(tmp_path, "--algos", "soc", "--seeds", "3", "--seeds-per-unit", "2")
     assert compare.main(argv, specs=_specs(runner)) == 0
     assert runner.calls == [("hopper", "soc", (0, 1)), ("hopper", "soc", (2,))]
@@ -164,6 +175,9 @@ def test_seeds_per_unit_splits_soc_and_replaces_a_cell_of_other_keys_without_mix
     assert runner.seen_on_disk == [3, 2]
     entry = json.loads(path.read_text())["algos"]["soc"]
     assert entry["seeds"] == [0, 1, 2] and [u["seeds"] for u in entry["units"]] == [[0, 1], [2]]
+    # Each seed's option curve is kept, whichever unit trained it: durations 10 + seed.
+    assert entry["option_duration"] == [[10.0 + s] * len(STEPS) for s in range(3)]
+    assert entry["final_option_duration"] == pytest.approx(11.0)
     opts = compare.Options(20_000, 10_000, "mjx", 3, tmp_path / "runs", seeds_per_unit=2)
     unit = compare.Unit("hopper", "soc", (2,))
     assert compare.soc_run_name(unit, opts) == "hopper-soc-seeds2-2"
